@@ -1,0 +1,117 @@
+"""Per-tick record of one closed-loop episode: the input of every closed-loop metric."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from envs.scene import AgentsSnapshot, EgoState
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeLog:
+    """States at the simulator rate, world frame. T ticks, N distinct agents seen.
+
+    Agent slot j holds the agent `agent_ids[j]` on every tick; `agent_valid[t, j]` says whether it
+    existed at tick t (the other entries of that slot are then undefined).
+    """
+
+    dt_s: float  # simulator tick
+    time_s: np.ndarray  # (T,)
+    ego_boxes: np.ndarray  # (T, 5) x_m, y_m, yaw_rad, length_m, width_m
+    ego_speed_mps: np.ndarray  # (T,) signed, negative when reversing
+    ego_acceleration_mps2: np.ndarray  # (T,) longitudinal, as simulated
+    ego_yaw_rate_radps: np.ndarray  # (T,)
+    ego_lane_heading_rad: np.ndarray  # (T,) driving direction of the nearest lane; NaN if none
+    ego_in_multiple_lanes: np.ndarray  # (T,) bool: ego box spans more than one lane (changing lanes)
+    speed_limit_mps: np.ndarray  # (T,)
+    route_progress_m: np.ndarray  # (T,) arclength along the route
+    route_length_m: float
+    agent_ids: np.ndarray  # (N,) int64
+    agent_classes: np.ndarray  # (N,) int64 AgentClass
+    agent_boxes: np.ndarray  # (T, N, 5)
+    agent_velocities_xy_mps: np.ndarray  # (T, N, 2)
+    agent_valid: np.ndarray  # (T, N) bool
+    simulator_collision: np.ndarray  # (T,) bool: the simulator's own flag, for reference
+    ran_red_light: np.ndarray  # (T,) bool
+    drivable_area: shapely.Geometry
+
+    @property
+    def num_ticks(self) -> int:
+        return len(self.time_s)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.num_ticks * self.dt_s)
+
+
+class EpisodeRecorder:
+    """Collects ticks and builds an `EpisodeLog`; agents get a slot on first sight."""
+
+    def __init__(self, dt_s: float, route_length_m: float, drivable_area: shapely.Geometry):
+        self._dt_s = dt_s
+        self._route_length_m = route_length_m
+        self._drivable_area = drivable_area
+        self._rows: list[tuple] = []
+        self._slot_of: dict[int, int] = {}
+        self._classes: list[int] = []
+
+    def record(
+        self,
+        time_s: float,
+        ego: EgoState,
+        agents: AgentsSnapshot,
+        lane_heading_rad: float,
+        in_multiple_lanes: bool,
+        speed_limit_mps: float,
+        route_progress_m: float,
+        simulator_collision: bool,
+        ran_red_light: bool,
+    ) -> None:
+        for agent_id, agent_class in zip(agents.ids.tolist(), agents.classes.tolist()):
+            if agent_id not in self._slot_of:
+                self._slot_of[agent_id] = len(self._slot_of)
+                self._classes.append(agent_class)
+        slots = np.array([self._slot_of[i] for i in agents.ids.tolist()], dtype=np.int64)
+        self._rows.append(
+            (time_s, ego, slots, agents.boxes.copy(), agents.velocities_xy_mps.copy(), lane_heading_rad,
+             in_multiple_lanes, speed_limit_mps, route_progress_m, simulator_collision, ran_red_light)
+        )
+
+    def finish(self) -> EpisodeLog:
+        t, n = len(self._rows), len(self._slot_of)
+        boxes = np.zeros((t, n, 5))
+        velocities = np.zeros((t, n, 2))
+        valid = np.zeros((t, n), dtype=bool)
+        for k, row in enumerate(self._rows):
+            slots = row[2]
+            boxes[k, slots] = row[3]
+            velocities[k, slots] = row[4]
+            valid[k, slots] = True
+        egos = [row[1] for row in self._rows]
+        ids = np.zeros(n, dtype=np.int64)
+        for agent_id, slot in self._slot_of.items():
+            ids[slot] = agent_id
+        return EpisodeLog(
+            dt_s=self._dt_s,
+            time_s=np.array([row[0] for row in self._rows], dtype=np.float64),
+            ego_boxes=np.array([e.box for e in egos]).reshape(t, 5),
+            ego_speed_mps=np.array([e.speed_mps for e in egos], dtype=np.float64),
+            ego_acceleration_mps2=np.array([e.acceleration_mps2 for e in egos], dtype=np.float64),
+            ego_yaw_rate_radps=np.array([e.yaw_rate_radps for e in egos], dtype=np.float64),
+            ego_lane_heading_rad=np.array([row[5] for row in self._rows], dtype=np.float64),
+            ego_in_multiple_lanes=np.array([row[6] for row in self._rows], dtype=bool),
+            speed_limit_mps=np.array([row[7] for row in self._rows], dtype=np.float64),
+            route_progress_m=np.array([row[8] for row in self._rows], dtype=np.float64),
+            route_length_m=float(self._route_length_m),
+            agent_ids=ids,
+            agent_classes=np.array(self._classes, dtype=np.int64),
+            agent_boxes=boxes,
+            agent_velocities_xy_mps=velocities,
+            agent_valid=valid,
+            simulator_collision=np.array([row[9] for row in self._rows], dtype=bool),
+            ran_red_light=np.array([row[10] for row in self._rows], dtype=bool),
+            drivable_area=self._drivable_area,
+        )
