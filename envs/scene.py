@@ -98,6 +98,7 @@ class MapPolyline:
     element_id: str
     lane_width_m: float = 0.0  # centerlines only
     speed_limit_mps: float = float("nan")  # centerlines only
+    road_id: str = ""  # centerlines only: lanes side by side on one road share it ("" = its own road)
 
 
 @dataclass(frozen=True, eq=False)

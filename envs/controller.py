@@ -1,0 +1,108 @@
+"""Trajectory tracking: planned waypoints -> (acceleration, steering) at the simulator rate.
+
+Pure pursuit on the planned path for steering, a PI speed loop with feed-forward on the speed
+profile the waypoints imply. The plan is fixed in the world frame when it is received and tracked
+until the next plan arrives. Planned motion backwards is not executed: speeds are clamped at 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.geometry import ego_to_world, polyline_arclength
+from envs.scene import EgoState
+from envs.trajectory import PLAN_DT_S, PLAN_STEPS
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    lookahead_time_s: float = 0.9  # pure-pursuit lookahead = max(min_lookahead_m, speed * this)
+    min_lookahead_m: float = 4.0
+    speed_gain_per_s: float = 1.5  # P gain: m/s^2 per m/s of speed error
+    speed_integral_gain_per_s2: float = 0.2
+    speed_preview_s: float = 0.5  # track the planned speed this far ahead, to offset actuation lag
+    max_acceleration_mps2: float = 3.0
+    max_deceleration_mps2: float = 6.0
+    max_steering_rad: float = 0.6
+    stop_distance_m: float = 0.5  # a plan that moves less than this over 3 s means "stop"
+    stop_brake_floor_mps2: float = 1.0  # least braking while stopping, so speed reaches 0 in finite time
+
+
+class TrajectoryController:
+    def __init__(self, wheelbase_m: float, config: ControllerConfig = ControllerConfig()):
+        self.wheelbase_m = wheelbase_m
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self._path_xy: np.ndarray | None = None  # (7, 2) world: plan origin + 6 waypoints
+        self._path_s: np.ndarray | None = None
+        self._plan_time_s = 0.0
+        self._speed_error_integral = 0.0
+
+    def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
+        """Fix a new plan (ego frame at `ego`) in the world frame."""
+        local = np.concatenate([np.zeros((1, 2)), np.asarray(waypoints_ego_m, dtype=np.float64)])
+        self._path_xy = ego_to_world(local, ego.xy, ego.yaw_rad)
+        self._path_s = polyline_arclength(self._path_xy)
+        self._plan_time_s = time_s
+
+    def _planned_speed(self, t_s: float) -> tuple[float, float]:
+        """(speed m/s, acceleration m/s^2) of the plan at `t_s` after it was made."""
+        seg_speeds = np.diff(self._path_s) / PLAN_DT_S  # (6,) mean speed on each 0.5 s segment
+        knots_t = (np.arange(PLAN_STEPS) + 0.5) * PLAN_DT_S
+        speed = float(np.interp(t_s, knots_t, seg_speeds))
+        accel = float(np.interp(t_s, knots_t[1:] - PLAN_DT_S / 2, np.diff(seg_speeds) / PLAN_DT_S)) \
+            if PLAN_STEPS > 1 else 0.0
+        return speed, accel
+
+    def control(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
+        """(acceleration m/s^2, steering rad, positive left) for the next tick."""
+        c = self.config
+        if self._path_xy is None or self._path_s[-1] < c.stop_distance_m:
+            return self._stop(ego, dt_s), 0.0
+        t = time_s - self._plan_time_s
+        target_speed, feed_forward = self._planned_speed(t + c.speed_preview_s)
+        target_speed = max(0.0, target_speed)
+        error = target_speed - ego.speed_mps
+        self._speed_error_integral = float(np.clip(self._speed_error_integral + error * dt_s, -5.0, 5.0))
+        accel = feed_forward + c.speed_gain_per_s * error + c.speed_integral_gain_per_s2 * self._speed_error_integral
+        if target_speed <= 0.0:
+            return self._stop(ego, dt_s), self._steer(ego)
+        accel = float(np.clip(accel, -c.max_deceleration_mps2, c.max_acceleration_mps2))
+        return accel, self._steer(ego)
+
+    def _stop(self, ego: EgoState, dt_s: float) -> float:
+        """Braking that settles at standstill within one tick, never driving backwards."""
+        c = self.config
+        self._speed_error_integral = 0.0
+        if ego.speed_mps <= 0.0:
+            return 0.0
+        brake = c.speed_gain_per_s * ego.speed_mps + c.stop_brake_floor_mps2
+        return float(-min(c.max_deceleration_mps2, brake, ego.speed_mps / dt_s))
+
+    def _steer(self, ego: EgoState) -> float:
+        c = self.config
+        # Progress of the ego along the plan: closest point of the path.
+        a, b = self._path_xy[:-1], self._path_xy[1:]
+        ab = b - a
+        t = np.clip(((ego.xy - a) * ab).sum(1) / np.maximum((ab**2).sum(1), 1e-12), 0.0, 1.0)
+        foot = a + t[:, None] * ab
+        i = int(np.argmin(((foot - ego.xy) ** 2).sum(1)))
+        s_ego = self._path_s[i] + t[i] * np.linalg.norm(ab[i])
+        lookahead = max(c.min_lookahead_m, abs(ego.speed_mps) * c.lookahead_time_s)
+        s_target = s_ego + lookahead
+        if s_target <= self._path_s[-1]:
+            target = np.array([np.interp(s_target, self._path_s, self._path_xy[:, k]) for k in range(2)])
+        else:  # beyond the plan's end: extend along its last segment
+            direction = ab[-1] / max(np.linalg.norm(ab[-1]), 1e-9)
+            if np.linalg.norm(ab[-1]) < 1e-6:
+                return 0.0
+            target = self._path_xy[-1] + direction * (s_target - self._path_s[-1])
+        dx, dy = target - ego.xy
+        alpha = np.arctan2(dy, dx) - ego.yaw_rad
+        distance = max(np.hypot(dx, dy), 1e-3)
+        steer = np.arctan2(2.0 * self.wheelbase_m * np.sin(alpha), distance)
+        return float(np.clip(steer, -c.max_steering_rad, c.max_steering_rad))

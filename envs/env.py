@@ -1,0 +1,180 @@
+"""`ClosedLoopEnv`: one Gymnasium environment over any backend.
+
+Action: a planned trajectory (6 ego-frame waypoints at 0.5 s, see `envs.trajectory`) tracked by
+our controller at the simulator rate, or with `action_mode="control"` a raw
+(acceleration m/s^2, steering rad) pair held for one planning period. One `step` = one planning
+period (`sim_hz / plan_hz` simulator ticks). Every tick is logged for the metrics
+(`episode_log()`), and our own oriented-box test finds collisions on every tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from envs.backend import AutopilotBackend, SimulatorBackend
+from envs.controller import ControllerConfig, TrajectoryController
+from envs.episode_log import EpisodeLog, EpisodeRecorder
+from envs.factory import make_backend
+from envs.geometry import boxes_overlap
+from envs.lanes import LaneLocator, RouteTracker
+from envs.observation import ObservationConfig, encode_observation, observation_space
+from envs.scene import SceneFrame
+from envs.scene_builder import HistoryBuffer, SceneBuilder
+from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionError, validate_waypoints
+from scenarios.spec import ScenarioSpec
+
+ACTION_MODES = ("trajectory", "control")
+ROUTE_END_MARGIN_M = 1.0  # the route counts as completed this close to its end
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    action_mode: str = "trajectory"
+    terminate_on_collision: bool = True
+    collision_reward: float = -1.0  # reward term on the step of a collision
+    progress_reward_per_m: float = 0.05  # reward term per metre along the route
+
+
+class ClosedLoopEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario: str | ScenarioSpec, config: EnvConfig | None = None, **config_overrides):
+        from scenarios.catalog import get_scenario
+
+        self.spec_scenario = scenario if isinstance(scenario, ScenarioSpec) else get_scenario(scenario)
+        config = config or EnvConfig()
+        if config_overrides:
+            config = EnvConfig(**{**config.__dict__, **config_overrides})
+        if config.action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {config.action_mode!r}")
+        self.config = config
+        self.backend: SimulatorBackend = make_backend(self.spec_scenario)
+        self.observation_space = observation_space(config.observation)
+        c = config.controller
+        if config.action_mode == "trajectory":
+            self.action_space = gym.spaces.Box(-MAX_WAYPOINT_DISTANCE_M / np.sqrt(2), MAX_WAYPOINT_DISTANCE_M / np.sqrt(2),
+                                               shape=(PLAN_STEPS, 2), dtype=np.float32)
+        else:
+            self.action_space = gym.spaces.Box(np.array([-c.max_deceleration_mps2, -c.max_steering_rad], np.float32),
+                                               np.array([c.max_acceleration_mps2, c.max_steering_rad], np.float32))
+        self.controller = TrajectoryController(self.backend.ego_wheelbase_m, c)
+        self._scene: SceneFrame | None = None
+        self._autopilot = False
+
+    # ----------------------------------------------------------------------------------------
+    @property
+    def scene(self) -> SceneFrame:
+        """The ground-truth scene at the current planning step (for privileged policies)."""
+        return self._scene
+
+    @property
+    def _time_s(self) -> float:
+        return self._tick * self.backend.sim_dt_s  # a tick count, so time does not drift by rounding
+
+    def enable_autopilot(self) -> None:
+        """Let the simulator's own driver model drive the ego (SUMO's expert); actions are then ignored."""
+        if not isinstance(self.backend, AutopilotBackend):
+            raise TypeError(f"{type(self.backend).__name__} has no autopilot")
+        self.backend.set_ego_autopilot(True)
+        self._autopilot = True
+
+    def episode_log(self) -> EpisodeLog:
+        return self._recorder.finish()
+
+    # ----------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(0, 2**31 - 1))
+        self.seed_value = int(seed)
+        self._autopilot = False
+        self.backend.reset(self.seed_value)
+        self._tick = 0
+        static_map, route = self.backend.static_map(), self.backend.route()
+        obs_cfg = self.config.observation
+        self._builder = SceneBuilder(static_map, route, obs_cfg.perception_range_m, obs_cfg.points_per_element)
+        self._locator = LaneLocator(static_map)
+        ego = self.backend.ego_state()
+        self._tracker = RouteTracker(route.points_xy_m, ego.xy)
+        self._history = HistoryBuffer()
+        self._recorder = EpisodeRecorder(self.backend.sim_dt_s, route.length_m, static_map.drivable_area)
+        self.controller.reset()
+        self._collided = False
+        self._observe_tick(self.backend.agents())
+        return self._make_observation(), self._info()
+
+    def step(self, action):
+        if self._scene is None:
+            raise RuntimeError("call reset() before step()")
+        action = self._check_action(action)
+        if self.config.action_mode == "trajectory":
+            self.controller.set_plan(action, self._scene.ego, self._time_s)
+        progress_before = self._tracker.progress_m
+        collided_now = False
+        for _ in range(self.spec_scenario.ticks_per_plan):
+            if not self._autopilot:
+                if self.config.action_mode == "trajectory":
+                    accel, steer = self.controller.control(self._ego, self._time_s, self.backend.sim_dt_s)
+                else:
+                    accel, steer = float(action[0]), float(action[1])
+                self.backend.set_ego_control(accel, steer)
+            self.backend.tick()
+            self._tick += 1
+            agents = self.backend.agents()
+            collided_now |= self._observe_tick(agents)
+            if collided_now and self.config.terminate_on_collision:
+                break
+        self._collided |= collided_now
+        obs = self._make_observation()
+        rewards = {
+            "progress": self.config.progress_reward_per_m * (self._tracker.progress_m - progress_before),
+            "collision": self.config.collision_reward * float(collided_now),
+        }
+        route_done = self._tracker.progress_m >= self.backend.route().length_m - ROUTE_END_MARGIN_M
+        terminated = bool(route_done or (collided_now and self.config.terminate_on_collision))
+        truncated = bool(not terminated and self._time_s >= self.spec_scenario.duration_s - 1e-9)
+        info = self._info()
+        info["rewards"] = rewards
+        info["route_completed"] = bool(route_done)
+        return obs, float(sum(rewards.values())), terminated, truncated, info
+
+    # ----------------------------------------------------------------------------------------
+    def _check_action(self, action) -> np.ndarray:
+        if self.config.action_mode == "trajectory":
+            return validate_waypoints(action)
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,) or not np.isfinite(a).all():
+            raise InvalidActionError(f"control action must be 2 finite numbers (acceleration, steering), got {action!r}")
+        if not self.action_space.contains(a.astype(np.float32)):
+            raise InvalidActionError(f"control action {a.tolist()} outside {self.action_space}")
+        return a
+
+    def _observe_tick(self, agents) -> bool:
+        """Log the current tick; returns whether the ego overlaps any agent."""
+        ego = self.backend.ego_state()
+        self._ego = ego
+        progress = self._tracker.update(ego.xy)
+        lane = self._locator.query(ego.box)
+        self._speed_limit = lane.speed_limit_mps if np.isfinite(lane.speed_limit_mps) else getattr(self, "_speed_limit", np.inf)
+        self._recorder.record(self._time_s, ego, agents, lane.heading_rad, lane.in_multiple_lanes, self._speed_limit,
+                              progress, self.backend.simulator_collision(), self.backend.ego_ran_red_light())
+        self._history.maybe_record(self._time_s, ego, agents)
+        self._agents = agents
+        return bool(len(agents) and boxes_overlap(ego.box[None], agents.boxes).any())
+
+    def _make_observation(self) -> dict[str, np.ndarray]:
+        self._scene = self._builder.build(self._time_s, self._ego, self._agents, self._history, self._tracker.progress_m,
+                                          self._speed_limit, self.backend.traffic_lights())
+        return encode_observation(self._scene, self.config.observation)
+
+    def _info(self) -> dict:
+        return {"time_s": self._time_s, "route_progress_m": self._tracker.progress_m, "collided": self._collided,
+                "command": int(self._scene.command) if self._scene else None, "seed": self.seed_value}
+
+    def close(self) -> None:
+        self.backend.close()

@@ -1,0 +1,1 @@
+"""highway-env backend: scenes from `road.vehicles` and `road.network`, ego driven by our controller."""

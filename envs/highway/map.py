@@ -1,0 +1,110 @@
+"""highway-env road network -> `StaticMap` and routes, in our frame.
+
+highway-env draws with the screen's y axis pointing down, so its (x, y) frame is mirrored: traffic
+that looks right-hand on screen is left-hand in its raw coordinates. We flip y (and yaw) so that
+our world frame is right-handed with right-hand traffic, as in SUMO.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from highway_env.road.lane import AbstractLane, LineType, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from envs.scene import MapElementType, MapPolyline, Route, StaticMap
+
+CURVE_SAMPLE_SPACING_M = 1.0  # along curved lanes
+STRAIGHT_SAMPLE_SPACING_M = 20.0  # along straight lanes (clipping is exact, spacing only limits length)
+
+LaneIndex = tuple[str, str, int]
+
+
+def to_world(xy_raw: np.ndarray) -> np.ndarray:
+    """highway-env (x, y) -> our world frame (x, -y)."""
+    xy = np.array(xy_raw, dtype=np.float64)
+    xy[..., 1] = -xy[..., 1]
+    return xy
+
+
+def lane_samples(lane: AbstractLane) -> np.ndarray:
+    """Longitudinal sample positions along a lane, metres, including both ends."""
+    spacing = STRAIGHT_SAMPLE_SPACING_M if isinstance(lane, StraightLane) else CURVE_SAMPLE_SPACING_M
+    count = max(2, int(np.ceil(lane.length / spacing)) + 1)
+    return np.linspace(0.0, lane.length, count)
+
+
+def lane_line(lane: AbstractLane, lateral_fraction: float) -> np.ndarray:
+    """(K, 2) world points at `lateral_fraction` of the lane width (0 = centre, +-0.5 = edges)."""
+    s = lane_samples(lane)
+    raw = np.array([lane.position(si, lateral_fraction * lane.width_at(si)) for si in s])
+    return to_world(raw)
+
+
+def build_static_map(network: RoadNetwork) -> StaticMap:
+    polylines: list[MapPolyline] = []
+    surfaces = []
+    for start, ends in network.graph.items():
+        for end, lanes in ends.items():
+            for index, lane in enumerate(lanes):
+                lane_id = f"{start}->{end}:{index}"
+                centre = lane_line(lane, 0.0)
+                polylines.append(MapPolyline(MapElementType.CENTERLINE, centre, lane_id,
+                                             lane_width_m=float(lane.width_at(0.0)),
+                                             speed_limit_mps=float(lane.speed_limit or np.nan),
+                                             road_id=f"{start}->{end}"))
+                for side, fraction in ((0, -0.5), (1, 0.5)):
+                    line_type = lane.line_types[side]
+                    if line_type == LineType.STRIPED:
+                        kind = MapElementType.DIVIDER
+                    elif line_type in (LineType.CONTINUOUS, LineType.CONTINUOUS_LINE):
+                        kind = MapElementType.BOUNDARY
+                    else:
+                        continue
+                    polylines.append(MapPolyline(kind, lane_line(lane, fraction), f"{lane_id}:side{side}"))
+                left, right = lane_line(lane, -0.5), lane_line(lane, 0.5)
+                surfaces.append(shapely.Polygon(np.concatenate([left, right[::-1]])))
+    drivable = shapely.union_all(shapely.make_valid(np.array(surfaces)))
+    return StaticMap(polylines=tuple(polylines), drivable_area=drivable)
+
+
+def route_lanes(network: RoadNetwork, start_lane: LaneIndex, destination: str | None) -> list[LaneIndex]:
+    """Lane indices from the ego's lane to `destination` (a node), or straight on when None."""
+    _, target, _ = start_lane
+    lanes = [start_lane]
+    if destination is not None and destination != target:
+        path = network.shortest_path(target, destination)
+        if not path:
+            raise ValueError(f"no road from {target!r} to destination {destination!r}")
+        nodes = [target] + path[1:] if path[0] == target else [target] + path
+        for a, b in zip(nodes[:-1], nodes[1:]):
+            lanes.append((a, b, _continuing_lane(network, lanes[-1], a, b)))
+    else:  # follow the road while it continues
+        seen = {start_lane[:2]}
+        while target in network.graph and len(network.graph[target]) == 1:
+            nxt = next(iter(network.graph[target]))
+            if (target, nxt) in seen:
+                break
+            seen.add((target, nxt))
+            lanes.append((target, nxt, _continuing_lane(network, lanes[-1], target, nxt)))
+            target = nxt
+    return lanes
+
+
+def _continuing_lane(network: RoadNetwork, previous: LaneIndex, a: str, b: str) -> int:
+    """The lane of road a->b that starts where the previous lane ends (no lane change at joints)."""
+    end = network.get_lane(previous).position(network.get_lane(previous).length, 0.0)
+    starts = [np.linalg.norm(lane.position(0.0, 0.0) - end) for lane in network.graph[a][b]]
+    return int(np.argmin(starts))
+
+
+def build_route(network: RoadNetwork, lanes: list[LaneIndex]) -> Route:
+    parts = []
+    for lane_index in lanes:
+        line = lane_line(network.get_lane(lane_index), 0.0)
+        parts.append(line if not parts else line[1:])
+    points = np.concatenate(parts)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
+    points = points[keep]
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    return Route(points_xy_m=points, length_m=length)

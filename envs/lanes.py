@@ -1,0 +1,117 @@
+"""Where the ego is on the map: the lane it drives in, and whether it spans several lanes.
+
+Backend-independent: works on the `StaticMap` centerlines (with their widths and road ids).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.geometry import box_corners, polyline_arclength, wrap_angle
+from envs.scene import StaticMap
+
+LANE_HEADING_TOLERANCE_RAD = np.pi / 2  # a lane counts as "the ego's" only if not opposing its heading
+
+
+@dataclass(frozen=True)
+class LaneQuery:
+    heading_rad: float  # driving direction of the lane under the ego centre; NaN if none
+    in_multiple_lanes: bool  # ego corners lie in two or more lanes of one road (changing lanes)
+    speed_limit_mps: float  # of that lane; NaN if none
+
+
+class LaneLocator:
+    """Vectorised point-to-centerline queries over all segments of the map's centerlines."""
+
+    def __init__(self, static_map: StaticMap):
+        a, b, lane, s0, width, heading = [], [], [], [], [], []
+        self._roads: list[str] = []
+        self._limits: list[float] = []
+        for k, line in enumerate(static_map.centerlines()):
+            pts = line.points_xy_m
+            if len(pts) < 2:
+                continue
+            s = polyline_arclength(pts)
+            a.append(pts[:-1]), b.append(pts[1:]), s0.append(s[:-1])
+            lane.append(np.full(len(pts) - 1, k))
+            width.append(np.full(len(pts) - 1, line.lane_width_m))
+            d = np.diff(pts, axis=0)
+            heading.append(np.arctan2(d[:, 1], d[:, 0]))
+            self._roads.append(line.road_id or line.element_id)
+            self._limits.append(line.speed_limit_mps)
+        empty = np.zeros((0, 2))
+        self._a = np.concatenate(a) if a else empty
+        self._b = np.concatenate(b) if b else empty
+        self._lane = np.concatenate(lane) if lane else np.zeros(0, int)
+        self._width = np.concatenate(width) if width else np.zeros(0)
+        self._heading = np.concatenate(heading) if heading else np.zeros(0)
+        self._first = np.concatenate([[True], self._lane[1:] != self._lane[:-1]]) if len(self._lane) else np.zeros(0, bool)
+        self._last = np.concatenate([self._lane[1:] != self._lane[:-1], [True]]) if len(self._lane) else np.zeros(0, bool)
+
+    def _inside(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Q, 2) points -> (Q, S) bool 'point lies on segment's lane strip', (Q, S) |lateral| m."""
+        ab = self._b - self._a  # (S, 2)
+        length = np.maximum(np.linalg.norm(ab, axis=1), 1e-9)
+        rel = points[:, None, :] - self._a[None]  # (Q, S, 2)
+        along = (rel * ab).sum(-1) / length  # (Q, S)
+        lateral = np.abs(ab[:, 0] * rel[..., 1] - ab[:, 1] * rel[..., 0]) / length
+        # A point belongs to the segment whose foot lies on it; ends open so consecutive lanes
+        # of a route do not both claim the point at their joint.
+        on_segment = (along >= 0.0) & (along < length)
+        on_segment |= (along < 0.0) & self._first & (along > -1e-6)
+        on_segment |= (along >= length) & self._last & (along < length + 1e-6)
+        return on_segment & (lateral <= self._width / 2.0), lateral
+
+    def query(self, ego_box: np.ndarray) -> LaneQuery:
+        if len(self._a) == 0:
+            return LaneQuery(float("nan"), False, float("nan"))
+        centre = np.asarray(ego_box[:2], dtype=np.float64)[None]
+        inside, lateral = self._inside(centre)
+        aligned = np.abs(wrap_angle(self._heading - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
+        candidates = np.flatnonzero(inside[0])
+        if len(candidates):
+            # Among lanes under the ego (overlaps in junctions), the one best matching its heading.
+            prefer = candidates[aligned[candidates]] if aligned[candidates].any() else candidates
+            best = prefer[np.argmin(np.abs(wrap_angle(self._heading[prefer] - ego_box[2])))]
+            heading = float(self._heading[best])
+            limit = float(self._limits[self._lane[best]])
+        else:
+            heading, limit = float("nan"), float("nan")
+        corners = box_corners(np.asarray(ego_box, dtype=np.float64))  # (4, 2)
+        corner_inside, _ = self._inside(corners)
+        lanes_hit = np.unique(self._lane[corner_inside.any(axis=0) & aligned])
+        roads = [self._roads[k] for k in lanes_hit]
+        multiple = len(roads) != len(set(roads))
+        return LaneQuery(heading, multiple, limit)
+
+
+class RouteTracker:
+    """Ego progress along the route, searched near the last value so loops do not make it jump."""
+
+    SEARCH_BACK_M = 5.0
+    SEARCH_AHEAD_M = 40.0
+
+    def __init__(self, route_points_xy: np.ndarray, start_xy: np.ndarray):
+        self._pts = np.asarray(route_points_xy, dtype=np.float64)
+        self._s = polyline_arclength(self._pts)
+        self.progress_m = self._project(np.asarray(start_xy, dtype=np.float64), window=False)
+
+    def _project(self, xy: np.ndarray, window: bool = True) -> float:
+        a, b = self._pts[:-1], self._pts[1:]
+        ab = b - a
+        seg_len = np.maximum(np.linalg.norm(ab, axis=1), 1e-12)
+        t = np.clip(((xy - a) * ab).sum(1) / seg_len**2, 0.0, 1.0)
+        s = self._s[:-1] + t * seg_len
+        d2 = ((a + t[:, None] * ab - xy) ** 2).sum(1)
+        if window:
+            outside = (s < self.progress_m - self.SEARCH_BACK_M) | (s > self.progress_m + self.SEARCH_AHEAD_M)
+            d2 = np.where(outside, np.inf, d2)
+            if not np.isfinite(d2).any():
+                return self.progress_m
+        return float(s[int(np.argmin(d2))])
+
+    def update(self, xy: np.ndarray) -> float:
+        self.progress_m = self._project(np.asarray(xy, dtype=np.float64))
+        return self.progress_m

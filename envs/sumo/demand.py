@@ -1,0 +1,104 @@
+"""Traffic demand files for one episode.
+
+* `write_routes_file`: the vehicle types, the ego's type and route, and the spec's flows. Flows depart
+  as a Poisson process (`period="exp(rate)"`), so *when* vehicles appear is drawn from SUMO's
+  `--seed` (as are their desired speeds): the file itself does not depend on the seed.
+* `random_trips_file`: `randomTrips.py --seed <seed>` routed by duarouter; cached per network,
+  parameters and seed under `<cache>/sumo/demand/` (written to a temporary file, then renamed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from envs.sumo.netbuild import BuiltNetwork, cache_root, sumo_home, tool_env
+from envs.sumo.params import FlowParams, SumoParams
+
+EGO_ID = "ego"
+EGO_TYPE = "ego_type"
+EGO_ROUTE = "ego_route"
+TRAFFIC_PREFIX = "traffic_"
+
+
+def _flow_xml(i: int, flow: FlowParams) -> str:
+    rate_per_s = flow.vehicles_per_hour / 3600.0
+    attrs = {
+        "id": f"flow{i}",
+        "type": f"{TRAFFIC_PREFIX}{flow.vehicle_class}",
+        "begin": f"{flow.begin_s:.3f}",
+        "end": f"{flow.end_s:.3f}",
+        "period": f"exp({rate_per_s:.9g})",
+        "departLane": str(flow.depart_lane),
+        "departSpeed": str(flow.depart_speed),
+    }
+    if flow.route:
+        head = " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items())
+        return f'    <flow {head}>\n        <route edges={quoteattr(" ".join(flow.route))}/>\n    </flow>'
+    attrs["from"], attrs["to"] = flow.from_edge, flow.to_edge
+    return "    <flow " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
+
+
+def routes_xml(params: SumoParams) -> str:
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
+    classes = sorted({f.vehicle_class for f in params.flows} | {"passenger"})
+    for cls in classes:
+        lines.append(f'    <vType id="{TRAFFIC_PREFIX}{cls}" vClass="{cls}" speedDev="{params.speed_dev:.6g}"/>')
+    lines.append(
+        f'    <vType id="{EGO_TYPE}" vClass="passenger" length="{params.ego_length_m:.6g}" '
+        f'width="{params.ego_width_m:.6g}" maxSpeed="{params.ego_max_speed_mps:.6g}" speedDev="0" '
+        f'color="1,0,0"/>'
+    )
+    lines.append(f"    <route id={quoteattr(EGO_ROUTE)} edges={quoteattr(' '.join(params.ego_route))}/>")
+    for i, flow in enumerate(params.flows):
+        lines.append(_flow_xml(i, flow))
+    lines.append("</routes>")
+    return "\n".join(lines) + "\n"
+
+
+def write_routes_file(params: SumoParams, path: Path) -> Path:
+    path.write_text(routes_xml(params))
+    return path
+
+
+def random_trips_file(params: SumoParams, net: BuiltNetwork, seed: int, end_s: float) -> Path:
+    """Seeded random trips for `net`, cached by (network hash, parameters, seed, end)."""
+    rt = params.random_trips
+    assert rt is not None
+    end = rt.end_s if rt.end_s > 0 else end_s
+    key = hashlib.sha256(
+        f"{net.content_hash}|{rt.period_s}|{rt.fringe_factor}|{rt.min_distance_m}|{end}|{seed}|v1".encode()
+    ).hexdigest()[:32]
+    out_dir = cache_root() / "demand"
+    out = out_dir / f"{key}.rou.xml"
+    if out.exists():
+        return out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".tmp-") as tmp:
+        tmp_path = Path(tmp)
+        cmd = [
+            sys.executable, str(sumo_home() / "tools" / "randomTrips.py"),
+            "-n", str(net.net_file),
+            "-o", str(tmp_path / "trips.xml"),
+            "-r", str(tmp_path / "routes.rou.xml"),
+            "--seed", str(int(seed)),
+            "--period", f"{rt.period_s:.6g}",
+            "--fringe-factor", f"{rt.fringe_factor:.6g}",
+            "--min-distance", f"{rt.min_distance_m:.6g}",
+            "-b", "0", "-e", f"{end:.3f}",
+            "--prefix", "trip",
+            "--vehicle-class", "passenger",
+            "--trip-attributes", 'departLane="best" departSpeed="max"',
+            "--remove-loops",
+        ]
+        proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, env=tool_env())
+        routes = tmp_path / "routes.rou.xml"
+        if proc.returncode != 0 or not routes.exists():
+            raise RuntimeError(f"randomTrips.py failed (exit {proc.returncode}): {(proc.stderr or proc.stdout)[-2000:]}")
+        os.replace(routes, out)
+    return out

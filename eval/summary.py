@@ -1,0 +1,93 @@
+"""Aggregates of episode records: per policy, per (policy, family), and the printed table."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+# Closed-loop metric columns averaged in summaries (names as in METRICS.md / eval.metrics).
+MEAN_METRICS = (
+    "episode_score", "no_at_fault_collision", "drivable_area_compliance", "driving_direction_compliance",
+    "making_progress", "progress", "ttc_within_bound", "speed_limit_compliance", "comfort",
+    "route_completion", "driving_score", "collisions_per_km",
+)
+SUM_METRICS = ("collisions_total", "collisions_at_fault", "red_light_violations")
+TABLE_COLUMNS = (
+    ("episode_score", "score"), ("collisions_at_fault", "at-fault coll."), ("collisions_total", "all coll."),
+    ("progress", "progress"), ("route_completion", "route compl."), ("driving_score", "driving score"),
+    ("comfort", "comfort"), ("ttc_within_bound", "TTC ok"), ("drivable_area_compliance", "drivable"),
+)
+
+
+def _aggregate(records: list[dict]) -> dict:
+    ok = [r for r in records if r["status"] == "ok"]
+    out = {"episodes": len(records), "failed": len(records) - len(ok)}
+    for name in MEAN_METRICS:
+        values = [r[name] for r in ok if r.get(name) is not None and not _isnan(r[name])]
+        out[name] = float(np.mean(values)) if values else math.nan
+    for name in SUM_METRICS:
+        out[name] = float(sum(r.get(name) or 0.0 for r in ok))
+    out["episodes_with_at_fault_collision"] = int(sum((r.get("collisions_at_fault") or 0) > 0 for r in ok))
+    return out
+
+
+def _isnan(x) -> bool:
+    return isinstance(x, float) and math.isnan(x)
+
+
+def summarize(records: list[dict]) -> dict:
+    """{'per_policy': {policy: agg}, 'per_family': {policy: {family: agg}}}."""
+    per_policy, per_family = {}, {}
+    for policy in sorted({r["policy"] for r in records}):
+        mine = [r for r in records if r["policy"] == policy]
+        per_policy[policy] = _aggregate(mine)
+        per_family[policy] = {f: _aggregate([r for r in mine if r["family"] == f])
+                              for f in sorted({r["family"] for r in mine})}
+    return {"per_policy": per_policy, "per_family": per_family}
+
+
+def write_summary(path: Path, records: list[dict], meta: dict) -> dict:
+    summary = {**meta, **summarize(records), "episodes": records}
+    path.write_text(json.dumps(summary, indent=1, default=_json_default, allow_nan=True))
+    return summary
+
+
+def _json_default(value):
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    return str(value)
+
+
+def print_table(summary: dict, policies: list[str], console=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    table = Table(title="Closed loop (reactive agents): means over episodes; collisions are counts")
+    table.add_column("policy")
+    table.add_column("family")
+    table.add_column("episodes", justify="right")
+    table.add_column("failed", justify="right")
+    for _, title in TABLE_COLUMNS:
+        table.add_column(title, justify="right")
+    for policy in policies:
+        if policy not in summary["per_policy"]:
+            continue
+        rows = list(summary["per_family"][policy].items()) + [("ALL", summary["per_policy"][policy])]
+        for family, agg in rows:
+            cells = [_fmt(agg[name], name) for name, _ in TABLE_COLUMNS]
+            style = "bold" if family == "ALL" else None
+            table.add_row(policy, family, str(agg["episodes"]), str(agg["failed"]), *cells, style=style)
+        table.add_section()
+    console.print(table)
+
+
+def _fmt(value: float, name: str) -> str:
+    if value is None or _isnan(value):
+        return "-"
+    return f"{int(value)}" if name in SUM_METRICS else f"{value:.3f}"
