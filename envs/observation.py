@@ -38,6 +38,10 @@ AGENT_FEATURES = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_
 EGO_STATUS_FEATURES = ("speed_mps", "acceleration_mps2", "yaw_rate_radps", "length_m", "width_m", "speed_limit_mps")
 
 
+OBS_BOUND = 1.0e4  # |value| bound of every real-valued entry (metres, m/s, rad): far beyond any scene
+MAX_AGENT_ID = 2.0**24  # ids are exact in float32 up to here
+
+
 @dataclass(frozen=True)
 class ObservationConfig:
     max_agents: int = 32
@@ -52,7 +56,7 @@ def observation_space(config: ObservationConfig) -> gym.spaces.Dict:
     a, m, p, h, r = config.max_agents, config.max_map_elements, config.points_per_element, HISTORY_FRAMES, config.route_points
 
     def real(*shape: int) -> gym.spaces.Box:
-        return gym.spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+        return gym.spaces.Box(-OBS_BOUND, OBS_BOUND, shape=shape, dtype=np.float32)
 
     def mask(*shape: int) -> gym.spaces.Box:
         return gym.spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
@@ -65,7 +69,7 @@ def observation_space(config: ObservationConfig) -> gym.spaces.Dict:
             "command": mask(3),
             "route": real(r, 2),
             "agents": real(a, len(AGENT_FEATURES)),
-            "agent_ids": gym.spaces.Box(0.0, np.inf, shape=(a,), dtype=np.float32),
+            "agent_ids": gym.spaces.Box(0.0, MAX_AGENT_ID, shape=(a,), dtype=np.float32),
             "agents_mask": mask(a),
             "agent_history": real(a, h, 3),
             "agent_history_mask": mask(a, h),

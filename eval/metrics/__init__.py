@@ -1,0 +1,1 @@
+"""Metrics: closed loop (`eval.metrics.closed_loop`)."""

@@ -1,0 +1,102 @@
+"""Ego comfort (nuPlan `ego_is_comfortable`): smoothed kinematic derivatives within bounds.
+
+Derivatives are Savitzky-Golay (polyorder 2, deriv 1, delta dt) over `window_ticks` ticks, or the
+largest odd window that fits the episode. Series, all (T,):
+- lon_acceleration: d(signed speed)/dt;  yaw_rate: d(unwrapped box yaw)/dt;
+- lat_acceleration: speed * yaw_rate;  yaw_acceleration: d(yaw_rate)/dt;
+- lon_jerk: d(lon_acceleration)/dt;
+- jerk: |d/dt (lon_acceleration, lat_acceleration)|, the body-frame acceleration vector (what an
+  occupant feels; a steady turn has none; never below nuPlan's d|a|/dt).
+An episode shorter than polyorder + 1 ticks has no derivatives and is comfortable by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from envs.episode_log import EpisodeLog
+
+SAVGOL_WINDOW_TICKS = 15
+SAVGOL_POLYORDER = 2
+
+
+@dataclass(frozen=True)
+class ComfortBounds:
+    """METRICS.md (nuPlan) bounds: m/s^2, m/s^3, rad/s, rad/s^2."""
+
+    min_lon_acceleration_mps2: float = -4.05
+    max_lon_acceleration_mps2: float = 2.40
+    max_abs_lat_acceleration_mps2: float = 4.89
+    max_abs_jerk_mps3: float = 8.37
+    max_abs_lon_jerk_mps3: float = 4.13
+    max_abs_yaw_rate_radps: float = 0.95
+    max_abs_yaw_acceleration_radps2: float = 1.93
+
+
+@dataclass(frozen=True, eq=False)
+class ComfortResult:
+    comfort: float  # 1 if every bound holds at every tick, else 0
+    failed_bounds: tuple[str, ...]  # names of the series that left their bound
+    series: dict[str, np.ndarray]  # name -> (T,) values (empty if too short)
+
+
+def _window_ticks(num_ticks: int, preferred: int) -> int:
+    window = min(preferred, num_ticks)
+    return window if window % 2 == 1 else window - 1
+
+
+@dataclass(frozen=True)
+class Comfort:
+    name: ClassVar[str] = "comfort"
+    bounds: ComfortBounds = field(default_factory=ComfortBounds)
+    window_ticks: int = SAVGOL_WINDOW_TICKS
+    polyorder: int = SAVGOL_POLYORDER
+
+    def kinematics(self, log: EpisodeLog) -> dict[str, np.ndarray]:
+        """name -> (T,) smoothed series; empty arrays when the episode is too short to fit."""
+        window = _window_ticks(log.num_ticks, self.window_ticks)
+        names = ("lon_acceleration", "lat_acceleration", "jerk", "lon_jerk", "yaw_rate", "yaw_acceleration")
+        if window <= self.polyorder:
+            return {name: np.zeros(0) for name in names}
+
+        def derivative(y: np.ndarray) -> np.ndarray:
+            return savgol_filter(y, window_length=window, polyorder=self.polyorder, deriv=1, delta=log.dt_s)
+
+        yaw = np.unwrap(log.ego_boxes[:, 2])
+        lon_acc = derivative(log.ego_speed_mps)
+        yaw_rate = derivative(yaw)
+        lat_acc = log.ego_speed_mps * yaw_rate
+        return dict(
+            zip(
+                names,
+                (
+                    lon_acc,
+                    lat_acc,
+                    np.hypot(derivative(lon_acc), derivative(lat_acc)),
+                    derivative(lon_acc),
+                    yaw_rate,
+                    derivative(yaw_rate),
+                ),
+            )
+        )
+
+    def compute(self, log: EpisodeLog) -> ComfortResult:
+        s = self.kinematics(log)
+        b = self.bounds
+        within = {
+            "lon_acceleration": np.all(
+                (s["lon_acceleration"] >= b.min_lon_acceleration_mps2)
+                & (s["lon_acceleration"] <= b.max_lon_acceleration_mps2)
+            ),
+            "lat_acceleration": np.all(np.abs(s["lat_acceleration"]) <= b.max_abs_lat_acceleration_mps2),
+            "jerk": np.all(s["jerk"] <= b.max_abs_jerk_mps3),
+            "lon_jerk": np.all(np.abs(s["lon_jerk"]) <= b.max_abs_lon_jerk_mps3),
+            "yaw_rate": np.all(np.abs(s["yaw_rate"]) <= b.max_abs_yaw_rate_radps),
+            "yaw_acceleration": np.all(np.abs(s["yaw_acceleration"]) <= b.max_abs_yaw_acceleration_radps2),
+        }
+        failed = tuple(name for name, ok in within.items() if not ok)
+        return ComfortResult(comfort=float(not failed), failed_bounds=failed, series=s)

@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+from eval.metrics.closed_loop import Comfort
+from tests.metrics.log_builder import DT_S, make_log, straight_ego
+
+T = 31
+
+
+def test_constant_speed_is_comfortable():
+    ego_xy, speed = straight_ego(0.0, 15.0, T)
+    result = Comfort().compute(make_log(ego_xy, speed))
+    assert result.comfort == 1.0 and result.failed_bounds == ()
+    np.testing.assert_allclose(result.series["lon_acceleration"], 0.0, atol=1e-9)
+
+
+def test_hard_brake_fails_the_longitudinal_acceleration_bound():
+    t = np.arange(T) * DT_S
+    speed = 25.0 - 8.0 * t  # -8 m/s^2 for 3 s
+    x = 25.0 * t - 4.0 * t**2
+    result = Comfort().compute(make_log(np.column_stack([x, np.zeros(T)]), speed))
+    np.testing.assert_allclose(result.series["lon_acceleration"], -8.0, atol=1e-9)
+    assert result.comfort == 0.0 and result.failed_bounds == ("lon_acceleration",)
+
+
+def test_mild_brake_within_bound():
+    t = np.arange(T) * DT_S
+    speed = 25.0 - 4.0 * t
+    result = Comfort().compute(make_log(np.column_stack([25.0 * t - 2.0 * t**2, np.zeros(T)]), speed))
+    assert result.comfort == 1.0
+
+
+def test_fast_turn_fails_yaw_rate_and_lateral_acceleration():
+    yaw = 1.2 * np.arange(T) * DT_S  # 1.2 rad/s at 5 m/s: lateral 6 m/s^2, steady
+    result = Comfort().compute(make_log(np.zeros((T, 2)), 5.0, yaw))
+    np.testing.assert_allclose(result.series["yaw_rate"], 1.2, atol=1e-9)
+    np.testing.assert_allclose(result.series["lat_acceleration"], 6.0, atol=1e-9)
+    np.testing.assert_allclose(result.series["jerk"], 0.0, atol=1e-9)  # body-frame acceleration is constant
+    assert set(result.failed_bounds) == {"lat_acceleration", "yaw_rate"}
+
+
+def test_yaw_wrapping_is_unwrapped():
+    yaw = np.angle(np.exp(1j * (np.pi - 0.5 + 0.5 * np.arange(T) * DT_S)))  # crosses +pi -> -pi
+    result = Comfort().compute(make_log(np.zeros((T, 2)), 1.0, yaw))
+    np.testing.assert_allclose(result.series["yaw_rate"], 0.5, atol=1e-9)
+    assert result.comfort == 1.0
+
+
+@pytest.mark.parametrize("ticks", [1, 2])
+def test_too_short_to_fit_is_comfortable(ticks):
+    assert Comfort().compute(make_log(np.zeros((ticks, 2)), 1.0)).comfort == 1.0
+
+
+def test_rising_lateral_acceleration_fails_only_the_jerk_bound():
+    t = np.arange(6) * DT_S  # 0.5 s, yaw acceleration 0.9 rad/s^2 at 10 m/s: lateral jerk 9 m/s^3
+    result = Comfort().compute(make_log(np.zeros((6, 2)), 10.0, 0.45 * t**2))
+    np.testing.assert_allclose(result.series["jerk"], 9.0, atol=1e-9)
+    assert result.failed_bounds == ("jerk",)
