@@ -18,14 +18,15 @@ from envs.trajectory import PLAN_DT_S, PLAN_STEPS
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    lookahead_time_s: float = 0.9  # pure-pursuit lookahead = max(min_lookahead_m, speed * this)
-    min_lookahead_m: float = 4.0
+    lookahead_time_s: float = 0.5  # pure-pursuit lookahead = max(min_lookahead_m, speed * this)
+    min_lookahead_m: float = 3.0
     speed_gain_per_s: float = 1.5  # P gain: m/s^2 per m/s of speed error
     speed_integral_gain_per_s2: float = 0.2
     speed_preview_s: float = 0.5  # track the planned speed this far ahead, to offset actuation lag
     max_acceleration_mps2: float = 3.0
     max_deceleration_mps2: float = 6.0
     max_steering_rad: float = 0.6
+    acceleration_lag_s: float = 0.2  # first-order actuator lag on the commanded acceleration (as nuPlan's tracker)
     stop_distance_m: float = 0.5  # a plan that moves less than this over 3 s means "stop"
     stop_brake_floor_mps2: float = 1.0  # least braking while stopping, so speed reaches 0 in finite time
 
@@ -41,6 +42,7 @@ class TrajectoryController:
         self._path_s: np.ndarray | None = None
         self._plan_time_s = 0.0
         self._speed_error_integral = 0.0
+        self._acceleration_mps2 = 0.0  # output of the actuator lag
 
     def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
         """Fix a new plan (ego frame at `ego`) in the world frame."""
@@ -60,6 +62,14 @@ class TrajectoryController:
 
     def control(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
         """(acceleration m/s^2, steering rad, positive left) for the next tick."""
+        accel, steer = self._command(ego, time_s, dt_s)
+        blend = min(1.0, dt_s / max(self.config.acceleration_lag_s, 1e-9))
+        self._acceleration_mps2 += blend * (accel - self._acceleration_mps2)
+        if ego.speed_mps <= 0.0 and self._acceleration_mps2 < 0.0:
+            self._acceleration_mps2 = 0.0  # standing still: braking does not push backwards
+        return self._acceleration_mps2, steer
+
+    def _command(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
         c = self.config
         if self._path_xy is None or self._path_s[-1] < c.stop_distance_m:
             return self._stop(ego, dt_s), 0.0

@@ -50,7 +50,9 @@ class ResultsStore:
             query += f" WHERE {where}"
         query += " ORDER BY policy, scenario, seed, agents"
         with duckdb.connect() as con:
-            return con.execute(query).fetch_arrow_table().to_pylist()
+            cursor = con.execute(query)
+            columns = [d[0] for d in cursor.description]
+            return [dict(zip(columns, row)) for row in cursor.fetchall()]
 
     def sql(self, query: str) -> list[tuple]:
         """Run SQL with the view `episodes` over the store."""

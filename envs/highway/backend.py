@@ -100,7 +100,7 @@ class HighwayBackend(SimulatorBackend):
         for obj in list(self._env.road.vehicles) + list(self._env.road.objects):
             self._assign_id(obj)
         network = self._env.road.network
-        self._static_map = build_static_map(network)
+        self._static_map = build_static_map(network, self.params.speed_limit_mps)
         destination = self.params.config.get("destination", DESTINATIONS[self.params.layout])
         self._route = build_route(network, route_lanes(network, self._ego.lane_index, destination))
         self._time_s = 0.0

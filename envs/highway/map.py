@@ -29,7 +29,8 @@ def to_world(xy_raw: np.ndarray) -> np.ndarray:
 
 def lane_samples(lane: AbstractLane) -> np.ndarray:
     """Longitudinal sample positions along a lane, metres, including both ends."""
-    spacing = STRAIGHT_SAMPLE_SPACING_M if isinstance(lane, StraightLane) else CURVE_SAMPLE_SPACING_M
+    # SineLane subclasses StraightLane, so test the exact type.
+    spacing = STRAIGHT_SAMPLE_SPACING_M if type(lane) is StraightLane else CURVE_SAMPLE_SPACING_M
     count = max(2, int(np.ceil(lane.length / spacing)) + 1)
     return np.linspace(0.0, lane.length, count)
 
@@ -41,7 +42,8 @@ def lane_line(lane: AbstractLane, lateral_fraction: float) -> np.ndarray:
     return to_world(raw)
 
 
-def build_static_map(network: RoadNetwork) -> StaticMap:
+def build_static_map(network: RoadNetwork, speed_limit_mps: float | None = None) -> StaticMap:
+    """All lanes as centerlines, their striped / continuous sides as dividers / boundaries."""
     polylines: list[MapPolyline] = []
     surfaces = []
     for start, ends in network.graph.items():
@@ -51,7 +53,7 @@ def build_static_map(network: RoadNetwork) -> StaticMap:
                 centre = lane_line(lane, 0.0)
                 polylines.append(MapPolyline(MapElementType.CENTERLINE, centre, lane_id,
                                              lane_width_m=float(lane.width_at(0.0)),
-                                             speed_limit_mps=float(lane.speed_limit or np.nan),
+                                             speed_limit_mps=float(speed_limit_mps or lane.speed_limit or np.nan),
                                              road_id=f"{start}->{end}"))
                 for side, fraction in ((0, -0.5), (1, 0.5)):
                     line_type = lane.line_types[side]
@@ -64,8 +66,40 @@ def build_static_map(network: RoadNetwork) -> StaticMap:
                     polylines.append(MapPolyline(kind, lane_line(lane, fraction), f"{lane_id}:side{side}"))
                 left, right = lane_line(lane, -0.5), lane_line(lane, 0.5)
                 surfaces.append(shapely.Polygon(np.concatenate([left, right[::-1]])))
+    surfaces += _junction_surfaces(network)
     drivable = shapely.union_all(shapely.make_valid(np.array(surfaces)))
     return StaticMap(polylines=tuple(polylines), drivable_area=drivable)
+
+
+JUNCTION_GAP_M = 12.0  # lanes whose end and start are this close are joined by a junction surface
+
+
+def _junction_surfaces(network: RoadNetwork) -> list:
+    """One surface per node: the hull of the cross-sections of the lanes ending and starting there.
+
+    highway-env's lanes do not always meet (its roundabout's entries and exits end metres from the
+    ring); vehicles cross the gap anyway, so the gap is road, as a junction is in SUMO.
+    """
+    sections: dict[str, list[np.ndarray]] = {}
+    for start, ends in network.graph.items():
+        for end, lanes in ends.items():
+            for lane in lanes:
+                sections.setdefault(end, []).append(_cross_section(lane, lane.length))
+                sections.setdefault(start, []).append(_cross_section(lane, 0.0))
+    surfaces = []
+    for node, parts in sections.items():
+        centre = np.mean([p.mean(axis=0) for p in parts], axis=0)
+        near = [p for p in parts if np.linalg.norm(p.mean(axis=0) - centre) <= JUNCTION_GAP_M]
+        if len(near) >= 2:
+            hull = shapely.MultiPoint(np.concatenate(near)).convex_hull
+            if hull.area > 0:
+                surfaces.append(hull)
+    return surfaces
+
+
+def _cross_section(lane: AbstractLane, s: float) -> np.ndarray:
+    """(2, 2) world points of the lane's edges at `s`."""
+    return to_world(np.array([lane.position(s, f * lane.width_at(s)) for f in (-0.5, 0.5)]))
 
 
 def route_lanes(network: RoadNetwork, start_lane: LaneIndex, destination: str | None) -> list[LaneIndex]:

@@ -25,11 +25,13 @@ class HighwayParams:
     layout: str  # which highway-env scene: one of LAYOUTS
     config: dict[str, Any] = field(default_factory=dict)  # overrides of the highway-env config
     spawn_period_s: float = 1.0  # intersection: how often new traffic may spawn (upstream: each env step)
+    speed_limit_mps: float | None = None  # replaces every lane's limit (upstream merge lanes keep the
+    # default 20 m/s while its traffic is set to drive 30 m/s)
 
     @staticmethod
     def from_spec(spec: ScenarioSpec) -> "HighwayParams":
         p = dict(spec.params)
-        known = {"layout", "config", "spawn_period_s"}
+        known = {"layout", "config", "spawn_period_s", "speed_limit_mps"}
         for key in p:
             if key not in known:
                 raise ScenarioError(spec.source, f"params.{key}", f"unknown field (known: {sorted(known)})")
@@ -53,4 +55,8 @@ class HighwayParams:
         period = p.get("spawn_period_s", 1.0)
         if isinstance(period, bool) or not isinstance(period, _NUMBER) or period <= 0:
             raise ScenarioError(spec.source, "params.spawn_period_s", f"must be a positive number, got {period!r}")
-        return HighwayParams(layout=layout, config=dict(config), spawn_period_s=float(period))
+        limit = p.get("speed_limit_mps")
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, _NUMBER) or limit <= 0):
+            raise ScenarioError(spec.source, "params.speed_limit_mps", f"must be a positive number, got {limit!r}")
+        return HighwayParams(layout=layout, config=dict(config), spawn_period_s=float(period),
+                             speed_limit_mps=None if limit is None else float(limit))

@@ -185,6 +185,22 @@ class NetIndex:
                 return f"edges '{a}' and '{b}' (index {i}, {i + 1}) are not connected"
         return None
 
+    def reachable(self, from_edge: str, to_edge: str) -> bool:
+        """Whether some route leads from `from_edge` to `to_edge` (breadth-first over edges)."""
+        successors: dict[str, set[str]] = {}
+        for edge, lanes in self.edge_lanes.items():
+            successors[edge] = {self.lanes[l.to_lane].edge_id for lane in lanes for l in self.links_from[lane]}
+        seen, frontier = {from_edge}, [from_edge]
+        while frontier:
+            edge = frontier.pop()
+            if edge == to_edge:
+                return True
+            for nxt in successors.get(edge, ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    frontier.append(nxt)
+        return False
+
     def choose_route_lanes(self, edges: tuple[str, ...], depart_lane: int) -> RouteLaneChoice:
         """Lanes along `edges` from `depart_lane` with the fewest lane changes (dynamic programme)."""
         first = self.edge_lanes[edges[0]]

@@ -94,6 +94,7 @@ class SumoParams:
     max_vehicles: int = 400  # cap on vehicles in the network (SUMO --max-num-vehicles, ego included)
     time_to_teleport_s: float = -1.0  # SUMO --time-to-teleport; negative: jammed vehicles never teleport
     speed_dev: float = 0.1  # spread of the traffic's desired speed around the limit (SUMO speedDev)
+    randomize_signal_offsets: bool = True  # start each traffic light at a seeded random point of its cycle
     flows: tuple[FlowParams, ...] = ()
     random_trips: RandomTripsParams | None = None
 
@@ -134,6 +135,11 @@ class _Checker:
         if minimum is not None and value < minimum:
             self.fail(name, f"must be >= {minimum}, got {value!r}")
         return int(value)
+
+    def boolean(self, value: Any, name: str) -> bool:
+        if not isinstance(value, bool):
+            self.fail(name, f"must be true or false, got {value!r}")
+        return value
 
     def string(self, value: Any, name: str, *, choices: tuple[str, ...] | None = None) -> str:
         if not isinstance(value, str) or not value:
@@ -233,6 +239,7 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "max_vehicles": lambda v, n: c.integer(v, n, minimum=1),
         "time_to_teleport_s": lambda v, n: c.number(v, n),
         "speed_dev": lambda v, n: c.number(v, n, minimum=0.0),
+        "randomize_signal_offsets": c.boolean,
         "flows": flows,
         "random_trips": random_trips,
     }

@@ -26,12 +26,12 @@ from envs.trajectory import PLAN_DT_S, PLAN_STEPS, PlannedTrajectory
 class ExpertConfig:
     max_speed_mps: float = 30.0
     speed_limit_margin_mps: float = 0.5  # stay this far under the limit
-    comfort_lateral_accel_mps2: float = 2.5  # sets the speed in curves
+    comfort_lateral_accel_mps2: float = 3.0  # sets the speed in curves
     idm_max_accel_mps2: float = 1.5
     idm_comfort_decel_mps2: float = 2.0
     idm_time_headway_s: float = 1.5
     idm_jam_distance_m: float = 4.0
-    max_decel_mps2: float = 6.0
+    max_decel_mps2: float = 4.0  # within the comfort bound (4.05)
     corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     path_preview_m: float = 80.0
     path_step_m: float = 1.0

@@ -1,0 +1,535 @@
+"""SUMO backend through libsumo: real traffic (car-following, lane changes, signals) around an ego
+that the harness drives with a kinematic bicycle, or that SUMO's own driver model drives.
+
+Usage:
+
+    backend = SumoBackend(spec)          # spec.simulator == "sumo"; builds/caches the network
+    backend.reset(seed=3)                # start SUMO, warm the traffic up, insert the ego
+    for _ in range(n):
+        backend.set_ego_control(acceleration_mps2=0.5, steering_rad=0.0)
+        backend.tick()
+        ego, agents = backend.ego_state(), backend.agents()
+    backend.close()
+
+Per episode: `libsumo.start` (one simulation per process: a backend that resets closes whatever
+simulation was running, also one of another `SumoBackend`, which then fails with `SimulatorError`),
+`warmup_s` of traffic, then the vehicle "ego" is added on `ego_route` and the simulation stepped until
+it is in. From then on, unless the autopilot is on, SUMO does not drive the ego: speed mode and lane
+change mode are 0 and every tick the backend integrates its own bicycle state and places the car
+with `moveToXY(keepRoute=2)`, so the other vehicles see it and react through car-following.
+
+Every libsumo failure inside the backend's calls surfaces as `envs.backend.SimulatorError` with
+SUMO's message. A crash of the SUMO library itself (a segmentation fault) takes the process with it;
+the runner's process isolation has to deal with that.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import itertools
+import math
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
+
+import numpy as np
+
+from envs.backend import AutopilotBackend, SimulatorError
+from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap, TrafficLight
+from envs.sumo import convert
+from envs.sumo.demand import EGO_ID, EGO_ROUTE, EGO_TYPE, random_trips_file, write_routes_file
+from envs.sumo.kinematics import BicycleState, bicycle_step
+from envs.sumo.netbuild import NetworkBuildError, build_network
+from envs.sumo.netmap import Link, net_index
+from envs.sumo.params import SumoParams
+from scenarios.spec import ScenarioError, ScenarioSpec
+
+
+@functools.lru_cache(maxsize=1)
+def libsumo():
+    """The libsumo module, imported once (its import prints a pyarrow warning to stdout: swallowed)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        import libsumo as module
+    return module
+
+
+def _sumo_errors() -> tuple[type[BaseException], ...]:
+    ls = libsumo()
+    return (ls.TraCIException, ls.FatalTraCIError)
+
+
+# SUMO signal characters -> scene lights. 'u' (red-yellow) and 's' (stop, then go) oblige a stop.
+_SIGNAL = {
+    "G": TrafficLight.GREEN, "g": TrafficLight.GREEN,
+    "y": TrafficLight.YELLOW, "Y": TrafficLight.YELLOW,
+    "r": TrafficLight.RED, "R": TrafficLight.RED, "u": TrafficLight.RED, "s": TrafficLight.RED,
+    "o": TrafficLight.NONE, "O": TrafficLight.NONE,
+}
+_RED_FOR_VIOLATION = frozenset("rRu")  # 's' allows passing after a stop, not checked here
+_PERMISSIVENESS = {TrafficLight.GREEN: 3, TrafficLight.YELLOW: 2, TrafficLight.RED: 1, TrafficLight.NONE: 0}
+
+_CLASS_OF_VCLASS = {"pedestrian": AgentClass.PEDESTRIAN, "bicycle": AgentClass.CYCLIST}
+_INVALID_POS = -1e9  # libsumo reports -2^30 for vehicles not on the road (teleporting)
+
+_owner: object | None = None  # token of the backend whose simulation libsumo holds
+_token_counter = itertools.count()
+
+
+class SumoBackend(AutopilotBackend):
+    """One SUMO scenario; see the module docstring."""
+
+    def __init__(self, spec: ScenarioSpec):
+        if spec.simulator != "sumo":
+            raise ValueError(f"SumoBackend needs a sumo scenario, got simulator {spec.simulator!r}")
+        self.spec = spec
+        self.params = SumoParams.from_spec(spec)
+        self.sim_dt_s = 1.0 / float(spec.sim_hz)
+        self.ego_wheelbase_m = self.params.ego_wheelbase_m
+        try:
+            self._net = build_network(self.params.network)
+        except NetworkBuildError as err:
+            raise ScenarioError(spec.source, "params.network", str(err)) from None
+        self._index = net_index(str(self._net.net_file))
+        self._check_against_network()
+
+        self._workdir = Path()
+        self._finalizer: weakref.finalize | None = None
+        self._ensure_workdir()
+        self._route, self._route_choice = self._index.route(self.params.ego_route, self.params.ego_depart_lane)
+
+        # Signals: links per incoming lane, and which of a lane's links the ego's route takes.
+        self._signal_links: list[Link] = self._index.signalised_links()
+        self._tls_ids = sorted({l.tls_id for l in self._signal_links})
+        self._signal_links_from: dict[str, list[Link]] = {}
+        for link in self._signal_links:
+            self._signal_links_from.setdefault(link.from_lane, []).append(link)
+        route_next = dict(zip(self.params.ego_route[:-1], self.params.ego_route[1:]))
+        self._lane_light_links: dict[str, list[Link]] = {}
+        for lane, links in self._signal_links_from.items():
+            nxt = route_next.get(self._index.lanes[lane].edge_id)
+            on_route = [l for l in links if nxt is not None and self._index.lanes[l.to_lane].edge_id == nxt]
+            self._lane_light_links[lane] = on_route or links
+
+        self._token: object | None = None
+        self._reset_episode_state()
+
+    def _ensure_workdir(self) -> None:
+        if self._finalizer is not None and self._finalizer.alive:
+            return
+        self._workdir = Path(tempfile.mkdtemp(prefix="sparsead-sumo-"))
+        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._workdir), True)
+        self._routes_file = write_routes_file(self.params, self._workdir / "episode.rou.xml")
+
+    # --------------------------------------------------------------------------- validation
+
+    def _check_against_network(self) -> None:
+        p, src, idx = self.params, self.spec.source, self._index
+        problem = idx.check_route(p.ego_route)
+        if problem:
+            raise ScenarioError(src, "params.ego_route", f"{problem} (network '{p.network}')")
+        lanes = idx.edge_lanes[p.ego_route[0]]
+        if p.ego_depart_lane >= len(lanes):
+            raise ScenarioError(src, "params.ego_depart_lane",
+                                f"edge '{p.ego_route[0]}' has {len(lanes)} lane(s), got index {p.ego_depart_lane}")
+        length = float(np.linalg.norm(np.diff(idx.lanes[lanes[p.ego_depart_lane]].shape_xy_m, axis=0), axis=1).sum())
+        if p.ego_depart_pos_m > length:
+            raise ScenarioError(src, "params.ego_depart_pos_m",
+                                f"edge '{p.ego_route[0]}' is {length:.1f} m long, got {p.ego_depart_pos_m}")
+        for i, flow in enumerate(p.flows):
+            name = f"params.flows[{i}]"
+            if flow.route:
+                problem = idx.check_route(flow.route)
+                if problem:
+                    raise ScenarioError(src, f"{name}.route", problem)
+            else:
+                for field_name in ("from_edge", "to_edge"):
+                    edge = getattr(flow, field_name)
+                    if edge not in idx.edge_lanes:
+                        raise ScenarioError(src, f"{name}.{field_name}", f"edge '{edge}' is not in network '{p.network}'")
+                if not idx.reachable(flow.from_edge, flow.to_edge):
+                    raise ScenarioError(src, f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}'")
+            if isinstance(flow.depart_lane, int):
+                first = flow.route[0] if flow.route else flow.from_edge
+                if flow.depart_lane >= len(idx.edge_lanes[first]):
+                    raise ScenarioError(src, f"{name}.depart_lane", f"edge '{first}' has {len(idx.edge_lanes[first])} lane(s)")
+
+    # ------------------------------------------------------------------------------ episode
+
+    def _reset_episode_state(self) -> None:
+        self._control = (0.0, 0.0)
+        self._state: BicycleState | None = None
+        self._autopilot = False
+        self._agent_ids: dict[str, int] = {}
+        self._agents_cache: AgentsSnapshot | None = None
+        self._tls_state: dict[str, str] = {}
+        self._ego_lane = ""
+        self._ran_red = False
+        self._collided = False
+        self._start_time_s = 0.0
+        self._sim_time_s = 0.0
+        self._ego_default_modes = (31, 1621)
+
+    def _sumo_args(self, seed: int) -> list[str]:
+        p = self.params
+        routes = [str(self._routes_file)]
+        if p.random_trips is not None:
+            end_s = p.warmup_s + self.spec.duration_s + p.ego_insert_timeout_s + 10.0
+            routes.append(str(random_trips_file(p, self._net, seed, end_s)))
+        return [
+            "sumo",
+            "-n", str(self._net.net_file),
+            "-r", ",".join(routes),
+            "--step-length", f"{self.sim_dt_s:.6g}",
+            "--seed", str(seed),
+            "--begin", "0",
+            "--no-step-log", "true",
+            "--no-warnings", "true",
+            "--error-log", str(self._workdir / "sumo-errors.log"),
+            "--collision.action", "warn",
+            "--collision.check-junctions", "true",
+            "--collision.mingap-factor", "0",
+            "--time-to-teleport", f"{p.time_to_teleport_s:.6g}",
+            "--max-num-vehicles", str(p.max_vehicles),
+            "--default.carfollowmodel", "Krauss",
+        ]
+
+    def reset(self, seed: int) -> None:
+        global _owner
+        seed = int(seed) % (2**31 - 1)
+        self._release()
+        self._reset_episode_state()
+        self._ensure_workdir()
+        ls = libsumo()
+        with self._sumo_call("reset"):
+            args = self._sumo_args(seed)
+            if ls.simulation.isLoaded():
+                ls.close()  # libsumo is a singleton: one simulation per process
+            self._token = object()
+            _owner = self._token
+            ls.start(args)
+            if self.params.randomize_signal_offsets:
+                self._randomize_signals(seed)
+            for _ in range(int(round(self.params.warmup_s / self.sim_dt_s))):
+                ls.simulationStep()
+            self._insert_ego()
+            self._subscribe_tls()
+            self._start_time_s = self._sim_time_s = ls.simulation.getTime()
+
+    def _randomize_signals(self, seed: int) -> None:
+        """Start every light at a point of its cycle drawn from the seed (else all episodes meet one phase)."""
+        ls = libsumo()
+        rng = np.random.default_rng([seed, 7919])
+        for tls in self._tls_ids:
+            program = ls.trafficlight.getProgram(tls)
+            logics = [l for l in ls.trafficlight.getAllProgramLogics(tls) if l.programID == program]
+            if not logics or not logics[0].phases:
+                continue
+            durations = [float(ph.duration) for ph in logics[0].phases]
+            offset = float(rng.uniform(0.0, sum(durations)))
+            for k, d in enumerate(durations):
+                if offset < d:
+                    ls.trafficlight.setPhase(tls, k)
+                    ls.trafficlight.setPhaseDuration(tls, max(self.sim_dt_s, d - offset))
+                    break
+                offset -= d
+
+    def _insert_ego(self) -> None:
+        ls, p = libsumo(), self.params
+        ls.vehicle.add(EGO_ID, EGO_ROUTE, typeID=EGO_TYPE, departLane=str(p.ego_depart_lane),
+                       departPos=f"{p.ego_depart_pos_m:.3f}", departSpeed=f"{p.ego_depart_speed_mps:.3f}")
+        for _ in range(max(1, int(math.ceil(p.ego_insert_timeout_s / self.sim_dt_s)))):
+            ls.simulationStep()
+            if EGO_ID in ls.simulation.getDepartedIDList():
+                break
+        else:
+            raise SimulatorError(
+                f"SUMO could not insert the ego on '{p.ego_route[0]}' lane {p.ego_depart_lane} at "
+                f"{p.ego_depart_pos_m} m within {p.ego_insert_timeout_s} s (traffic in the way)"
+            )
+        self._ego_default_modes = (ls.vehicle.getSpeedMode(EGO_ID), ls.vehicle.getLaneChangeMode(EGO_ID))
+        ls.vehicle.setSpeedMode(EGO_ID, 0)
+        ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+        ls.vehicle.subscribe(EGO_ID, [ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED, ls.VAR_ACCELERATION,
+                                      ls.VAR_LANE_ID, ls.VAR_ROAD_ID])
+        # every vehicle already in, in SUMO's (sorted, deterministic) order
+        for vid in ls.vehicle.getIDList():
+            if vid != EGO_ID:
+                self._track(vid, person=False)
+        for pid in ls.person.getIDList():
+            self._track(pid, person=True)
+        self._sync_from_sumo(initial=True)
+
+    def _track(self, sumo_id: str, person: bool) -> None:
+        ls = libsumo()
+        key = ("p:" if person else "v:") + sumo_id
+        if key in self._agent_ids:
+            return
+        self._agent_ids[key] = len(self._agent_ids)
+        variables = [ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED, ls.VAR_LENGTH, ls.VAR_WIDTH, ls.VAR_VEHICLECLASS]
+        (ls.person if person else ls.vehicle).subscribe(sumo_id, variables)
+
+    def _subscribe_tls(self) -> None:
+        ls = libsumo()
+        for tls in self._tls_ids:
+            ls.trafficlight.subscribe(tls, [ls.TL_RED_YELLOW_GREEN_STATE])
+        self._tls_state = self._read_tls()
+
+    def _read_tls(self) -> dict[str, str]:
+        ls = libsumo()
+        out = {}
+        for tls in self._tls_ids:
+            res = ls.trafficlight.getSubscriptionResults(tls)
+            out[tls] = res.get(ls.TL_RED_YELLOW_GREEN_STATE, "") if res else ls.trafficlight.getRedYellowGreenState(tls)
+        return out
+
+    def _ego_sub(self) -> dict:
+        ls = libsumo()
+        res = ls.vehicle.getSubscriptionResults(EGO_ID)
+        if not res:
+            raise SimulatorError("the ego is no longer in the SUMO simulation (removed, teleported or arrived)")
+        return res
+
+    def _sync_from_sumo(self, initial: bool = False) -> None:
+        """Take the ego's state from SUMO (after insertion and while the autopilot drives)."""
+        ls, p = libsumo(), self.params
+        res = self._ego_sub()
+        (xf, yf), angle = res[ls.VAR_POSITION], res[ls.VAR_ANGLE]
+        yaw = float(convert.sumo_angle_to_yaw(angle))
+        x, y = convert.front_to_centre(xf, yf, yaw, p.ego_length_m)
+        speed = float(res[ls.VAR_SPEED])
+        if initial or self._state is None:
+            accel, yaw_rate = 0.0, 0.0
+        else:
+            accel = float(res[ls.VAR_ACCELERATION])
+            yaw_rate = float(math.remainder(yaw - self._state.yaw_rad, 2 * math.pi)) / self.sim_dt_s
+        self._state = BicycleState(float(x), float(y), yaw, speed, accel, yaw_rate)
+        self._ego_lane = res[ls.VAR_LANE_ID]
+
+    # --------------------------------------------------------------------------------- ticks
+
+    def set_ego_control(self, acceleration_mps2: float, steering_rad: float) -> None:
+        a, s = float(acceleration_mps2), float(steering_rad)
+        if not (math.isfinite(a) and math.isfinite(s)):
+            raise ValueError(f"ego control must be finite, got acceleration {a}, steering {s}")
+        if abs(s) >= 0.5 * math.pi:
+            raise ValueError(f"steering must be within (-pi/2, pi/2), got {s}")
+        self._control = (a, s)
+
+    def tick(self) -> None:
+        self._require_episode()
+        ls = libsumo()
+        with self._sumo_call("tick"):
+            prev_lane, prev_tls = self._ego_lane, self._tls_state
+            if not self._autopilot:
+                self._state = bicycle_step(self._state, *self._control, self.sim_dt_s, self.ego_wheelbase_m,
+                                           self.params.ego_max_speed_mps)
+                box = np.array([self._state.x_m, self._state.y_m, self._state.yaw_rad, self.params.ego_length_m,
+                                self.params.ego_width_m])
+                xf, yf, angle = convert.box_to_sumo(box)
+                ls.vehicle.moveToXY(EGO_ID, "", -1, xf, yf, angle, keepRoute=2)
+            ls.simulationStep()
+            self._sim_time_s = ls.simulation.getTime()
+            self._agents_cache = None
+            for vid in ls.simulation.getDepartedIDList():
+                if vid != EGO_ID:
+                    self._track(vid, person=False)
+            for pid in ls.simulation.getDepartedPersonIDList():
+                self._track(pid, person=True)
+            if self._autopilot:
+                self._sync_from_sumo()
+            else:
+                self._ego_lane = self._ego_sub()[ls.VAR_LANE_ID]
+            self._collided = any(EGO_ID in (c.collider, c.victim) for c in ls.simulation.getCollisions())
+            self._ran_red = self._crossed_on_red(prev_lane, self._ego_lane, prev_tls)
+            self._tls_state = self._read_tls()
+
+    def _crossed_on_red(self, prev_lane: str, lane: str, tls_state: dict[str, str]) -> bool:
+        if lane == prev_lane or prev_lane not in self._signal_links_from:
+            return False
+        used = [l for l in self._signal_links_from[prev_lane] if lane in l.via or lane == l.to_lane]
+        if not used:
+            info = self._index.lanes.get(lane)
+            if info is None or info.edge_id == self._index.lanes[prev_lane].edge_id:
+                return False  # off the road, or a lane change before the stop line
+            # mapped onto a neighbouring internal lane: judge by the link the route takes
+            used = self._lane_light_links[prev_lane]
+        states = [tls_state.get(l.tls_id, "")[l.link_index : l.link_index + 1] for l in used]
+        return all(s in _RED_FOR_VIOLATION and s != "" for s in states)
+
+    # ------------------------------------------------------------------------------ getters
+
+    def ego_state(self) -> EgoState:
+        self._require_episode()
+        s = self._state
+        return EgoState(s.x_m, s.y_m, s.yaw_rad, s.speed_mps, s.acceleration_mps2, s.yaw_rate_radps,
+                        self.params.ego_length_m, self.params.ego_width_m)
+
+    def agents(self) -> AgentsSnapshot:
+        self._require_episode()
+        if self._agents_cache is not None:
+            return self._agents_cache
+        ls = libsumo()
+        with self._sumo_call("agents"):
+            rows = []
+            for prefix, domain in (("v:", ls.vehicle), ("p:", ls.person)):
+                for sid, r in domain.getAllSubscriptionResults().items():
+                    if prefix == "v:" and sid == EGO_ID:
+                        continue
+                    if ls.VAR_LENGTH not in r:
+                        continue
+                    x, y = r[ls.VAR_POSITION]
+                    if x < _INVALID_POS or y < _INVALID_POS:
+                        continue  # not on the road (teleporting)
+                    cls = AgentClass.PEDESTRIAN if prefix == "p:" else _CLASS_OF_VCLASS.get(r[ls.VAR_VEHICLECLASS], AgentClass.VEHICLE)
+                    rows.append((self._agent_ids[prefix + sid], int(cls), x, y, r[ls.VAR_ANGLE], r[ls.VAR_SPEED],
+                                 r[ls.VAR_LENGTH], r[ls.VAR_WIDTH]))
+        if not rows:
+            self._agents_cache = AgentsSnapshot.empty()
+            return self._agents_cache
+        rows.sort()
+        a = np.array(rows, dtype=np.float64)
+        boxes = convert.sumo_to_box(a[:, 2], a[:, 3], a[:, 4], a[:, 6], a[:, 7])
+        velocities = convert.sumo_velocity(a[:, 5], a[:, 4])
+        self._agents_cache = AgentsSnapshot(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), boxes, velocities)
+        return self._agents_cache
+
+    def static_map(self) -> StaticMap:
+        return self._index.static_map()
+
+    def route(self) -> Route:
+        return self._route
+
+    def route_lanes(self) -> tuple[str, ...]:
+        """Lane ids along the route (per edge the entry lane, the exit lane if it differs, the internal lanes)."""
+        out: list[str] = []
+        c = self._route_choice
+        for i, (entry, exit_lane) in enumerate(zip(c.entry_lanes, c.exit_lanes)):
+            out.extend([entry] if entry == exit_lane else [entry, exit_lane])
+            if i < len(c.links):
+                out.extend(c.links[i].via)
+        return tuple(out)
+
+    def traffic_lights(self) -> dict[str, TrafficLight]:
+        self._require_episode()
+        out: dict[str, TrafficLight] = {}
+        state = self._tls_state
+        for link in self._signal_links:
+            light = _SIGNAL.get(state.get(link.tls_id, "")[link.link_index : link.link_index + 1], TrafficLight.NONE)
+            for via in link.via:
+                out[via] = light
+        for lane, links in self._lane_light_links.items():
+            lights = [_SIGNAL.get(state.get(l.tls_id, "")[l.link_index : l.link_index + 1], TrafficLight.NONE) for l in links]
+            out[lane] = max(lights, key=_PERMISSIVENESS.__getitem__)
+        return out
+
+    def simulator_collision(self) -> bool:
+        return self._collided
+
+    def ego_ran_red_light(self) -> bool:
+        return self._ran_red
+
+    @property
+    def time_s(self) -> float:
+        """Seconds since the ego was inserted (the episode's start)."""
+        return self._sim_time_s - self._start_time_s
+
+    @property
+    def ego_lane_id(self) -> str:
+        """SUMO's lane of the ego after the last tick ('' when off the road)."""
+        return self._ego_lane
+
+    def sumo_id_of(self, agent_id: int) -> str:
+        """The SUMO vehicle/person id behind an agent id (for debugging and recordings)."""
+        for key, value in self._agent_ids.items():
+            if value == agent_id:
+                return key[2:]
+        raise KeyError(agent_id)
+
+    # ---------------------------------------------------------------------------- autopilot
+
+    @property
+    def autopilot(self) -> bool:
+        return self._autopilot
+
+    def set_ego_autopilot(self, enabled: bool) -> None:
+        self._require_episode()
+        enabled = bool(enabled)
+        if enabled == self._autopilot:
+            return
+        ls = libsumo()
+        with self._sumo_call("set_ego_autopilot"):
+            if enabled:
+                self._restore_ego_route()
+                speed_mode, lane_change_mode = self._ego_default_modes
+                ls.vehicle.setSpeedMode(EGO_ID, speed_mode)
+                ls.vehicle.setLaneChangeMode(EGO_ID, lane_change_mode)
+                ls.vehicle.setSpeed(EGO_ID, -1.0)  # hand the speed back to the car-following model
+                self._hold_at_route_end()
+            else:
+                ls.vehicle.setSpeedMode(EGO_ID, 0)
+                ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+                self._sync_from_sumo()
+        self._autopilot = enabled
+
+    def _restore_ego_route(self) -> None:
+        """moveToXY(keepRoute=2) may have cut the ego's route down to the edge it stands on."""
+        ls = libsumo()
+        route = tuple(self.params.ego_route)
+        if tuple(ls.vehicle.getRoute(EGO_ID)) == route:
+            return
+        road = ls.vehicle.getRoadID(EGO_ID)
+        if road in route:
+            ls.vehicle.setRoute(EGO_ID, list(route[route.index(road):]))
+        elif road.startswith(":"):
+            # inside a junction: the route from the edge the ego is heading for
+            lane = ls.vehicle.getLaneID(EGO_ID)
+            for k, edge_id in enumerate(route[:-1]):
+                links = [l for lane_id in self._index.edge_lanes[edge_id] for l in self._index.links_from[lane_id]]
+                if any(lane in l.via for l in links):
+                    with contextlib.suppress(*_sumo_errors()):
+                        ls.vehicle.setRoute(EGO_ID, list(route[k + 1:]))
+                    return
+
+    def _hold_at_route_end(self) -> None:
+        """A stop at the end of the route keeps an autopilot ego in the simulation after it arrives."""
+        ls = libsumo()
+        last = self.params.ego_route[-1]
+        lane = self._route_choice.entry_lanes[-1]
+        length = float(ls.lane.getLength(lane))
+        with contextlib.suppress(*_sumo_errors()):
+            ls.vehicle.setStop(EGO_ID, last, pos=max(0.0, length - 1.0), laneIndex=self._index.lanes[lane].index,
+                               duration=1e7)
+
+    # ----------------------------------------------------------------------------- plumbing
+
+    def _require_episode(self) -> None:
+        if self._token is None or self._state is None:
+            raise RuntimeError("SumoBackend: call reset(seed) first")
+        if _owner is not self._token:
+            raise SimulatorError("the libsumo simulation of this backend was closed or taken over by another one")
+
+    @contextlib.contextmanager
+    def _sumo_call(self, what: str):
+        try:
+            yield
+        except _sumo_errors() as err:
+            raise SimulatorError(f"SUMO failed in {what} ({type(err).__name__}): {err}") from err
+
+    def _release(self) -> None:
+        global _owner
+        if self._token is not None and _owner is self._token:
+            ls = libsumo()
+            with contextlib.suppress(*_sumo_errors()):
+                if ls.simulation.isLoaded():
+                    ls.close()
+            _owner = None
+        self._token = None
+
+    def close(self) -> None:
+        self._release()
+        self._state = None
+        if self._finalizer is not None:
+            self._finalizer()
