@@ -58,7 +58,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 {(p, s, seed) for p in policies for s in plan.scenarios for seed in seeds})
     workers = args.workers or os.cpu_count() or 1
     if args.executor == "ray":
-        executor = RayExecutor(workers, address=args.address, temp_dir=str((out / "ray").resolve()))
+        import tempfile
+
+        # Ray puts unix sockets under its temp dir, whose paths must stay under 107 bytes.
+        executor = RayExecutor(workers, address=args.address, temp_dir=tempfile.mkdtemp(prefix="ray", dir="/tmp"))
     else:
         executor = LocalExecutor(workers)
     console.print(f"suite [bold]{suite.name}[/bold]: {len(plan.scenarios)} scenarios x {len(seeds)} seeds; "

@@ -142,8 +142,7 @@ class RayExecutor:
             if self.address:
                 ray.init(address=self.address, log_to_driver=False)
             else:
-                ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False,
-                         _temp_dir=self.temp_dir, runtime_env={"working_dir": None})
+                ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False, _temp_dir=self.temp_dir)
         remote = ray.remote(max_retries=1)(run_episode)
         refs = {remote.remote(task): task for task in tasks}
         try:

@@ -63,9 +63,17 @@ def load_suite(name_or_path: str | Path) -> Suite:
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise ScenarioError(path, "suite.scenarios", "must be a non-empty list of scenario names")
     known = all_scenarios()
+    resolved = []
     for i, n in enumerate(names):
-        if n not in known:
+        if n.endswith(".toml"):  # a scenario file, relative to the suite file
+            file = (path.parent / n).resolve()
+            load_scenario(file)
+            resolved.append(str(file))
+        elif n not in known:
             raise ScenarioError(path, f"suite.scenarios[{i}]", f"unknown scenario {n!r}")
+        else:
+            resolved.append(n)
+    names = resolved
     seeds = table.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
         raise ScenarioError(path, "suite.seeds", "must be a non-empty list of integers >= 0")

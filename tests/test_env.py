@@ -1,0 +1,94 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs
+from envs.env import ClosedLoopEnv
+from envs.trajectory import InvalidActionError
+
+
+@pytest.mark.parametrize("env_id", sorted(i for i, s in envs.REGISTERED_IDS.items() if not s.startswith("sumo")))
+def test_check_env_passes(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def _drive(env, seed, steps=8):
+    obs, _ = env.reset(seed=seed)
+    observations = [obs]
+    for _ in range(steps):
+        speed = float(obs["ego_status"][0])
+        plan = np.stack([speed * 0.5 * np.arange(1, 7), np.zeros(6)], axis=1)
+        obs, _, terminated, truncated, _ = env.step(plan)
+        observations.append(obs)
+        if terminated or truncated:
+            break
+    return observations, env.episode_log()
+
+
+def test_reset_seed_reproduces_the_episode():
+    env = ClosedLoopEnv("intersection")
+    obs_a, log_a = _drive(env, 11)
+    obs_b, log_b = _drive(env, 11)
+    for a, b in zip(obs_a, obs_b):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    np.testing.assert_array_equal(log_a.agent_boxes, log_b.agent_boxes)
+    _, log_c = _drive(env, 12)
+    assert log_c.agent_boxes.shape != log_a.agent_boxes.shape or not np.allclose(log_c.agent_boxes, log_a.agent_boxes)
+
+
+def test_observation_masks_and_frames():
+    env = ClosedLoopEnv("highway-light")
+    obs, _ = env.reset(seed=0)
+    n = int(obs["agents_mask"].sum())
+    assert 0 < n <= env.config.observation.max_agents
+    assert np.all(obs["agents"][n:] == 0) and np.all(obs["agent_ids"][:n] > 0)
+    # Nearest first, within the perception range, in the ego frame.
+    dist = np.linalg.norm(obs["agents"][:n, :2], axis=1)
+    assert np.all(np.diff(dist) >= 0) and dist.max() <= env.config.observation.perception_range_m + 1e-3
+    assert obs["command"].sum() == 1.0
+    assert obs["map_mask"].sum() > 0
+    # The route starts at the ego and goes ahead (+x).
+    assert abs(obs["route"][0, 1]) < 1.0 and obs["route"][-1, 0] > obs["route"][0, 0]
+    # History fills in at 2 Hz: after 1 s two past frames exist.
+    env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
+    obs, *_ = env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
+    assert obs["ego_history_mask"].tolist() == [0, 0, 0, 1, 1]
+    assert obs["ego_history"][-1, 0] < 0  # the past ego lies behind
+
+
+@pytest.mark.parametrize("bad", [np.full((6, 2), np.nan), np.zeros((5, 2)), np.full((6, 2), 1e4)])
+def test_invalid_plans_are_refused_clearly(bad):
+    env = ClosedLoopEnv("merge")
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError):
+        env.step(bad)
+
+
+def test_raw_control_mode():
+    env = ClosedLoopEnv("merge", action_mode="control")
+    obs, _ = env.reset(seed=0)
+    v0 = obs["ego_status"][0]
+    obs, *_ = env.step(np.array([2.0, 0.0], np.float32))
+    assert obs["ego_status"][0] == pytest.approx(v0 + 1.0, abs=1e-4)  # 0.5 s at 2 m/s^2
+    with pytest.raises(InvalidActionError):
+        env.step(np.array([np.nan, 0.0]))
+
+
+def test_collision_is_detected_and_terminates():
+    env = ClosedLoopEnv("merge")
+    obs, _ = env.reset(seed=0)
+    done, info = False, {}
+    for _ in range(30):  # full speed straight ahead into the traffic and the ramp's end
+        obs, _, terminated, truncated, info = env.step(np.stack([np.arange(1, 7) * 20.0, np.zeros(6)], 1))
+        if terminated or truncated:
+            break
+    log = env.episode_log()
+    assert info["collided"] and terminated
+    from envs.geometry import boxes_overlap
+
+    last = log.agent_valid[-1]
+    assert boxes_overlap(log.ego_boxes[-1][None], log.agent_boxes[-1][last]).any()

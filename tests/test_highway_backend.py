@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+
+from envs.highway.backend import HighwayBackend
+from envs.scene import AgentClass, MapElementType
+from scenarios.catalog import get_scenario
+
+
+@pytest.mark.parametrize("name", ["merge", "roundabout"])
+def test_continuous_action_reset_bug_is_worked_around(name):
+    # Upstream, merge and roundabout evaluate `action in [0, 2]` on the ContinuousAction array in
+    # reset; our backend configures ContinuousAction and must still reset and tick.
+    backend = HighwayBackend(get_scenario(name))
+    assert backend.highway_env.config["action"]["type"] == "ContinuousAction"
+    backend.reset(seed=3)
+    before = backend.ego_state()
+    backend.set_ego_control(1.0, 0.0)
+    for _ in range(10):
+        backend.tick()
+    after = backend.ego_state()
+    assert after.speed_mps == pytest.approx(before.speed_mps + 1.0, abs=1e-6)  # 1 s at 1 m/s^2
+    assert np.hypot(after.x_m - before.x_m, after.y_m - before.y_m) > 5.0
+
+
+def test_same_seed_same_scene_different_seed_different_scene():
+    backend = HighwayBackend(get_scenario("highway-light"))
+
+    def trajectory(seed):
+        backend.reset(seed)
+        out = []
+        for _ in range(20):
+            backend.tick()
+            out.append(backend.agents().boxes.copy())
+        return np.array(out)
+
+    a, b, c = trajectory(5), trajectory(5), trajectory(6)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape != c.shape or not np.allclose(a, c)
+
+
+def test_frame_is_right_handed_with_right_hand_traffic():
+    # highway-env's raw y axis points down on screen; ours is flipped, so a left steer turns left (CCW).
+    backend = HighwayBackend(get_scenario("merge"))
+    backend.reset(0)
+    yaw0 = backend.ego_state().yaw_rad
+    backend.set_ego_control(0.0, 0.1)
+    for _ in range(10):
+        backend.tick()
+    state = backend.ego_state()
+    assert state.yaw_rad > yaw0 and state.yaw_rate_radps > 0
+
+
+def test_map_route_and_agents_are_consistent():
+    backend = HighwayBackend(get_scenario("intersection"))
+    backend.reset(1)
+    static = backend.static_map()
+    kinds = {p.element_type for p in static.polylines}
+    assert {MapElementType.CENTERLINE, MapElementType.DIVIDER, MapElementType.BOUNDARY} <= kinds
+    route = backend.route()
+    assert route.length_m > 100
+    # The whole route lies on the drivable area.
+    import shapely
+
+    assert shapely.distance(shapely.points(route.points_xy_m), static.drivable_area).max() < 1e-6
+    agents = backend.agents()
+    assert len(agents) > 0 and set(agents.classes.tolist()) == {int(AgentClass.VEHICLE)}
+    assert len(set(agents.ids.tolist())) == len(agents)
