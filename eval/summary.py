@@ -16,9 +16,9 @@ MEAN_METRICS = (
 )
 SUM_METRICS = ("collisions_total", "collisions_at_fault", "red_light_violations")
 TABLE_COLUMNS = (
-    ("episode_score", "score"), ("collisions_at_fault", "at-fault coll."), ("collisions_total", "all coll."),
-    ("progress", "progress"), ("route_completion", "route compl."), ("driving_score", "driving score"),
-    ("comfort", "comfort"), ("ttc_within_bound", "TTC ok"), ("drivable_area_compliance", "drivable"),
+    ("episode_score", "score"), ("collisions_at_fault", "at-fault"), ("collisions_total", "coll."),
+    ("progress", "progress"), ("route_completion", "route"), ("driving_score", "drive"),
+    ("comfort", "comfort"), ("ttc_within_bound", "TTC"), ("drivable_area_compliance", "drivable"),
 )
 
 
@@ -67,11 +67,11 @@ def print_table(summary: dict, policies: list[str], console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console()
-    table = Table(title="Closed loop (reactive agents): means over episodes; collisions are counts")
+    console = console or Console(width=140)
+    table = Table(title="Closed loop, reactive agents: means over episodes (at-fault, coll.: counts)")
     table.add_column("policy")
     table.add_column("family")
-    table.add_column("episodes", justify="right")
+    table.add_column("n", justify="right")
     table.add_column("failed", justify="right")
     for _, title in TABLE_COLUMNS:
         table.add_column(title, justify="right")
