@@ -102,7 +102,8 @@ class HighwayBackend(SimulatorBackend):
         network = self._env.road.network
         self._static_map = build_static_map(network, self.params.speed_limit_mps)
         destination = self.params.config.get("destination", DESTINATIONS[self.params.layout])
-        self._route = build_route(network, route_lanes(network, self._ego.lane_index, destination))
+        lanes = route_lanes(network, self._ego.lane_index, destination)
+        self._route = build_route(network, lanes, to_world(self._ego.position), self.params.route_ahead_m)
         self._time_s = 0.0
         self._next_spawn_s = self.params.spawn_period_s
 

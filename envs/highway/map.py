@@ -12,6 +12,7 @@ import shapely
 from highway_env.road.lane import AbstractLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
+from envs.geometry import polyline_arclength, project_on_polyline
 from envs.scene import MapElementType, MapPolyline, Route, StaticMap
 
 CURVE_SAMPLE_SPACING_M = 1.0  # along curved lanes
@@ -132,7 +133,9 @@ def _continuing_lane(network: RoadNetwork, previous: LaneIndex, a: str, b: str) 
     return int(np.argmin(starts))
 
 
-def build_route(network: RoadNetwork, lanes: list[LaneIndex]) -> Route:
+def build_route(network: RoadNetwork, lanes: list[LaneIndex], start_xy: np.ndarray | None = None,
+                ahead_m: float | None = None) -> Route:
+    """The lanes' centerlines joined; with `ahead_m`, cut that far beyond the projection of `start_xy`."""
     parts = []
     for lane_index in lanes:
         line = lane_line(network.get_lane(lane_index), 0.0)
@@ -140,5 +143,11 @@ def build_route(network: RoadNetwork, lanes: list[LaneIndex]) -> Route:
     points = np.concatenate(parts)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
     points = points[keep]
+    if ahead_m is not None and start_xy is not None:
+        s = polyline_arclength(points)
+        end = project_on_polyline(np.asarray(start_xy, dtype=np.float64), points)[0] + ahead_m
+        if end < s[-1]:
+            cut = np.array([np.interp(end, s, points[:, 0]), np.interp(end, s, points[:, 1])])
+            points = np.concatenate([points[s < end], cut[None]])
     length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
     return Route(points_xy_m=points, length_m=length)

@@ -27,11 +27,12 @@ class HighwayParams:
     spawn_period_s: float = 1.0  # intersection: how often new traffic may spawn (upstream: each env step)
     speed_limit_mps: float | None = None  # replaces every lane's limit (upstream merge lanes keep the
     # default 20 m/s while its traffic is set to drive 30 m/s)
+    route_ahead_m: float | None = None  # cut the route this far ahead of the ego's start (highway-v0's road is 10 km)
 
     @staticmethod
     def from_spec(spec: ScenarioSpec) -> "HighwayParams":
         p = dict(spec.params)
-        known = {"layout", "config", "spawn_period_s", "speed_limit_mps"}
+        known = {"layout", "config", "spawn_period_s", "speed_limit_mps", "route_ahead_m"}
         for key in p:
             if key not in known:
                 raise ScenarioError(spec.source, f"params.{key}", f"unknown field (known: {sorted(known)})")
@@ -58,5 +59,9 @@ class HighwayParams:
         limit = p.get("speed_limit_mps")
         if limit is not None and (isinstance(limit, bool) or not isinstance(limit, _NUMBER) or limit <= 0):
             raise ScenarioError(spec.source, "params.speed_limit_mps", f"must be a positive number, got {limit!r}")
+        ahead = p.get("route_ahead_m")
+        if ahead is not None and (isinstance(ahead, bool) or not isinstance(ahead, _NUMBER) or ahead <= 0):
+            raise ScenarioError(spec.source, "params.route_ahead_m", f"must be a positive number, got {ahead!r}")
         return HighwayParams(layout=layout, config=dict(config), spawn_period_s=float(period),
-                             speed_limit_mps=None if limit is None else float(limit))
+                             speed_limit_mps=None if limit is None else float(limit),
+                             route_ahead_m=None if ahead is None else float(ahead))
