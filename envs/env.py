@@ -105,6 +105,7 @@ class ClosedLoopEnv(gym.Env):
         self._recorder = EpisodeRecorder(self.backend.sim_dt_s, route.length_m, static_map.drivable_area)
         self.controller.reset()
         self._collided = False
+        self._speed_limit = np.inf  # until the ego is on a lane that has one
         self._observe_tick(self.backend.agents())
         return self._make_observation(), self._info()
 
@@ -160,7 +161,8 @@ class ClosedLoopEnv(gym.Env):
         self._ego = ego
         progress = self._tracker.update(ego.xy)
         lane = self._locator.query(ego.box)
-        self._speed_limit = lane.speed_limit_mps if np.isfinite(lane.speed_limit_mps) else getattr(self, "_speed_limit", np.inf)
+        if np.isfinite(lane.speed_limit_mps):
+            self._speed_limit = lane.speed_limit_mps
         self._recorder.record(self._time_s, ego, agents, lane.heading_rad, lane.in_multiple_lanes, self._speed_limit,
                               progress, self.backend.simulator_collision(), self.backend.ego_ran_red_light())
         self._history.maybe_record(self._time_s, ego, agents)

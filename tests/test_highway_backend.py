@@ -65,3 +65,23 @@ def test_map_route_and_agents_are_consistent():
     agents = backend.agents()
     assert len(agents) > 0 and set(agents.classes.tolist()) == {int(AgentClass.VEHICLE)}
     assert len(set(agents.ids.tolist())) == len(agents)
+
+
+def test_episodes_do_not_depend_on_what_ran_before_in_the_process():
+    # highway-env's intersection writes IDM parameters onto the vehicle class at every reset;
+    # each layout has its own subclass, so a merge episode is the same before and after one.
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    distance = IDMVehicle.DISTANCE_WANTED
+    merge = HighwayBackend(get_scenario("merge"))
+
+    def run():
+        merge.reset(0)
+        for _ in range(30):
+            merge.tick()
+        return merge.agents().boxes.copy()
+
+    before = run()
+    HighwayBackend(get_scenario("intersection")).reset(0)
+    np.testing.assert_array_equal(before, run())
+    assert IDMVehicle.DISTANCE_WANTED == distance

@@ -7,6 +7,7 @@ from highway_env.envs.highway_env import HighwayEnv
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.envs.roundabout_env import RoundaboutEnv
+from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
@@ -50,6 +51,29 @@ class _Intersection(_ScoresOwnRewards, IntersectionEnv):
 
 
 ENV_CLASSES = {"highway": _Highway, "merge": _Merge, "roundabout": _Roundabout, "intersection": _Intersection}
+
+
+# highway-env's intersection sets IDMVehicle.DISTANCE_WANTED and comfort accelerations on the class
+# itself at every reset, changing every other scene built later in the same process. Each layout
+# gets its own subclass, so those writes stay within the layout that makes them.
+class _HighwayIDM(IDMVehicle):
+    pass
+
+
+class _MergeIDM(IDMVehicle):
+    pass
+
+
+class _RoundaboutIDM(IDMVehicle):
+    pass
+
+
+class _IntersectionIDM(IDMVehicle):
+    pass
+
+
+OTHER_VEHICLE_CLASSES = {"highway": _HighwayIDM, "merge": _MergeIDM, "roundabout": _RoundaboutIDM,
+                         "intersection": _IntersectionIDM}
 # Where the ego is asked to go, per layout (a road-network node; None = straight on).
 DESTINATIONS = {"highway": None, "merge": None, "roundabout": "nxs", "intersection": "o1"}
 MAX_STEERING_RAD = np.pi / 4  # highway-env's ContinuousAction steering range
@@ -57,7 +81,6 @@ MAX_STEERING_RAD = np.pi / 4  # highway-env's ContinuousAction steering range
 
 def make_highway_env(params: HighwayParams, sim_hz: float, duration_s: float):
     """The upstream env for a layout, configured for continuous ego control at `sim_hz`."""
-    env = ENV_CLASSES[params.layout]()
     config = {
         "action": {"type": "ContinuousAction"},
         "observation": {"type": "Kinematics"},
@@ -65,10 +88,11 @@ def make_highway_env(params: HighwayParams, sim_hz: float, duration_s: float):
         "policy_frequency": int(sim_hz),
         "duration": duration_s,
         "offroad_terminal": False,
+        "other_vehicles_type": f"{__name__}.{OTHER_VEHICLE_CLASSES[params.layout].__name__}",
     }
     config.update(params.config)
-    env.configure(config)
-    return env
+    # Passed to the constructor: highway-env resets once inside __init__, with whatever config it has.
+    return ENV_CLASSES[params.layout](config=config)
 
 
 class HighwayBackend(SimulatorBackend):
