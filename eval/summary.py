@@ -67,7 +67,7 @@ def print_table(summary: dict, policies: list[str], console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console(width=140)
+    console = Console(width=max(140, (console or Console()).width))  # a wide table; do not squeeze it
     table = Table(title="Closed loop, reactive agents: means over episodes (at-fault, coll.: counts)")
     table.add_column("policy")
     table.add_column("family")

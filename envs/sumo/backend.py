@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
-import itertools
 import math
 import shutil
 import tempfile
@@ -40,7 +39,7 @@ import numpy as np
 from envs.backend import AutopilotBackend, SimulatorError
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap, TrafficLight
 from envs.sumo import convert
-from envs.sumo.demand import EGO_ID, EGO_ROUTE, EGO_TYPE, random_trips_file, write_routes_file
+from envs.sumo.demand import EGO_ID, EGO_ROUTE, EGO_TYPE, DemandError, random_trips_file, write_routes_file
 from envs.sumo.kinematics import BicycleState, bicycle_step
 from envs.sumo.netbuild import NetworkBuildError, build_network
 from envs.sumo.netmap import Link, net_index
@@ -75,7 +74,6 @@ _CLASS_OF_VCLASS = {"pedestrian": AgentClass.PEDESTRIAN, "bicycle": AgentClass.C
 _INVALID_POS = -1e9  # libsumo reports -2^30 for vehicles not on the road (teleporting)
 
 _owner: object | None = None  # token of the backend whose simulation libsumo holds
-_token_counter = itertools.count()
 
 
 class SumoBackend(AutopilotBackend):
@@ -162,8 +160,11 @@ class SumoBackend(AutopilotBackend):
         self._control = (0.0, 0.0)
         self._state: BicycleState | None = None
         self._autopilot = False
-        self._agent_ids: dict[str, int] = {}
+        self._agent_ids: dict[str, int] = {}  # "v:<sumo id>" / "p:<sumo id>" -> agent id, in order of first sight
+        self._vehicles: dict[str, tuple[int, int, float, float]] = {}  # sumo id -> (agent id, class, length, width)
+        self._persons: dict[str, tuple[int, int, float, float]] = {}
         self._agents_cache: AgentsSnapshot | None = None
+        self._lights_cache: dict[str, TrafficLight] | None = None
         self._tls_state: dict[str, str] = {}
         self._ego_lane = ""
         self._ran_red = False
@@ -171,6 +172,7 @@ class SumoBackend(AutopilotBackend):
         self._start_time_s = 0.0
         self._sim_time_s = 0.0
         self._ego_default_modes = (31, 1621)
+        self._reroute_pending = False
 
     def _sumo_args(self, seed: int) -> list[str]:
         p = self.params
@@ -194,6 +196,7 @@ class SumoBackend(AutopilotBackend):
             "--time-to-teleport", f"{p.time_to_teleport_s:.6g}",
             "--max-num-vehicles", str(p.max_vehicles),
             "--default.carfollowmodel", "Krauss",
+            "--lanechange.duration", "2",  # continuous lane changes (SUMO's default is a sideways jump)
         ]
 
     def reset(self, seed: int) -> None:
@@ -204,7 +207,10 @@ class SumoBackend(AutopilotBackend):
         self._ensure_workdir()
         ls = libsumo()
         with self._sumo_call("reset"):
-            args = self._sumo_args(seed)
+            try:
+                args = self._sumo_args(seed)
+            except DemandError as err:
+                raise SimulatorError(str(err)) from err
             if ls.simulation.isLoaded():
                 ls.close()  # libsumo is a singleton: one simulation per process
             self._token = object()
@@ -263,13 +269,17 @@ class SumoBackend(AutopilotBackend):
         self._sync_from_sumo(initial=True)
 
     def _track(self, sumo_id: str, person: bool) -> None:
+        """Give a newly seen road user its int id, read its static attributes, subscribe to its pose."""
         ls = libsumo()
-        key = ("p:" if person else "v:") + sumo_id
-        if key in self._agent_ids:
+        static = self._persons if person else self._vehicles
+        if sumo_id in static:
             return
-        self._agent_ids[key] = len(self._agent_ids)
-        variables = [ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED, ls.VAR_LENGTH, ls.VAR_WIDTH, ls.VAR_VEHICLECLASS]
-        (ls.person if person else ls.vehicle).subscribe(sumo_id, variables)
+        domain = ls.person if person else ls.vehicle
+        agent_id = len(self._agent_ids)
+        self._agent_ids[("p:" if person else "v:") + sumo_id] = agent_id
+        cls = AgentClass.PEDESTRIAN if person else _CLASS_OF_VCLASS.get(domain.getVehicleClass(sumo_id), AgentClass.VEHICLE)
+        static[sumo_id] = (agent_id, int(cls), domain.getLength(sumo_id), domain.getWidth(sumo_id))
+        domain.subscribe(sumo_id, [ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED])
 
     def _subscribe_tls(self) -> None:
         ls = libsumo()
@@ -297,6 +307,8 @@ class SumoBackend(AutopilotBackend):
         ls, p = libsumo(), self.params
         res = self._ego_sub()
         (xf, yf), angle = res[ls.VAR_POSITION], res[ls.VAR_ANGLE]
+        if xf < _INVALID_POS or yf < _INVALID_POS:
+            raise SimulatorError("SUMO reports no position for the ego (it is not on the road)")
         yaw = float(convert.sumo_angle_to_yaw(angle))
         x, y = convert.front_to_centre(xf, yf, yaw, p.ego_length_m)
         speed = float(res[ls.VAR_SPEED])
@@ -333,12 +345,17 @@ class SumoBackend(AutopilotBackend):
             ls.simulationStep()
             self._sim_time_s = ls.simulation.getTime()
             self._agents_cache = None
+            self._lights_cache = None
             for vid in ls.simulation.getDepartedIDList():
                 if vid != EGO_ID:
                     self._track(vid, person=False)
             for pid in ls.simulation.getDepartedPersonIDList():
                 self._track(pid, person=True)
             if self._autopilot:
+                if self._reroute_pending:
+                    self._reroute_pending = False
+                    self._reroute_to_destination()
+                    self._hold_at_route_end()
                 self._sync_from_sumo()
             else:
                 self._ego_lane = self._ego_sub()[ls.VAR_LANE_ID]
@@ -372,28 +389,32 @@ class SumoBackend(AutopilotBackend):
         if self._agents_cache is not None:
             return self._agents_cache
         ls = libsumo()
+        pos_key, angle_key, speed_key = ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED
+        static_rows: list[tuple[int, int, float, float]] = []
+        dynamic_rows: list[tuple[float, float, float, float]] = []
         with self._sumo_call("agents"):
-            rows = []
-            for prefix, domain in (("v:", ls.vehicle), ("p:", ls.person)):
+            for static, domain in ((self._vehicles, ls.vehicle), (self._persons, ls.person)):
+                if not static:
+                    continue
                 for sid, r in domain.getAllSubscriptionResults().items():
-                    if prefix == "v:" and sid == EGO_ID:
-                        continue
-                    if ls.VAR_LENGTH not in r:
-                        continue
-                    x, y = r[ls.VAR_POSITION]
+                    info = static.get(sid)
+                    if info is None or pos_key not in r:
+                        continue  # the ego, or not subscribed by us
+                    x, y = r[pos_key]
                     if x < _INVALID_POS or y < _INVALID_POS:
                         continue  # not on the road (teleporting)
-                    cls = AgentClass.PEDESTRIAN if prefix == "p:" else _CLASS_OF_VCLASS.get(r[ls.VAR_VEHICLECLASS], AgentClass.VEHICLE)
-                    rows.append((self._agent_ids[prefix + sid], int(cls), x, y, r[ls.VAR_ANGLE], r[ls.VAR_SPEED],
-                                 r[ls.VAR_LENGTH], r[ls.VAR_WIDTH]))
-        if not rows:
+                    static_rows.append(info)
+                    dynamic_rows.append((x, y, r[angle_key], r[speed_key]))
+        if not static_rows:
             self._agents_cache = AgentsSnapshot.empty()
             return self._agents_cache
-        rows.sort()
-        a = np.array(rows, dtype=np.float64)
-        boxes = convert.sumo_to_box(a[:, 2], a[:, 3], a[:, 4], a[:, 6], a[:, 7])
-        velocities = convert.sumo_velocity(a[:, 5], a[:, 4])
-        self._agents_cache = AgentsSnapshot(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), boxes, velocities)
+        st = np.array(static_rows, dtype=np.float64)
+        dy = np.array(dynamic_rows, dtype=np.float64)
+        order = np.argsort(st[:, 0], kind="stable")
+        st, dy = st[order], dy[order]
+        boxes = convert.sumo_to_box(dy[:, 0], dy[:, 1], dy[:, 2], st[:, 2], st[:, 3])
+        velocities = convert.sumo_velocity(dy[:, 3], dy[:, 2])
+        self._agents_cache = AgentsSnapshot(st[:, 0].astype(np.int64), st[:, 1].astype(np.int64), boxes, velocities)
         return self._agents_cache
 
     def static_map(self) -> StaticMap:
@@ -413,17 +434,26 @@ class SumoBackend(AutopilotBackend):
         return tuple(out)
 
     def traffic_lights(self) -> dict[str, TrafficLight]:
+        """Per signalised lane: internal lanes carry the state of their own link; an incoming lane the
+        state of its link onto the ego's route where it has one, else its most permissive link's."""
         self._require_episode()
+        if self._lights_cache is not None:
+            return dict(self._lights_cache)
+        per_tls = {tls: [_SIGNAL.get(ch, TrafficLight.NONE) for ch in state] for tls, state in self._tls_state.items()}
+
+        def light(link: Link) -> TrafficLight:
+            states = per_tls.get(link.tls_id, ())
+            return states[link.link_index] if 0 <= link.link_index < len(states) else TrafficLight.NONE
+
         out: dict[str, TrafficLight] = {}
-        state = self._tls_state
         for link in self._signal_links:
-            light = _SIGNAL.get(state.get(link.tls_id, "")[link.link_index : link.link_index + 1], TrafficLight.NONE)
+            value = light(link)
             for via in link.via:
-                out[via] = light
+                out[via] = value
         for lane, links in self._lane_light_links.items():
-            lights = [_SIGNAL.get(state.get(l.tls_id, "")[l.link_index : l.link_index + 1], TrafficLight.NONE) for l in links]
-            out[lane] = max(lights, key=_PERMISSIVENESS.__getitem__)
-        return out
+            out[lane] = max((light(l) for l in links), key=_PERMISSIVENESS.__getitem__)
+        self._lights_cache = out
+        return dict(out)
 
     def simulator_collision(self) -> bool:
         return self._collided
@@ -455,8 +485,12 @@ class SumoBackend(AutopilotBackend):
         return self._autopilot
 
     def set_ego_autopilot(self, enabled: bool) -> None:
-        self._require_episode()
+        """Every `reset` starts under manual control; before the first reset there is no ego and
+        the call does nothing (the harness may attach the expert before resetting the env)."""
         enabled = bool(enabled)
+        if self._state is None and self._token is None:
+            return
+        self._require_episode()
         if enabled == self._autopilot:
             return
         ls = libsumo()
@@ -475,23 +509,39 @@ class SumoBackend(AutopilotBackend):
         self._autopilot = enabled
 
     def _restore_ego_route(self) -> None:
-        """moveToXY(keepRoute=2) may have cut the ego's route down to the edge it stands on."""
+        """Give SUMO a route to drive: moveToXY(keepRoute=2) cuts the ego's route down to the edge it
+        was mapped to whenever that edge is not on the route (and off the road it has no lane)."""
         ls = libsumo()
         route = tuple(self.params.ego_route)
-        if tuple(ls.vehicle.getRoute(EGO_ID)) == route:
+        current = tuple(ls.vehicle.getRoute(EGO_ID))
+        if current == route:
             return
-        road = ls.vehicle.getRoadID(EGO_ID)
-        if road in route:
+        road, lane = ls.vehicle.getRoadID(EGO_ID), ls.vehicle.getLaneID(EGO_ID)
+        if not lane:
+            # off the road: snap onto the nearest lane at the next step, then route to the destination
+            s = self._state
+            xf, yf, angle = convert.box_to_sumo(np.array([s.x_m, s.y_m, s.yaw_rad, self.params.ego_length_m,
+                                                          self.params.ego_width_m]))
+            ls.vehicle.moveToXY(EGO_ID, "", -1, xf, yf, angle, keepRoute=0)
+            self._reroute_pending = True
+        elif road in route:
             ls.vehicle.setRoute(EGO_ID, list(route[route.index(road):]))
         elif road.startswith(":"):
             # inside a junction: the route from the edge the ego is heading for
-            lane = ls.vehicle.getLaneID(EGO_ID)
             for k, edge_id in enumerate(route[:-1]):
                 links = [l for lane_id in self._index.edge_lanes[edge_id] for l in self._index.links_from[lane_id]]
                 if any(lane in l.via for l in links):
                     with contextlib.suppress(*_sumo_errors()):
                         ls.vehicle.setRoute(EGO_ID, list(route[k + 1:]))
                     return
+        else:
+            self._reroute_to_destination()
+
+    def _reroute_to_destination(self) -> None:
+        """Off the planned route: let SUMO find the way from here to the route's last edge."""
+        ls = libsumo()
+        with contextlib.suppress(*_sumo_errors()):
+            ls.vehicle.changeTarget(EGO_ID, self.params.ego_route[-1])
 
     def _hold_at_route_end(self) -> None:
         """A stop at the end of the route keeps an autopilot ego in the simulation after it arrives."""

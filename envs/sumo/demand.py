@@ -26,6 +26,10 @@ EGO_ROUTE = "ego_route"
 TRAFFIC_PREFIX = "traffic_"
 
 
+class DemandError(RuntimeError):
+    """randomTrips.py / duarouter failed."""
+
+
 def _flow_xml(i: int, flow: FlowParams) -> str:
     rate_per_s = flow.vehicles_per_hour / 3600.0
     attrs = {
@@ -52,6 +56,8 @@ def routes_xml(params: SumoParams) -> str:
     lines.append(
         f'    <vType id="{EGO_TYPE}" vClass="passenger" length="{params.ego_length_m:.6g}" '
         f'width="{params.ego_width_m:.6g}" maxSpeed="{params.ego_max_speed_mps:.6g}" speedDev="0" '
+        # SUMO's driver as the expert: no dawdling (sigma), comfortable accel / decel and headway.
+        f'sigma="0" accel="1.5" decel="3.0" tau="1.5" '
         f'color="1,0,0"/>'
     )
     lines.append(f"    <route id={quoteattr(EGO_ROUTE)} edges={quoteattr(' '.join(params.ego_route))}/>")
@@ -99,6 +105,6 @@ def random_trips_file(params: SumoParams, net: BuiltNetwork, seed: int, end_s: f
         proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, env=tool_env())
         routes = tmp_path / "routes.rou.xml"
         if proc.returncode != 0 or not routes.exists():
-            raise RuntimeError(f"randomTrips.py failed (exit {proc.returncode}): {(proc.stderr or proc.stdout)[-2000:]}")
+            raise DemandError(f"randomTrips.py failed (exit {proc.returncode}): {(proc.stderr or proc.stdout)[-2000:]}")
         os.replace(routes, out)
     return out

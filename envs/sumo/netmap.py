@@ -141,8 +141,10 @@ class NetIndex:
     def _build_static_map(self) -> StaticMap:
         polylines: list[MapPolyline] = []
         for info in self.lanes.values():
+            # road_id: lanes of one SUMO edge lie side by side (an internal edge's lanes too)
             polylines.append(MapPolyline(MapElementType.CENTERLINE, info.shape_xy_m, info.lane_id,
-                                         lane_width_m=info.width_m, speed_limit_mps=info.speed_limit_mps))
+                                         lane_width_m=info.width_m, speed_limit_mps=info.speed_limit_mps,
+                                         road_id=info.edge_id))
         pairs = set(self.edge_nodes.values())
         for edge_id, lane_ids in self.edge_lanes.items():
             if not lane_ids:
