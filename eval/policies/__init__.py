@@ -25,10 +25,20 @@ def _brake(**options) -> Policy:
     return BrakePolicy(**options)
 
 
+def _sparsead(checkpoint: str | None = None, config: str = "small", seed: int = 0, **options) -> Policy:
+    """The shipped checkpoint when there is one (issue: training); until then an untrained model."""
+    from sparsead.policy import SparseADPolicy
+
+    if checkpoint:
+        return SparseADPolicy.from_checkpoint(checkpoint, **options)
+    return SparseADPolicy.untrained(config, seed=seed, **options)
+
+
 POLICIES: dict[str, tuple[Callable[..., Policy], str]] = {
     "expert": (_expert, "privileged route-following IDM with gap acceptance (SUMO: SUMO's driver)"),
     "constant-velocity": (_constant_velocity, "straight ahead at the current speed"),
     "brake": (_brake, "brake to a stop and stay"),
+    "sparsead": (_sparsead, "SparseAD (PyTorch); untrained `small` until a checkpoint ships"),
 }
 
 

@@ -1,0 +1,86 @@
+"""Parameter counts and milliseconds per `SparseADPolicy.act` on one CPU core.
+
+Configs `small` and `base`, untrained weights, synthetic observations from
+`envs.observation.observation_space` with 10, 50 and 100 real agents (and 30 of 48 map
+elements real). Run: `.venv/bin/python bench/bench_sparsead_act.py` (well under 2 minutes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from envs.observation import ObservationConfig, observation_space  # noqa: E402
+from envs.scene import HISTORY_FRAMES  # noqa: E402
+from sparsead.policy import SparseADPolicy  # noqa: E402
+
+
+def synthetic_observation(rng: np.random.Generator, n_agents: int, n_map: int = 30) -> dict[str, np.ndarray]:
+    config = ObservationConfig(max_agents=max(n_agents, 1))
+    space = observation_space(config)
+    obs = {k: np.zeros(v.shape, np.float32) for k, v in space.spaces.items()}
+    a = obs["agents"]
+    a[:n_agents, 0:2] = rng.uniform(-50, 50, (n_agents, 2))
+    a[:n_agents, 2] = rng.uniform(-np.pi, np.pi, n_agents)
+    a[:n_agents, 3:5] = [4.5, 1.9]
+    a[:n_agents, 5:7] = rng.normal(0, 5, (n_agents, 2))
+    a[:n_agents, 7] = rng.integers(0, 4, n_agents)
+    obs["agent_ids"][:n_agents] = np.arange(1, n_agents + 1)
+    obs["agents_mask"][:n_agents] = 1.0
+    obs["agent_history_mask"][:n_agents] = 1.0
+    m, p = config.max_map_elements, config.points_per_element
+    n_map = min(n_map, m)
+    start = rng.uniform(-45, 45, (n_map, 1, 2))
+    head = rng.uniform(-np.pi, np.pi, (n_map, 1))
+    s = np.linspace(0, 40, p)[None]
+    obs["map_points"][:n_map] = np.stack([start[..., 0] + s * np.cos(head), start[..., 1] + s * np.sin(head)], -1)
+    obs["map_types"][:n_map] = rng.integers(0, 4, n_map)
+    obs["map_mask"][:n_map] = 1.0
+    obs["command"][1] = 1.0
+    obs["ego_history"][:, 0] = np.arange(-HISTORY_FRAMES, 0) * 5.0  # 10 m/s, straight
+    obs["ego_history_mask"][:] = 1.0
+    return obs
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--configs", nargs="+", default=["small", "base"])
+    parser.add_argument("--agents", nargs="+", type=int, default=[10, 50, 100])
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    for name in args.configs:
+        policy = SparseADPolicy.untrained(name, seed=0)
+        m = policy.model
+        parts = {
+            "tokens": count(m.token_source), "obstacles": count(m.obstacles),
+            "map": count(m.map_perception), "motion_planner": count(m.motion_planner),
+        }
+        print(f"\n[{name}] parameters: {count(m):,} (" + ", ".join(f"{k} {v:,}" for k, v in parts.items()) + ")")
+        reps = 10 if name != "base" else 3
+        for n in args.agents:
+            frames = [synthetic_observation(rng, n) for _ in range(reps + 1)]
+            policy.reset(0)
+            policy.act(frames[0])  # warm-up (also fills the memory bank)
+            times = []
+            for obs in frames[1:]:
+                t0 = time.perf_counter()
+                policy.act(obs)
+                times.append((time.perf_counter() - t0) * 1000)
+            print(f"  {n:4d} agents: {np.median(times):8.1f} ms/act (median of {reps}, min {min(times):.1f})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""Observation dicts (numpy, from `envs.observation`) -> batched float tensors for the model.
+
+The model reads only `MODEL_INPUT_KEYS`. `ego_status` is deliberately absent: SparseAD plans
+without ego status (no shortcut learning), and `ego_history` is read only for the memory bank's
+ego-motion transform (its last entry, the previous frame's pose in the current ego frame).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+MODEL_INPUT_KEYS = (
+    "agents",  # (B, A, 8) x, y, yaw, length, width, vx, vy, class id
+    "agents_mask",  # (B, A)
+    "map_points",  # (B, M, P, 2)
+    "map_types",  # (B, M)
+    "map_traffic_lights",  # (B, M)
+    "map_mask",  # (B, M)
+    "command",  # (B, 3) one-hot left / straight / right
+    "ego_history",  # (B, H, 4): only [:, -1, :3], for the memory transform
+    "ego_history_mask",  # (B, H)
+)
+
+
+def observation_to_batch(obs: Mapping[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, Tensor]:
+    """One observation -> a batch of one (float32 tensors with a leading dim of 1)."""
+    return stack_observations([obs], device)
+
+
+def stack_observations(observations: Sequence[Mapping[str, np.ndarray]], device: torch.device | str = "cpu") -> dict[str, Tensor]:
+    """Observations with equal shapes -> dict of (B, ...) float32 tensors (all keys kept)."""
+    keys = observations[0].keys()
+    return {
+        k: torch.as_tensor(np.stack([np.asarray(o[k], dtype=np.float32) for o in observations]), device=device)
+        for k in keys
+    }
+
+
+def model_inputs(batch_obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """The subset of a batch the model may read; raises KeyError naming a missing key."""
+    missing = [k for k in MODEL_INPUT_KEYS if k not in batch_obs]
+    if missing:
+        raise KeyError(f"batch observation lacks key(s) {missing}")
+    return {k: batch_obs[k] for k in MODEL_INPUT_KEYS}
+
+
+def ego_motion_from_history(batch_obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+    """Previous frame's ego pose in the current ego frame, from `ego_history[:, -1]`.
+
+    Returns pose (B, 3) x_m, y_m, yaw_rad and valid (B,) bool (False at an episode's first frame).
+    """
+    hist = batch_obs["ego_history"]
+    pose = hist[:, -1, :3].float()
+    valid = batch_obs["ego_history_mask"][:, -1] > 0.5
+    return pose, valid

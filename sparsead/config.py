@@ -1,0 +1,237 @@
+"""Every SparseAD hyperparameter in one frozen dataclass, with the three named sizes.
+
+`tiny` is for tests (a forward pass takes milliseconds), `small` is the default (trains on two
+CPU cores in minutes, `act` well under 100 ms), `base` has the paper's widths and query counts
+(256 channels, 644 + 256 detection queries, [25, 35, 15, 30] map queries, M = 5).
+
+Per-map-class tuples are indexed by `envs.scene.MapElementType`:
+(CENTERLINE, DIVIDER, BOUNDARY, CROSSING). The paper's classes map as Lane -> CENTERLINE,
+Divider -> DIVIDER, Road Segment -> BOUNDARY, Cross -> CROSSING.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields
+from typing import Any
+
+NUM_AGENT_CLASSES = 4  # envs.scene.AgentClass
+NUM_MAP_CLASSES = 4  # envs.scene.MapElementType
+NUM_COMMANDS = 3  # envs.scene.Command
+NUM_EGO_STATUS = 3  # decoded: speed m/s, longitudinal accel m/s^2, yaw rate rad/s
+
+
+@dataclass(frozen=True)
+class SparseADConfig:
+    name: str = "custom"
+
+    # --- widths -------------------------------------------------------------------------
+    embed_dim: int = 64  # C, channels of every query and token
+    num_heads: int = 4
+    ffn_dim: int = 256
+    dropout: float = 0.0
+
+    # --- geometry ----------------------------------------------------------------------
+    perception_range_m: float = 51.2  # square range [-R, R] for x and y, as the paper
+    dt_s: float = 0.5  # frame spacing of memory, predictions and plans
+    pe_temperature: float = 10000.0
+
+    # --- token source (ground truth -> sensor tokens) ----------------------------------
+    map_point_stride: int = 1  # keep every n-th polyline point as a token
+    noise_in_train: bool = True  # apply the noise below while the module is training
+    noise_in_eval: bool = False  # ... and while evaluating (off by default)
+    noise_position_std_m: float = 0.3
+    noise_heading_std_rad: float = 0.05
+    noise_size_rel_std: float = 0.05  # relative std of length / width
+    noise_velocity_std_mps: float = 0.3
+    noise_agent_drop_prob: float = 0.05
+    noise_false_positive_slots: int = 2  # extra token slots that may hold a false positive
+    noise_false_positive_prob: float = 0.1  # per slot and frame
+    noise_map_position_std_m: float = 0.1
+    noise_map_element_drop_prob: float = 0.02
+    noise_map_point_drop_prob: float = 0.05
+    token_range_m: float = 51.2  # tokens farther than this (per axis) are dropped
+
+    # --- sparse perception ---------------------------------------------------------------
+    det_decoder_layers: int = 2
+    det_num_queries: int = 48  # learnable detection queries N_d^i
+    det_memory_topk: int = 16  # K_d: scene-level queries stored per frame and propagated
+    max_instances: int = 32  # instance-level memory capacity N_i^m (track slots)
+    map_decoder_layers: int = 2
+    map_queries_per_class: tuple[int, ...] = (10, 12, 6, 10)  # learnable map queries per class
+    map_memory_topk_per_class: tuple[int, ...] = (4, 4, 2, 4)  # K_o per class stored per frame
+    bezier_pieces_per_class: tuple[int, ...] = (7, 3, 7, 1)  # <max pieces, max degree>, paper
+    bezier_degree_per_class: tuple[int, ...] = (3, 2, 3, 1)
+    map_sample_points: int = 10  # S points sampled on each curve for downstream use
+
+    # --- memory bank ---------------------------------------------------------------------
+    memory_frames: int = 5  # M
+    max_missed_frames: int = 8  # drop an instance after this many consecutive misses
+    track_birth_score: float = 0.5  # a detection above this starts a new track
+    track_keep_score: float = 0.35  # a track query above this counts as seen this frame
+    birth_suppress_dist_m: float = 2.0  # no birth this close to a live track (0: off)
+    track_query_drop_prob: float = 0.5  # training augmentation on track queries (paper)
+    track_query_false_positive_prob: float = 0.2  # approximate negative track query (paper)
+    track_query_false_positive_jitter_m: float = 3.0
+
+    # --- motion planner ------------------------------------------------------------------
+    motion_modes: int = 6  # K for agents and ego
+    motion_steps: int = 12  # 6 s at 0.5 s
+    plan_steps: int = 6  # 3 s at 0.5 s
+    plan_modes: int = 6  # modes per command
+    motion_layers: int = 2
+    motion_topk_instances: int = 0  # obstacles entering the motion planner, by score; 0 = all
+    planning_layers: int = 1
+    detach_perception_for_motion: bool = False  # True: stage-3 style frozen perception
+    association_gate_m: float = 4.0  # observed agent <-> decoded instance, centre distance
+    association_min_score: float = 0.2
+    association_score_weight: float = 2.0  # cost = distance + w * (1 - score)
+
+    # --- losses --------------------------------------------------------------------------
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    match_cost_class: float = 2.0
+    match_cost_box: float = 0.25
+    match_cost_map_class: float = 2.0
+    match_cost_map_points: float = 0.5
+    box_code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    w_det_cls: float = 2.0
+    w_det_box: float = 0.25
+    w_map_cls: float = 2.0
+    w_map_pts: float = 0.5
+    w_motion_reg: float = 0.2
+    w_motion_cls: float = 0.2
+    w_plan_reg: float = 1.0
+    w_plan_cls: float = 0.5
+    w_ear: float = 0.5
+    ear_focal_alpha: float = 0.25  # the paper's alpha_i (same for every class here)
+    w_kinematic: float = 0.2
+    w_collision: float = 1.0
+    w_map_boundary: float = 1.0
+    w_map_direction: float = 0.5
+    collision_lateral_thresh_m: float = 1.5  # VAD: x_dis_thresh
+    collision_longitudinal_thresh_m: float = 3.0  # VAD: y_dis_thresh
+    boundary_dist_thresh_m: float = 1.0  # VAD
+    direction_dist_thresh_m: float = 2.0  # VAD
+    ear_lateral_thresh_m: float = 4.0  # Algorithm 1 thresholds
+    ear_lateral_min_m: float = 1.0  # closer laterally = in the ego's path: no lateral label
+    ear_longitudinal_thresh_m: float = 5.0
+    ear_alongside_gate_m: float = 5.0  # |longitudinal| gate for the lateral check
+    ear_lane_half_width_m: float = 1.75  # |lateral| gate for the longitudinal check
+    ear_speed_factor: float = 0.5  # speed-up: s * (1 + f) + a t^2 / 2; speed-down: s * (1 - f)
+    ear_accel_mps2: float = 1.0
+
+    # ------------------------------------------------------------------------------------
+    def __post_init__(self) -> None:
+        per_class = ("map_queries_per_class", "map_memory_topk_per_class", "bezier_pieces_per_class", "bezier_degree_per_class")
+        for f in per_class:
+            v = getattr(self, f)
+            if len(v) != NUM_MAP_CLASSES:
+                raise ValueError(f"SparseADConfig.{f} needs {NUM_MAP_CLASSES} entries, got {v}")
+        if len(self.box_code_weights) != 8:
+            raise ValueError("SparseADConfig.box_code_weights needs 8 entries")
+        if self.embed_dim % self.num_heads:
+            raise ValueError("embed_dim must be divisible by num_heads")
+        if self.embed_dim % 4:
+            raise ValueError("embed_dim must be divisible by 4 (sine positional encoding)")
+        if self.memory_frames >= self.motion_steps:
+            raise ValueError("memory_frames must be < motion_steps (temporal PE alignment)")
+        if self.plan_steps > self.motion_steps:
+            raise ValueError("plan_steps must be <= motion_steps")
+        for f in ("motion_modes", "plan_modes", "memory_frames", "max_instances", "det_memory_topk"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"SparseADConfig.{f} must be >= 1")
+
+    # --- derived -------------------------------------------------------------------------
+    @property
+    def map_num_queries(self) -> int:
+        return sum(self.map_queries_per_class)
+
+    @property
+    def map_memory_topk(self) -> int:
+        return sum(self.map_memory_topk_per_class)
+
+    @property
+    def max_control_points(self) -> int:
+        return max(p * d + 1 for p, d in zip(self.bezier_pieces_per_class, self.bezier_degree_per_class))
+
+    @property
+    def num_obstacle_queries(self) -> int:
+        """Queries of the obstacle decoder: memory top-k + learnable + track slots."""
+        return self.det_memory_topk + self.det_num_queries + self.max_instances
+
+    # --- serialisation -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SparseADConfig":
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise ValueError(f"unknown SparseADConfig field(s): {unknown}")
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls, text: str) -> "SparseADConfig":
+        return cls.from_dict(json.loads(text))
+
+    def diff(self, other: "SparseADConfig") -> dict[str, tuple[Any, Any]]:
+        """Fields whose values differ: {name: (self value, other value)}."""
+        a, b = self.to_dict(), other.to_dict()
+        return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+
+
+TINY = SparseADConfig(
+    name="tiny",
+    embed_dim=32,
+    num_heads=2,
+    ffn_dim=64,
+    map_point_stride=4,
+    det_decoder_layers=1,
+    det_num_queries=8,
+    det_memory_topk=4,
+    max_instances=8,
+    map_decoder_layers=1,
+    map_queries_per_class=(2, 2, 2, 2),
+    map_memory_topk_per_class=(1, 1, 1, 1),
+    map_sample_points=6,
+    motion_layers=1,
+    planning_layers=1,
+)
+
+SMALL = SparseADConfig(name="small")
+
+BASE = SparseADConfig(
+    name="base",
+    embed_dim=256,
+    num_heads=8,
+    ffn_dim=1024,
+    dropout=0.1,
+    det_decoder_layers=6,
+    det_num_queries=644,
+    det_memory_topk=256,
+    max_instances=128,
+    map_decoder_layers=6,
+    map_queries_per_class=(25, 35, 15, 30),
+    map_memory_topk_per_class=(10, 14, 6, 12),
+    map_sample_points=20,
+    motion_layers=3,
+    planning_layers=2,
+)
+
+CONFIGS: dict[str, SparseADConfig] = {c.name: c for c in (TINY, SMALL, BASE)}
+
+
+def get_config(name: str, **overrides: Any) -> SparseADConfig:
+    """A named config (`tiny`, `small`, `base`), optionally with fields replaced."""
+    if name not in CONFIGS:
+        raise KeyError(f"unknown SparseAD config {name!r}; known: {sorted(CONFIGS)}")
+    cfg = CONFIGS[name]
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg

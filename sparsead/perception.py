@@ -1,0 +1,301 @@
+"""Sparse perception: one temporal decoder class, two instances (obstacles; map), and their heads.
+
+Obstacles: Query = Concat(top-K_d scene memory queries, learnable detection queries, track
+queries of the last frame); Memory = all scene-level obstacle memory; Tokens = sensor tokens.
+Map: Query = Concat(top-K_o map memory queries, learnable map queries with class priors);
+Memory = all scene-level map memory. Heads: detection & tracking (class, box, yaw, size,
+velocity); piecewise-Bezier map head (control points, S sampled points, class).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from sparsead.config import NUM_AGENT_CLASSES, NUM_MAP_CLASSES, SparseADConfig
+from sparsead.geometry import piecewise_bezier_basis
+from sparsead.layers import (
+    MLP,
+    AttentionBlock,
+    BEVPositionalEncoding,
+    CurvePositionalEncoding,
+    FFNBlock,
+    MotionAwareLayerNorm,
+    inverse_sigmoid,
+    normalize_xy,
+)
+from sparsead.memory import MemoryState
+from sparsead.tokens import SensorTokens
+
+FOCAL_PRIOR_BIAS = -math.log((1 - 0.01) / 0.01)  # initial score 0.01
+
+
+@dataclass(frozen=True, eq=False)
+class DetectionOutput:
+    """Obstacle decoder + detection & tracking head. Nq = K_d + N_d + I queries."""
+
+    queries: Tensor  # (B, Nq, C)
+    padding: Tensor  # (B, Nq) bool: query slot unused (empty memory entry, dead track slot)
+    reference_xy: Tensor  # (B, Nq, 2) metres
+    class_logits: Tensor  # (B, Nq, NUM_AGENT_CLASSES)
+    box_reg: Tensor  # (B, Nq, 8) x_m, y_m, sin yaw, cos yaw, log length, log width, vx, vy
+    boxes: Tensor  # (B, Nq, 7) x_m, y_m, yaw_rad, length_m, width_m, vx_mps, vy_mps
+    scores: Tensor  # (B, Nq) max class probability, 0 for padding
+    labels: Tensor  # (B, Nq) long AgentClass
+    track_slot_start: int  # queries [track_slot_start:] are the I track slots
+
+
+@dataclass(frozen=True, eq=False)
+class MapOutput:
+    """Map decoder + piecewise-Bezier head. No = K_o + N_o queries."""
+
+    queries: Tensor  # (B, No, C)
+    padding: Tensor  # (B, No) bool
+    class_logits: Tensor  # (B, No, NUM_MAP_CLASSES)
+    prior_class: Tensor  # (B, No) long, decides the curve's pieces / degree
+    control_points: Tensor  # (B, No, Kc, 2) metres
+    control_valid: Tensor  # (B, No, Kc) bool
+    points: Tensor  # (B, No, S, 2) metres, sampled on the curve
+    scores: Tensor  # (B, No)
+    labels: Tensor  # (B, No) long MapElementType
+
+
+class TemporalDecoderLayer(nn.Module):
+    """StreamPETR-style layer: self-attention over [queries; memory], token cross-attention, FFN."""
+
+    def __init__(self, dim: int, heads: int, ffn_dim: int, dropout: float):
+        super().__init__()
+        self.temporal_attn = AttentionBlock(dim, heads, dropout)
+        self.token_attn = AttentionBlock(dim, heads, dropout)
+        self.ffn = FFNBlock(dim, ffn_dim, dropout)
+
+    def forward(
+        self, x: Tensor, x_pos: Tensor, x_pad: Tensor, mem: Tensor, mem_pos: Tensor, mem_pad: Tensor, tokens: SensorTokens
+    ) -> Tensor:
+        kv = torch.cat([x, mem], 1)
+        kv_pos = torch.cat([x_pos, mem_pos], 1)
+        kv_pad = torch.cat([x_pad, mem_pad], 1)
+        x = self.temporal_attn(x, x_pos, kv, kv_pos, kv_pad)
+        x = self.token_attn(x, x_pos, tokens.tokens, tokens.pos_embed, tokens.padding_mask)
+        return self.ffn(x)
+
+
+class TemporalDecoder(nn.Module):
+    """Q^c = Temporal_Decoder(Query, Tokens, Memory); the same structure for obstacles and map."""
+
+    def __init__(self, dim: int, heads: int, ffn_dim: int, num_layers: int, dropout: float):
+        super().__init__()
+        self.layers = nn.ModuleList(TemporalDecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(num_layers))
+
+    def forward(
+        self,
+        query: Tensor,  # (B, Q, C)
+        query_pos: Tensor,  # (B, Q, C)
+        query_pad: Tensor,  # (B, Q) bool
+        tokens: SensorTokens,
+        memory: Tensor,  # (B, Mk, C)
+        memory_pos: Tensor,  # (B, Mk, C)
+        memory_pad: Tensor,  # (B, Mk) bool
+    ) -> Tensor:
+        x = query
+        for layer in self.layers:
+            x = layer(x, query_pos, query_pad, memory, memory_pos, memory_pad, tokens)
+        return x
+
+
+def _grid_points(n: int, lo: float = 0.1, hi: float = 0.9) -> Tensor:
+    """n points on a regular grid in [lo, hi]^2 (row-major, truncated), shape (n, 2)."""
+    side = max(1, math.ceil(math.sqrt(n)))
+    g = torch.linspace(lo, hi, side) if side > 1 else torch.tensor([0.5])
+    yy, xx = torch.meshgrid(g, g, indexing="ij")
+    return torch.stack([xx.flatten(), yy.flatten()], -1)[:n]
+
+
+def _memory_ages(m: int, k: int, device: torch.device) -> Tensor:
+    """Age in frames of each flattened memory entry (frame index 0 is one frame old): (m * k,)."""
+    return (torch.arange(m, device=device) + 1).repeat_interleave(k)
+
+
+class ObstaclePerception(nn.Module):
+    """Obstacle temporal decoder + detection & tracking head."""
+
+    def __init__(self, config: SparseADConfig):
+        super().__init__()
+        self.config = config
+        c, r = config.embed_dim, config.perception_range_m
+        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.det_decoder_layers, config.dropout)
+        self.query_embed = nn.Embedding(config.det_num_queries, c)
+        # learnable reference points (logits of the normalised BEV position)
+        self.reference_logits = nn.Parameter(inverse_sigmoid(torch.rand(config.det_num_queries, 2) * 0.9 + 0.05))
+        self.pos_encoder = BEVPositionalEncoding(c, r, config.pe_temperature)
+        self.memory_mln = MotionAwareLayerNorm(c, config.memory_frames + 1)
+        self.age_embed = nn.Embedding(config.memory_frames + 2, c)
+        self.track_embed = nn.Parameter(torch.zeros(c))  # marks track queries
+        self.cls_head = nn.Linear(c, NUM_AGENT_CLASSES)
+        nn.init.constant_(self.cls_head.bias, FOCAL_PRIOR_BIAS)
+        self.reg_head = MLP(c, c, 8, 2)
+        with torch.no_grad():
+            last = self.reg_head.net[-1]
+            last.weight.mul_(0.1)
+            last.bias.zero_()
+            last.bias[3] = 1.0  # cos yaw
+            last.bias[4] = math.log(4.5)
+            last.bias[5] = math.log(1.9)
+
+    def forward(
+        self, tokens: SensorTokens, state: MemoryState, track_valid: Tensor, track_queries: Tensor, track_xy: Tensor
+    ) -> DetectionOutput:
+        """track_valid (B, I) bool, track_queries (B, I, C), track_xy (B, I, 2): the (possibly
+        augmented) track queries of the last frame and their predicted positions."""
+        cfg = self.config
+        b = state.batch_size
+        m, kd = cfg.memory_frames, cfg.det_memory_topk
+        dev = track_xy.device
+        r = cfg.perception_range_m
+
+        # scene-level memory as keys
+        ages = _memory_ages(m, kd, dev)  # (M*Kd,)
+        mem_q = self.memory_mln(state.det_queries.reshape(b, m * kd, -1), ages.expand(b, -1))
+        mem_xy = state.det_xy.reshape(b, m * kd, 2)
+        mem_pos = self.pos_encoder(mem_xy) + self.age_embed(ages)[None]
+        mem_pad = ~state.det_valid.reshape(b, m * kd)
+
+        # queries: top-K_d of the newest memory frame (stored sorted), learnable, track slots
+        prop_q = mem_q[:, :kd]
+        prop_xy = state.det_xy[:, 0]
+        prop_pad = ~state.det_valid[:, 0]
+        learn_q = self.query_embed.weight[None].expand(b, -1, -1)
+        learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
+        learn_pad = torch.zeros(b, cfg.det_num_queries, dtype=torch.bool, device=dev)
+        trk_q = track_queries + self.track_embed
+        query = torch.cat([prop_q, learn_q, trk_q], 1)
+        ref_xy = torch.cat([prop_xy, learn_xy, track_xy], 1)
+        pad = torch.cat([prop_pad, learn_pad, ~track_valid], 1)
+        query_pos = self.pos_encoder(ref_xy)
+
+        out = self.decoder(query, query_pos, pad, tokens, mem_q, mem_pos, mem_pad)
+        logits = self.cls_head(out)
+        reg = self.reg_head(out)
+        centre = torch.sigmoid(inverse_sigmoid(normalize_xy(ref_xy, r)) + reg[..., 0:2]) * 2.0 * r - r
+        box_reg = torch.cat([centre, reg[..., 2:]], -1)
+        yaw = torch.atan2(reg[..., 2], reg[..., 3])
+        size = torch.exp(reg[..., 4:6].clamp(-3.0, 4.0))
+        boxes = torch.cat([centre, yaw[..., None], size, reg[..., 6:8]], -1)
+        prob = torch.sigmoid(logits)
+        scores, labels = prob.max(-1)
+        scores = scores.masked_fill(pad, 0.0)
+        return DetectionOutput(
+            queries=out, padding=pad, reference_xy=ref_xy, class_logits=logits, box_reg=box_reg, boxes=boxes,
+            scores=scores, labels=labels, track_slot_start=kd + cfg.det_num_queries,
+        )
+
+
+class MapPerception(nn.Module):
+    """Map temporal decoder + piecewise-Bezier map head."""
+
+    def __init__(self, config: SparseADConfig):
+        super().__init__()
+        self.config = config
+        c, r = config.embed_dim, config.perception_range_m
+        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.map_decoder_layers, config.dropout)
+        n = config.map_num_queries
+        self.query_embed = nn.Embedding(n, c)
+        self.class_embed = nn.Embedding(NUM_MAP_CLASSES, c)
+        prior = torch.cat([torch.full((k,), i, dtype=torch.long) for i, k in enumerate(config.map_queries_per_class)])
+        self.register_buffer("query_prior_class", prior, persistent=False)
+        # map queries "uniformly scattered on the driving plane": a grid per class
+        refs = torch.cat([_grid_points(k) for k in config.map_queries_per_class]) if n else torch.zeros(0, 2)
+        self.reference_logits = nn.Parameter(inverse_sigmoid(refs))
+        self.pos_encoder = BEVPositionalEncoding(c, r, config.pe_temperature)
+        self.curve_pe = CurvePositionalEncoding(c, config.map_sample_points, r)
+        self.memory_mln = MotionAwareLayerNorm(c, config.memory_frames + 1)
+        self.age_embed = nn.Embedding(config.memory_frames + 2, c)
+        kc = config.max_control_points
+        self.cls_head = nn.Linear(c, NUM_MAP_CLASSES)
+        nn.init.constant_(self.cls_head.bias, FOCAL_PRIOR_BIAS)
+        self.ctrl_head = MLP(c, c, kc * 2, 2)
+        with torch.no_grad():
+            self.ctrl_head.net[-1].weight.mul_(0.1)
+            self.ctrl_head.net[-1].bias.zero_()
+        basis = torch.stack(
+            [
+                piecewise_bezier_basis(p, d, config.map_sample_points, kc)
+                for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)
+            ]
+        )  # (NUM_MAP_CLASSES, S, Kc)
+        self.register_buffer("bezier_basis", basis, persistent=False)
+        n_ctrl = torch.tensor([p * d + 1 for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)])
+        self.register_buffer("ctrl_valid_table", torch.arange(kc)[None] < n_ctrl[:, None], persistent=False)
+
+    def forward(self, tokens: SensorTokens, state: MemoryState) -> MapOutput:
+        cfg = self.config
+        b = state.batch_size
+        m, ko = cfg.memory_frames, cfg.map_memory_topk
+        dev = state.map_points.device
+        r = cfg.perception_range_m
+
+        ages = _memory_ages(m, ko, dev)
+        mem_q = self.memory_mln(state.map_queries.reshape(b, m * ko, -1), ages.expand(b, -1))
+        mem_pts = state.map_points.reshape(b, m * ko, cfg.map_sample_points, 2)
+        mem_pos = self.curve_pe(mem_pts) + self.age_embed(ages)[None]
+        mem_pad = ~state.map_valid.reshape(b, m * ko)
+
+        prop_q = mem_q[:, :ko]
+        prop_xy = state.map_points[:, 0].mean(dim=2)
+        prop_cls = state.map_classes[:, 0]
+        prop_pad = ~state.map_valid[:, 0]
+        n = cfg.map_num_queries
+        learn_cls = self.query_prior_class[None].expand(b, -1)
+        learn_q = self.query_embed.weight[None].expand(b, -1, -1)
+        learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
+        learn_pad = torch.zeros(b, n, dtype=torch.bool, device=dev)
+        prior = torch.cat([prop_cls, learn_cls], 1)
+        query = torch.cat([prop_q, learn_q], 1) + self.class_embed(prior)
+        ref_xy = torch.cat([prop_xy, learn_xy], 1)
+        pad = torch.cat([prop_pad, learn_pad], 1)
+        query_pos = self.pos_encoder(ref_xy)
+
+        out = self.decoder(query, query_pos, pad, tokens, mem_q, mem_pos, mem_pad)
+        logits = self.cls_head(out)
+        kc = cfg.max_control_points
+        delta = self.ctrl_head(out).view(b, -1, kc, 2)
+        ctrl = torch.sigmoid(inverse_sigmoid(normalize_xy(ref_xy, r))[:, :, None] + delta) * 2.0 * r - r
+        basis = self.bezier_basis[prior]  # (B, No, S, Kc)
+        points = torch.einsum("bnsk,bnkd->bnsd", basis, ctrl)
+        prob = torch.sigmoid(logits)
+        scores, labels = prob.max(-1)
+        scores = scores.masked_fill(pad, 0.0)
+        return MapOutput(
+            queries=out, padding=pad, class_logits=logits, prior_class=prior, control_points=ctrl,
+            control_valid=self.ctrl_valid_table[prior], points=points, scores=scores, labels=labels,
+        )
+
+
+def augment_track_queries(
+    valid: Tensor, queries: Tensor, xy: Tensor, config: SparseADConfig, generator: torch.Generator
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Training augmentation of track queries (paper: drop p=0.5, approximate negative p=0.2).
+
+    Drops live track queries at random; with probability p per batch element copies one live
+    track query into a free slot with its position jittered (an approximate negative sample).
+    valid (B, I) bool, queries (B, I, C), xy (B, I, 2) -> the same, augmented.
+    """
+    b, i = valid.shape
+    dev = valid.device
+    keep = torch.rand(b, i, generator=generator).to(dev) >= config.track_query_drop_prob
+    new_valid = valid & keep
+    queries, xy = queries.clone(), xy.clone()
+    fp = torch.rand(b, generator=generator) < config.track_query_false_positive_prob
+    jitter = torch.randn(b, 2, generator=generator) * config.track_query_false_positive_jitter_m
+    for bi in range(b):
+        live = torch.nonzero(valid[bi]).flatten()
+        free = torch.nonzero(~valid[bi]).flatten()
+        if bool(fp[bi]) and live.numel() and free.numel():
+            src, dst = live[0], free[-1]
+            queries[bi, dst] = queries[bi, src]
+            xy[bi, dst] = xy[bi, src] + jitter[bi].to(dev)
+            new_valid[bi, dst] = True
+    return new_valid, queries, xy

@@ -1,0 +1,153 @@
+"""`SparseADPolicy`: the harness's Policy protocol around the SparseAD model.
+
+`reset(seed)` clears the memory bank and reseeds the token noise; `act(observation)` runs one
+frame on a batch of one under `torch.inference_mode()` and returns a `PlannedTrajectory` with
+the plan for the observation's command, per-agent predictions and decoded perception extras.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from envs.trajectory import (
+    PLAN_DT_S,
+    PLAN_STEPS,
+    PREDICTION_MODES,
+    PREDICTION_STEPS,
+    AgentPredictions,
+    PlannedTrajectory,
+)
+from sparsead.batch import observation_to_batch
+from sparsead.checkpoint import CheckpointMismatchError, check_config, load_into, read_config, save_checkpoint
+from sparsead.config import SparseADConfig, get_config
+from sparsead.memory import MemoryBank
+from sparsead.model import SparseAD, SparseADOutput
+
+__all__ = ["SparseADPolicy", "save_checkpoint", "CheckpointMismatchError"]
+
+WAYPOINT_LIMIT_M = 100.0  # per coordinate: |w| <= 141 m, inside the harness's 150 m
+
+
+class SparseADPolicy:
+    name = "sparsead"
+    privileged = False
+
+    def __init__(
+        self,
+        model: SparseAD,
+        device: torch.device | str = "cpu",
+        num_threads: int | None = None,
+        detection_score_threshold: float = 0.3,
+        map_score_threshold: float = 0.3,
+    ):
+        cfg = model.config
+        if (cfg.plan_steps, cfg.dt_s) != (PLAN_STEPS, PLAN_DT_S):
+            raise ValueError(f"config plans {cfg.plan_steps} steps at {cfg.dt_s} s; the harness needs {PLAN_STEPS} at {PLAN_DT_S} s")
+        if (cfg.motion_modes, cfg.motion_steps) != (PREDICTION_MODES, PREDICTION_STEPS):
+            raise ValueError(f"config predicts {cfg.motion_modes} x {cfg.motion_steps}; the harness needs {PREDICTION_MODES} x {PREDICTION_STEPS}")
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config = cfg
+        self.num_threads = num_threads
+        self.detection_score_threshold = detection_score_threshold
+        self.map_score_threshold = map_score_threshold
+        self.memory = MemoryBank(cfg)
+        self.last_output: SparseADOutput | None = None
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def untrained(cls, config_name: str | SparseADConfig = "small", seed: int = 0, **kwargs) -> "SparseADPolicy":
+        """A randomly initialised model, built deterministically from `seed` (global RNG untouched)."""
+        cfg = get_config(config_name) if isinstance(config_name, str) else config_name
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            model = SparseAD(cfg)
+        return cls(model, **kwargs)
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, expected_config: str | SparseADConfig | None = None, **kwargs
+    ) -> "SparseADPolicy":
+        """Load a safetensors checkpoint; with `expected_config`, refuse one whose config differs."""
+        found = read_config(path)
+        if expected_config is not None:
+            exp = get_config(expected_config) if isinstance(expected_config, str) else expected_config
+            check_config(exp, found, path)
+        model = SparseAD(found)
+        load_into(model, path)
+        return cls(model, **kwargs)
+
+    def save(self, path: str | Path, extra_metadata: dict[str, str] | None = None) -> None:
+        save_checkpoint(self.model, path, extra_metadata)
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, seed: int | None) -> None:
+        self.memory.reset()
+        self.model.reseed(seed)
+        self.last_output = None
+
+    def act(self, observation: dict[str, np.ndarray]) -> PlannedTrajectory:
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        batch = observation_to_batch(observation, self.device)
+        with torch.inference_mode():
+            out = self.model(batch, self.memory.get(1, self.device))
+        plan = out.plan[0].double().cpu().numpy()
+        if not np.isfinite(plan).all():  # never hand the harness a NaN; forget a poisoned memory
+            plan = np.zeros((PLAN_STEPS, 2))
+            self.memory.reset()
+        else:
+            self.memory.set(out.state)
+        self.last_output = out
+        plan = np.clip(plan, -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
+        return PlannedTrajectory(
+            waypoints_xy_m=plan, predictions=self._predictions(observation, out), extras=self._extras(observation, out)
+        )
+
+    # ------------------------------------------------------------------ outputs
+    def _predictions(self, obs: dict[str, np.ndarray], out: SparseADOutput) -> AgentPredictions:
+        real = np.flatnonzero(np.asarray(obs["agents_mask"]) > 0.5)
+        trajs = out.agent_trajs[0].double().cpu().numpy()[real]  # (N, K, T, 2)
+        probs = out.agent_mode_probs[0].double().cpu().numpy()[real]
+        matched = out.agent_matched[0].cpu().numpy()[real]
+        # Agents SparseAD did not associate with a decoded instance: constant-velocity fallback.
+        agents = np.asarray(obs["agents"], dtype=np.float64)[real]
+        t = np.arange(1, PREDICTION_STEPS + 1) * PLAN_DT_S
+        cv = agents[:, None, None, 0:2] + t[None, None, :, None] * agents[:, None, None, 5:7]
+        trajs = np.where(matched[:, None, None, None], trajs, np.broadcast_to(cv, trajs.shape))
+        trajs = np.clip(np.nan_to_num(trajs), -1e3, 1e3)
+        probs = np.where(np.isfinite(probs), probs, 0.0)
+        probs = np.where(probs.sum(-1, keepdims=True) > 0, probs, 1.0)
+        probs = probs / probs.sum(-1, keepdims=True)
+        return AgentPredictions(
+            agent_ids=np.asarray(obs["agent_ids"])[real].astype(np.int64),
+            trajectories_xy_m=trajs,
+            mode_scores=probs,
+        )
+
+    def _extras(self, obs: dict[str, np.ndarray], out: SparseADOutput) -> dict:
+        det, mp = out.detections, out.map
+        real = np.flatnonzero(np.asarray(obs["agents_mask"]) > 0.5)
+        keep = ((det.scores[0] > self.detection_score_threshold) & ~det.padding[0]).cpu().numpy()
+        mkeep = ((mp.scores[0] > self.map_score_threshold) & ~mp.padding[0]).cpu().numpy()
+        np_ = lambda x: x[0].float().cpu().numpy()  # noqa: E731
+        return {
+            "boxes": np_(det.boxes)[keep],  # (n, 7) x, y, yaw, length, width, vx, vy
+            "box_scores": np_(det.scores)[keep],
+            "box_labels": det.labels[0].cpu().numpy()[keep],
+            "track_ids": out.track_ids[0].cpu().numpy()[keep],
+            "map_polylines": np_(mp.points)[mkeep],  # (m, S, 2)
+            "map_control_points": np_(mp.control_points)[mkeep],
+            "map_labels": mp.labels[0].cpu().numpy()[mkeep],
+            "map_scores": np_(mp.scores)[mkeep],
+            "plans": np_(out.plans),  # (3, Kp, P, 2)
+            "plan_scores": np_(out.command_plan_scores),
+            "ego_trajs": np_(out.ego_trajs),
+            "ego_status_decoded": np_(out.ego_status),  # auxiliary head, never an input
+            # per real agent, in the order of `predictions.agent_ids`
+            "prediction_matched": out.agent_matched[0].cpu().numpy()[real],
+            "ear_probs": torch.softmax(out.agent_ear_logits[0], -1).float().cpu().numpy()[real],  # (N, 2, 3)
+        }

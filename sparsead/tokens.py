@@ -1,0 +1,180 @@
+"""Sensor tokens: the swappable front end of SparseAD.
+
+A `TokenSource` turns a batch of observations into sensor tokens F_t with positional encodings
+and a padding mask. `GroundTruthTokenSource` builds them from the simulator's ground truth (one
+token per observed agent, one per kept map polyline point, BEV PE), with configurable noise,
+drop-out, false positives and range. A rendered-view image encoder plugs in behind the same
+protocol later (image features + 3D PE instead).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sparsead.config import NUM_AGENT_CLASSES, NUM_MAP_CLASSES, SparseADConfig
+from sparsead.layers import MLP, BEVPositionalEncoding
+
+NUM_TRAFFIC_LIGHT_STATES = 4  # envs.scene.TrafficLight
+AGENT_TOKEN_FEATURES = 8 + NUM_AGENT_CLASSES  # x, y, sin, cos, log l, log w, vx, vy, class
+MAP_TOKEN_FEATURES = 5 + NUM_MAP_CLASSES + NUM_TRAFFIC_LIGHT_STATES  # x, y, dir x, dir y, u, type, light
+
+
+@dataclass(frozen=True, eq=False)
+class SensorTokens:
+    """Sensor tokens of one batch."""
+
+    tokens: Tensor  # (B, T, C) features
+    pos_embed: Tensor  # (B, T, C) positional encoding
+    padding_mask: Tensor  # (B, T) bool, True = padding (no token)
+
+
+@runtime_checkable
+class TokenSource(Protocol):
+    """What the sparse perception needs from a sensor front end."""
+
+    def __call__(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens: ...
+
+    def reseed(self, seed: int | None) -> None:
+        """Reset the noise generator (called from the policy's `reset(seed)`)."""
+        ...
+
+
+class GroundTruthTokenSource(nn.Module):
+    """Ground-truth objects and map points -> sensor tokens (noise driven by a seeded generator)."""
+
+    def __init__(self, config: SparseADConfig):
+        super().__init__()
+        self.config = config
+        c = config.embed_dim
+        self.agent_encoder = MLP(AGENT_TOKEN_FEATURES, c, c, 2)
+        self.map_encoder = MLP(MAP_TOKEN_FEATURES, c, c, 2)
+        self.pos_encoder = BEVPositionalEncoding(c, config.perception_range_m, config.pe_temperature)
+        self.generator = torch.Generator()
+        self.generator.manual_seed(0)
+
+    def reseed(self, seed: int | None) -> None:
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(int(seed))
+
+    @property
+    def noise_active(self) -> bool:
+        return self.config.noise_in_train if self.training else self.config.noise_in_eval
+
+    # -- random helpers: drawn on the CPU generator, moved to the data's device ------------------
+    def _randn(self, shape: tuple[int, ...], like: Tensor) -> Tensor:
+        return torch.randn(shape, generator=self.generator).to(like.device, like.dtype)
+
+    def _rand(self, shape: tuple[int, ...], like: Tensor) -> Tensor:
+        return torch.rand(shape, generator=self.generator).to(like.device, like.dtype)
+
+    def forward(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens:
+        agent_tok, agent_pe, agent_pad = self._agent_tokens(batch_obs)
+        map_tok, map_pe, map_pad = self._map_tokens(batch_obs)
+        return SensorTokens(
+            tokens=torch.cat([agent_tok, map_tok], dim=1),
+            pos_embed=torch.cat([agent_pe, map_pe], dim=1),
+            padding_mask=torch.cat([agent_pad, map_pad], dim=1),
+        )
+
+    def _agent_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        cfg = self.config
+        agents = obs["agents"].float()  # (B, A, 8)
+        valid = obs["agents_mask"] > 0.5  # (B, A)
+        b, a, _ = agents.shape
+        xy, yaw = agents[..., 0:2], agents[..., 2]
+        size, vel = agents[..., 3:5].clamp_min(0.1), agents[..., 5:7]
+        cls = agents[..., 7].round().long().clamp(0, NUM_AGENT_CLASSES - 1)
+        nf = cfg.noise_false_positive_slots
+        if self.noise_active:
+            xy = xy + cfg.noise_position_std_m * self._randn((b, a, 2), xy)
+            yaw = yaw + cfg.noise_heading_std_rad * self._randn((b, a), yaw)
+            size = size * torch.exp(cfg.noise_size_rel_std * self._randn((b, a, 2), size))
+            vel = vel + cfg.noise_velocity_std_mps * self._randn((b, a, 2), vel)
+            valid = valid & (self._rand((b, a), xy) >= cfg.noise_agent_drop_prob)
+            r = cfg.token_range_m
+            fp_xy = (self._rand((b, nf, 2), xy) * 2.0 - 1.0) * r
+            fp_yaw = (self._rand((b, nf), xy) * 2.0 - 1.0) * math.pi
+            fp_size = torch.stack([3.5 + 2.0 * self._rand((b, nf), xy), 1.6 + 0.6 * self._rand((b, nf), xy)], -1)
+            fp_vel = 2.0 * self._randn((b, nf, 2), xy)
+            fp_valid = self._rand((b, nf), xy) < cfg.noise_false_positive_prob
+        else:
+            fp_xy = xy.new_zeros(b, nf, 2)
+            fp_yaw = xy.new_zeros(b, nf)
+            fp_size = xy.new_ones(b, nf, 2)
+            fp_vel = xy.new_zeros(b, nf, 2)
+            fp_valid = torch.zeros(b, nf, dtype=torch.bool, device=xy.device)
+        xy = torch.cat([xy, fp_xy], 1)
+        yaw = torch.cat([yaw, fp_yaw], 1)
+        size = torch.cat([size, fp_size], 1)
+        vel = torch.cat([vel, fp_vel], 1)
+        cls = torch.cat([cls, torch.zeros_like(cls[:, :nf]) if nf else cls[:, :0]], 1)
+        valid = torch.cat([valid, fp_valid], 1)
+        valid = valid & (xy.abs() <= cfg.token_range_m).all(-1)
+
+        r = cfg.perception_range_m
+        feats = torch.cat(
+            [
+                xy / r,
+                torch.sin(yaw)[..., None],
+                torch.cos(yaw)[..., None],
+                torch.log(size),
+                vel / 10.0,
+                F.one_hot(cls, NUM_AGENT_CLASSES).float(),
+            ],
+            dim=-1,
+        )  # (B, A + nf, AGENT_TOKEN_FEATURES)
+        vmask = valid[..., None].float()
+        feats = torch.nan_to_num(feats) * vmask  # padding carries no value, even garbage
+        tok = self.agent_encoder(feats)
+        pe = self.pos_encoder(torch.nan_to_num(xy) * vmask)
+        return tok, pe, ~valid
+
+    def _map_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        cfg = self.config
+        pts = obs["map_points"].float()  # (B, M, P, 2)
+        b, m, p, _ = pts.shape
+        elem_valid = obs["map_mask"] > 0.5  # (B, M)
+        types = obs["map_types"].round().long().clamp(0, NUM_MAP_CLASSES - 1)
+        lights = obs["map_traffic_lights"].round().long().clamp(0, NUM_TRAFFIC_LIGHT_STATES - 1)
+        idx = torch.arange(0, p, cfg.map_point_stride, device=pts.device)
+        pts = pts[:, :, idx]  # (B, M, P', 2)
+        pk = pts.shape[2]
+        if self.noise_active:
+            pts = pts + cfg.noise_map_position_std_m * self._randn((b, m, pk, 2), pts)
+            elem_valid = elem_valid & (self._rand((b, m), pts) >= cfg.noise_map_element_drop_prob)
+            pt_valid = self._rand((b, m, pk), pts) >= cfg.noise_map_point_drop_prob
+        else:
+            pt_valid = torch.ones(b, m, pk, dtype=torch.bool, device=pts.device)
+        valid = elem_valid[..., None] & pt_valid & (pts.abs() <= cfg.token_range_m).all(-1)
+        # Direction of the polyline at each kept point (central difference of kept points).
+        nxt = torch.cat([pts[:, :, 1:], pts[:, :, -1:]], 2)
+        prv = torch.cat([pts[:, :, :1], pts[:, :, :-1]], 2)
+        d = nxt - prv
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        u = (idx.float() / max(p - 1, 1)).to(pts.dtype).view(1, 1, pk, 1).expand(b, m, pk, 1)
+        r = cfg.perception_range_m
+        feats = torch.cat(
+            [
+                pts / r,
+                d,
+                u,
+                F.one_hot(types, NUM_MAP_CLASSES).float()[:, :, None].expand(b, m, pk, NUM_MAP_CLASSES),
+                F.one_hot(lights, NUM_TRAFFIC_LIGHT_STATES).float()[:, :, None].expand(b, m, pk, NUM_TRAFFIC_LIGHT_STATES),
+            ],
+            dim=-1,
+        ).reshape(b, m * pk, MAP_TOKEN_FEATURES)
+        valid = valid.reshape(b, m * pk)
+        vmask = valid[..., None].float()
+        feats = torch.nan_to_num(feats) * vmask
+        tok = self.map_encoder(feats)
+        pe = self.pos_encoder(torch.nan_to_num(pts.reshape(b, m * pk, 2)) * vmask)
+        return tok, pe, ~valid

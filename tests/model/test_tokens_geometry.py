@@ -1,0 +1,93 @@
+"""Token source (noise, range, reproducibility) and the geometry helpers."""
+
+import math
+
+import torch
+
+from sparsead.anchors import default_agent_anchors, default_plan_anchors, kmeans_trajectories
+from sparsead.batch import stack_observations
+from sparsead.config import get_config
+from sparsead.geometry import piecewise_bezier_basis, resample_polyline, transform_points
+from sparsead.tokens import GroundTruthTokenSource, SensorTokens, TokenSource
+from tests.model.synth import random_observation
+
+
+def _source(**overrides) -> GroundTruthTokenSource:
+    torch.manual_seed(0)
+    return GroundTruthTokenSource(get_config("tiny", **overrides))
+
+
+def test_token_source_protocol_shapes_and_range(rng):
+    src = _source().eval()
+    assert isinstance(src, TokenSource)
+    obs = random_observation(rng, n_agents=4, n_map=3)
+    obs["agents"][3, 0] = 80.0  # beyond the 51.2 m range: dropped
+    t = src(stack_observations([obs]))
+    assert isinstance(t, SensorTokens)
+    cfg = src.config
+    n_map_tokens = obs["map_points"].shape[0] * len(range(0, obs["map_points"].shape[1], cfg.map_point_stride))
+    n = obs["agents"].shape[0] + cfg.noise_false_positive_slots + n_map_tokens
+    assert t.tokens.shape == (1, n, cfg.embed_dim) and t.pos_embed.shape == t.tokens.shape
+    assert t.padding_mask.shape == (1, n)
+    agent_valid = ~t.padding_mask[0, : obs["agents"].shape[0]]
+    assert agent_valid[:3].all() and not agent_valid[3:].any()
+
+
+def test_noise_is_seeded_and_off_in_eval(rng):
+    obs = stack_observations([random_observation(rng)])
+    src = _source(noise_false_positive_prob=0.5)
+    clean = src.eval()(obs).tokens
+    src.train()
+    src.reseed(3)
+    a = src(obs)
+    src.reseed(3)
+    b = src(obs)
+    src.reseed(4)
+    c = src(obs)
+    assert torch.equal(a.tokens, b.tokens) and torch.equal(a.padding_mask, b.padding_mask)
+    assert not torch.equal(a.tokens, c.tokens)
+    assert not torch.equal(a.tokens, clean)
+    src.eval()
+    assert torch.equal(src(obs).tokens, clean)
+    on_in_eval = _source(noise_in_eval=True).eval()
+    assert not torch.equal(on_in_eval(obs).tokens, clean)
+
+
+def test_resample_polyline_uniform():
+    line = torch.tensor([[0.0, 0.0], [1.0, 0.0], [10.0, 0.0]])
+    out = resample_polyline(line[None], None, 11)[0]
+    torch.testing.assert_close(out[:, 0], torch.linspace(0, 10, 11))
+    # an invalid point in the middle is skipped
+    bent = torch.tensor([[0.0, 0.0], [50.0, 50.0], [10.0, 0.0]])
+    out = resample_polyline(bent[None], torch.tensor([[True, False, True]]), 3)[0]
+    torch.testing.assert_close(out, torch.tensor([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0]]))
+
+
+def test_piecewise_bezier_basis():
+    basis = piecewise_bezier_basis(pieces=3, degree=2, num_samples=9, max_ctrl=22)
+    torch.testing.assert_close(basis.sum(1), torch.ones(9))
+    assert basis[0, 0] == 1.0 and basis[-1, 6] == 1.0  # curve starts / ends at its end points
+    assert (basis[:, 7:] == 0).all()
+    ctrl = torch.stack([torch.arange(22.0), torch.zeros(22)], -1)  # collinear control points
+    pts = basis @ ctrl
+    torch.testing.assert_close(pts[:, 0], torch.linspace(0, 6, 9))  # uniform in u on a line
+
+
+def test_transform_points_rotation():
+    p = torch.tensor([[[1.0, 0.0]]])
+    out = transform_points(p, torch.tensor([[2.0, 3.0, math.pi / 2]]))
+    torch.testing.assert_close(out, torch.tensor([[[2.0, 4.0]]]))
+
+
+def test_anchors():
+    a = default_agent_anchors(6, 12, 0.5)
+    assert a.shape == (6, 12, 2) and torch.isfinite(a).all()
+    assert (a[0] == 0).all() and a[4, -1, 1] > 0 > a[5, -1, 1]  # parked, left and right curves
+    p = default_plan_anchors(6, 6, 0.5)
+    assert p.shape == (3, 6, 6, 2)
+    assert (p[0, :, -1, 1] >= 0).all() and (p[2, :, -1, 1] <= 0).all()  # LEFT turns left, RIGHT right
+    trajs = torch.cat([a + 0.01 * torch.randn(6, 12, 2) for _ in range(10)])
+    c1, c2 = kmeans_trajectories(trajs, 6, seed=1), kmeans_trajectories(trajs, 6, seed=1)
+    assert torch.equal(c1, c2) and c1.shape == (6, 12, 2)
+    d = torch.cdist(c1.flatten(1), a.flatten(1)).min(0).values
+    assert (d < 1.0).all()  # recovers the six clusters
