@@ -31,7 +31,8 @@ class HistoryBuffer:
     """Ego and agent states every `HISTORY_DT_S`, the last `HISTORY_FRAMES` kept."""
 
     def __init__(self) -> None:
-        self._frames: deque[tuple[EgoState, dict[int, np.ndarray]]] = deque(maxlen=HISTORY_FRAMES)
+        # The present frame plus HISTORY_FRAMES past ones.
+        self._frames: deque[tuple[EgoState, dict[int, np.ndarray]]] = deque(maxlen=HISTORY_FRAMES + 1)
         self._next_time_s = 0.0
 
     def reset(self) -> None:

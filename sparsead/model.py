@@ -94,6 +94,8 @@ class SparseAD(nn.Module):
         dev = obs["agents"].device
         if state is None:
             state = empty_state(cfg, b, dev)
+        elif state.batch_size != b:
+            raise ValueError(f"memory state holds {state.batch_size} episodes but the batch has {b}")
         pose, pose_valid = ego_motion_from_history(obs)
         state = transform_state(state, pose, pose_valid)
 

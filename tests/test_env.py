@@ -92,3 +92,13 @@ def test_collision_is_detected_and_terminates():
 
     last = log.agent_valid[-1]
     assert boxes_overlap(log.ego_boxes[-1][None], log.agent_boxes[-1][last]).any()
+
+
+def test_history_fills_all_five_past_frames():
+    env = ClosedLoopEnv("merge")
+    obs, _ = env.reset(seed=0)
+    for _ in range(6):  # 3 s: frames at 0.5 .. 2.5 s in the past all exist
+        obs, *_ = env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
+    assert obs["ego_history_mask"].tolist() == [1, 1, 1, 1, 1]
+    # 0.5 s apart and oldest first: x increases towards the present.
+    assert np.all(np.diff(obs["ego_history"][:, 0]) > 0)
