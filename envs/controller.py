@@ -22,10 +22,10 @@ class ControllerConfig:
     min_lookahead_m: float = 3.0
     speed_gain_per_s: float = 1.5  # P gain: m/s^2 per m/s of speed error
     speed_integral_gain_per_s2: float = 0.2
-    speed_preview_s: float = 0.5  # track the planned speed this far ahead, to offset actuation lag
     max_acceleration_mps2: float = 3.0
     max_deceleration_mps2: float = 6.0
     max_steering_rad: float = 0.6
+    min_course_step_m: float = 0.05  # below this motion per tick, the heading stands in for the course
     acceleration_lag_s: float = 0.2  # first-order actuator lag on the commanded acceleration (as nuPlan's tracker)
     stop_distance_m: float = 0.5  # a plan that moves less than this over 3 s means "stop"
     stop_brake_floor_mps2: float = 1.0  # least braking while stopping, so speed reaches 0 in finite time
@@ -43,6 +43,7 @@ class TrajectoryController:
         self._plan_time_s = 0.0
         self._speed_error_integral = 0.0
         self._acceleration_mps2 = 0.0  # output of the actuator lag
+        self._last_xy: np.ndarray | None = None  # ego position at the previous tick
 
     def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
         """Fix a new plan (ego frame at `ego`) in the world frame."""
@@ -51,22 +52,31 @@ class TrajectoryController:
         self._path_s = polyline_arclength(self._path_xy)
         self._plan_time_s = time_s
 
-    def _planned_speed(self, t_s: float) -> tuple[float, float]:
-        """(speed m/s, acceleration m/s^2) of the plan at `t_s` after it was made."""
-        seg_speeds = np.diff(self._path_s) / PLAN_DT_S  # (6,) mean speed on each 0.5 s segment
+    def _planned_speed(self, t_s: float) -> float:
+        """Speed of the plan at `t_s` after it was made, m/s: linear through the mean speeds of its 0.5 s
+        segments (at their mid-times), extended with the first segment's slope back to the plan's start."""
+        seg_speeds = np.diff(self._path_s) / PLAN_DT_S  # (6,)
         knots_t = (np.arange(PLAN_STEPS) + 0.5) * PLAN_DT_S
-        speed = float(np.interp(t_s, knots_t, seg_speeds))
-        accel = float(np.interp(t_s, knots_t[1:] - PLAN_DT_S / 2, np.diff(seg_speeds) / PLAN_DT_S)) \
-            if PLAN_STEPS > 1 else 0.0
-        return speed, accel
+        if t_s < knots_t[0] and PLAN_STEPS > 1:
+            return float(seg_speeds[0] + (t_s - knots_t[0]) * (seg_speeds[1] - seg_speeds[0]) / PLAN_DT_S)
+        return float(np.interp(t_s, knots_t, seg_speeds))
+
+    def _planned_acceleration(self, t_s: float) -> float:
+        """Acceleration of the plan at `t_s`, m/s^2: linear through the segment-to-segment changes of speed."""
+        if PLAN_STEPS < 2:
+            return 0.0
+        seg_speeds = np.diff(self._path_s) / PLAN_DT_S
+        knots_t = (np.arange(1, PLAN_STEPS)) * PLAN_DT_S
+        return float(np.interp(t_s, knots_t, np.diff(seg_speeds) / PLAN_DT_S))
 
     def control(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
         """(acceleration m/s^2, steering rad, positive left) for the next tick."""
         accel, steer = self._command(ego, time_s, dt_s)
+        self._last_xy = ego.xy
         blend = min(1.0, dt_s / max(self.config.acceleration_lag_s, 1e-9))
         self._acceleration_mps2 += blend * (accel - self._acceleration_mps2)
-        if ego.speed_mps <= 0.0 and self._acceleration_mps2 < 0.0:
-            self._acceleration_mps2 = 0.0  # standing still: braking does not push backwards
+        # Braking stops the ego, it does not push it backwards (the lag would carry it through standstill).
+        self._acceleration_mps2 = max(self._acceleration_mps2, -ego.speed_mps / dt_s)
         return self._acceleration_mps2, steer
 
     def _command(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
@@ -74,8 +84,9 @@ class TrajectoryController:
         if self._path_xy is None or self._path_s[-1] < c.stop_distance_m:
             return self._stop(ego, dt_s), 0.0
         t = time_s - self._plan_time_s
-        target_speed, feed_forward = self._planned_speed(t + c.speed_preview_s)
-        target_speed = max(0.0, target_speed)
+        target_speed = max(0.0, self._planned_speed(t))
+        # Feed the acceleration planned one actuator lag ahead forward: it then acts on time.
+        feed_forward = self._planned_acceleration(t + c.acceleration_lag_s)
         error = target_speed - ego.speed_mps
         self._speed_error_integral = float(np.clip(self._speed_error_integral + error * dt_s, -5.0, 5.0))
         accel = feed_forward + c.speed_gain_per_s * error + c.speed_integral_gain_per_s2 * self._speed_error_integral
@@ -92,6 +103,14 @@ class TrajectoryController:
             return 0.0
         brake = c.speed_gain_per_s * ego.speed_mps + c.stop_brake_floor_mps2
         return float(-min(c.max_deceleration_mps2, brake, ego.speed_mps / dt_s))
+
+    def _course(self, ego: EgoState) -> float:
+        """Direction the tracked point (the box centre) moves in: in a turn a kinematic bicycle's centre
+        slips off its heading towards the inside, so steering the heading at the target over-steers."""
+        if self._last_xy is None:
+            return ego.yaw_rad
+        dx, dy = ego.xy - self._last_xy
+        return float(np.arctan2(dy, dx)) if np.hypot(dx, dy) > self.config.min_course_step_m else ego.yaw_rad
 
     def _steer(self, ego: EgoState) -> float:
         c = self.config
@@ -112,7 +131,7 @@ class TrajectoryController:
                 return 0.0
             target = self._path_xy[-1] + direction * (s_target - self._path_s[-1])
         dx, dy = target - ego.xy
-        alpha = np.arctan2(dy, dx) - ego.yaw_rad
+        alpha = np.arctan2(dy, dx) - self._course(ego)
         distance = max(np.hypot(dx, dy), 1e-3)
         steer = np.arctan2(2.0 * self.wheelbase_m * np.sin(alpha), distance)
         return float(np.clip(steer, -c.max_steering_rad, c.max_steering_rad))
