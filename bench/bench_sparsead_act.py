@@ -53,6 +53,24 @@ def count(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
+def simulator_ms_per_planning_step(scenario: str, steps: int = 20) -> float:
+    """Wall time of one env step (one 0.5 s planning period of simulation, scene and observation)."""
+    from envs.env import ClosedLoopEnv
+
+    env = ClosedLoopEnv(scenario)
+    obs, _ = env.reset(seed=0)
+    times = []
+    for _ in range(steps):
+        speed = float(obs["ego_status"][0])
+        plan = np.stack([speed * 0.5 * np.arange(1, 7), np.zeros(6)], axis=1)
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(plan)
+        times.append((time.perf_counter() - t0) * 1000)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=1)
+    return float(np.median(times))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--configs", nargs="+", default=["small", "base"])
@@ -61,6 +79,9 @@ def main() -> None:
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    for scenario in ("highway-dense", "intersection-dense"):
+        print(f"simulator ({scenario}): {simulator_ms_per_planning_step(scenario):.1f} ms per planning step "
+              "(the budget act() is compared with)")
     for name in args.configs:
         policy = SparseADPolicy.untrained(name, seed=0)
         m = policy.model
