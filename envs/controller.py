@@ -1,8 +1,12 @@
 """Trajectory tracking: planned waypoints -> (acceleration, steering) at the simulator rate.
 
-Pure pursuit on the planned path for steering, a PI speed loop with feed-forward on the speed
-profile the waypoints imply. The plan is fixed in the world frame when it is received and tracked
-until the next plan arrives. Planned motion backwards is not executed: speeds are clamped at 0.
+The plan is fixed in the world frame when it is received and tracked until the next plan arrives.
+Steering: pure pursuit of the planned path by the box centre, for a kinematic bicycle referenced at
+its centre with the axles `wheelbase / 2` either side (both backends' ego model), whose centre moves
+at a slip angle off its heading. Speed: a PI loop on the speed profile the waypoints imply, with the
+planned acceleration fed forward one actuator lag ahead; a plan that ends at rest is stopped by its
+end even if the ego lags its speed profile. Planned motion backwards is not executed: speeds are
+clamped at 0.
 """
 
 from __future__ import annotations
@@ -20,15 +24,17 @@ from envs.trajectory import PLAN_DT_S, PLAN_STEPS
 class ControllerConfig:
     lookahead_time_s: float = 0.5  # pure-pursuit lookahead = max(min_lookahead_m, speed * this)
     min_lookahead_m: float = 3.0
+    min_direction_segment_m: float = 0.05  # shorter plan segments (a plan coming to rest) give no direction
+    max_steering_rad: float = 0.6
     speed_gain_per_s: float = 1.5  # P gain: m/s^2 per m/s of speed error
-    speed_integral_gain_per_s2: float = 0.2
+    speed_integral_gain_per_s2: float = 0.2  # I gain; the integral is held while the command saturates
     max_acceleration_mps2: float = 3.0
     max_deceleration_mps2: float = 6.0
-    max_steering_rad: float = 0.6
-    min_course_step_m: float = 0.05  # below this motion per tick, the heading stands in for the course
     acceleration_lag_s: float = 0.2  # first-order actuator lag on the commanded acceleration (as nuPlan's tracker)
     stop_distance_m: float = 0.5  # a plan that moves less than this over 3 s means "stop"
     stop_brake_floor_mps2: float = 1.0  # least braking while stopping, so speed reaches 0 in finite time
+    rest_speed_mps: float = 0.1  # a plan whose last segment is slower than this ends at rest
+    min_stop_room_m: float = 0.05  # braking to rest at the plan's end assumes at least this much room
 
 
 class TrajectoryController:
@@ -43,7 +49,6 @@ class TrajectoryController:
         self._plan_time_s = 0.0
         self._speed_error_integral = 0.0
         self._acceleration_mps2 = 0.0  # output of the actuator lag
-        self._last_xy: np.ndarray | None = None  # ego position at the previous tick
 
     def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
         """Fix a new plan (ego frame at `ego`) in the world frame."""
@@ -72,7 +77,6 @@ class TrajectoryController:
     def control(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
         """(acceleration m/s^2, steering rad, positive left) for the next tick."""
         accel, steer = self._command(ego, time_s, dt_s)
-        self._last_xy = ego.xy
         blend = min(1.0, dt_s / max(self.config.acceleration_lag_s, 1e-9))
         self._acceleration_mps2 += blend * (accel - self._acceleration_mps2)
         # Braking stops the ego, it does not push it backwards (the lag would carry it through standstill).
@@ -88,10 +92,16 @@ class TrajectoryController:
         # Feed the acceleration planned one actuator lag ahead forward: it then acts on time.
         feed_forward = self._planned_acceleration(t + c.acceleration_lag_s)
         error = target_speed - ego.speed_mps
-        self._speed_error_integral = float(np.clip(self._speed_error_integral + error * dt_s, -5.0, 5.0))
         accel = feed_forward + c.speed_gain_per_s * error + c.speed_integral_gain_per_s2 * self._speed_error_integral
+        if -c.max_deceleration_mps2 < accel < c.max_acceleration_mps2:  # no integral windup while saturated
+            self._speed_error_integral = float(np.clip(self._speed_error_integral + error * dt_s, -5.0, 5.0))
         if target_speed <= 0.0:
             return self._stop(ego, dt_s), self._steer(ego)
+        if self._path_s[-1] - self._path_s[-2] < c.rest_speed_mps * PLAN_DT_S:
+            # The plan ends at rest: stop by its end even when behind its speed profile (0.5 s waypoints
+            # blur a sharp stop).
+            room = self._path_s[-1] - self._progress(ego)
+            accel = min(accel, -ego.speed_mps**2 / (2 * max(room, c.min_stop_room_m)))
         accel = float(np.clip(accel, -c.max_deceleration_mps2, c.max_acceleration_mps2))
         return accel, self._steer(ego)
 
@@ -104,34 +114,36 @@ class TrajectoryController:
         brake = c.speed_gain_per_s * ego.speed_mps + c.stop_brake_floor_mps2
         return float(-min(c.max_deceleration_mps2, brake, ego.speed_mps / dt_s))
 
-    def _course(self, ego: EgoState) -> float:
-        """Direction the tracked point (the box centre) moves in: in a turn a kinematic bicycle's centre
-        slips off its heading towards the inside, so steering the heading at the target over-steers."""
-        if self._last_xy is None:
-            return ego.yaw_rad
-        dx, dy = ego.xy - self._last_xy
-        return float(np.arctan2(dy, dx)) if np.hypot(dx, dy) > self.config.min_course_step_m else ego.yaw_rad
-
-    def _steer(self, ego: EgoState) -> float:
-        c = self.config
-        # Progress of the ego along the plan: closest point of the path.
+    def _progress(self, ego: EgoState) -> float:
+        """Arclength of the ego's closest point on the plan's path, m."""
         a, b = self._path_xy[:-1], self._path_xy[1:]
         ab = b - a
         t = np.clip(((ego.xy - a) * ab).sum(1) / np.maximum((ab**2).sum(1), 1e-12), 0.0, 1.0)
         foot = a + t[:, None] * ab
         i = int(np.argmin(((foot - ego.xy) ** 2).sum(1)))
-        s_ego = self._path_s[i] + t[i] * np.linalg.norm(ab[i])
+        return float(self._path_s[i] + t[i] * np.linalg.norm(ab[i]))
+
+    def _steer(self, ego: EgoState) -> float:
+        c = self.config
+        ab = self._path_xy[1:] - self._path_xy[:-1]
+        s_ego = self._progress(ego)
         lookahead = max(c.min_lookahead_m, abs(ego.speed_mps) * c.lookahead_time_s)
         s_target = s_ego + lookahead
         if s_target <= self._path_s[-1]:
             target = np.array([np.interp(s_target, self._path_s, self._path_xy[:, k]) for k in range(2)])
-        else:  # beyond the plan's end: extend along its last segment
-            direction = ab[-1] / max(np.linalg.norm(ab[-1]), 1e-9)
-            if np.linalg.norm(ab[-1]) < 1e-6:
+        else:  # beyond the plan's end: extend along its last segment that is long enough to have a direction
+            long_enough = np.flatnonzero(np.linalg.norm(ab, axis=1) >= c.min_direction_segment_m)
+            if not len(long_enough):
                 return 0.0
-            target = self._path_xy[-1] + direction * (s_target - self._path_s[-1])
+            last = ab[long_enough[-1]]
+            target = self._path_xy[-1] + last / np.linalg.norm(last) * (s_target - self._path_s[-1])
         dx, dy = target - ego.xy
-        alpha = np.arctan2(dy, dx) - self._course(ego)
+        alpha = np.arctan2(dy, dx) - ego.yaw_rad
         distance = max(np.hypot(dx, dy), 1e-3)
-        steer = np.arctan2(2.0 * self.wheelbase_m * np.sin(alpha), distance)
+        # Pure pursuit of the box centre: the arc to the target leaves along the centre's velocity, which
+        # slips by beta off the heading, and has the curvature 2 sin(beta) / wheelbase the steering gives
+        # it: tan(beta) = L sin(alpha) / (d + L cos(alpha)), tan(steer) = 2 tan(beta).
+        length = self.wheelbase_m
+        tan_beta = length * np.sin(alpha) / max(distance + length * np.cos(alpha), 1e-3)
+        steer = np.arctan(2.0 * tan_beta)
         return float(np.clip(steer, -c.max_steering_rad, c.max_steering_rad))

@@ -1,23 +1,30 @@
 """The privileged expert: follows the route with an ACC car-following model, yields by gap acceptance.
 
-It reads the ground-truth `SceneFrame` (all agents, the route), so it is the progress reference of
-closed loop and the expert log of open loop. On backends with an autopilot (SUMO) it hands the ego
-to the simulator's own driver model instead.
+It reads the ground truth (the `SceneFrame` with all agents and the route; the static map's lanes and
+drivable area), so it is the progress reference of closed loop and the expert log of open loop. On
+backends with an autopilot (SUMO) it hands the ego to the simulator's own driver model instead.
 
-Path: the route centerline, smoothed (highway-env's lanes do not always meet: the raw route kinks
-at the roundabout's entries and exits, and tracking a kink cuts over the road edge).
+Path: the route centerline, smoothed, blended in from where the ego is, and shifted sideways where
+the ego's box would come close to the drivable area's edge (highway-env's lanes do not always meet:
+the raw route kinks at the roundabout's entries and exits, and a box tracking it cuts over the edge).
+
+Prediction: agents on a lane follow each way the lane graph continues (they may turn at the next
+junction), others keep their turn rate; those speeding up keep doing so for a while.
 
 Longitudinal, in the spirit of PDM-Closed (nuPlan): a few speed proposals are rolled out with
 Treiber & Kesting's ACC model (IDM blended with the constant-acceleration heuristic, which does not
-over-brake for a vehicle that cuts in close but no slower than the ego), jerk-limited from the
-ego's current acceleration so that consecutive plans join smoothly. Each proposal drives towards
-- the target speed: a fraction of the speed limit / route-curvature profile (the proposals differ here),
-- the nearest agent on the path corridor ahead, and agents in a neighbouring lane predicted to cut in,
-- a virtual stopped obstacle before any conflict point where a crossing agent (predicted at constant
-  turn rate and speed) would occupy the corridor within `gap_acceptance_s` of the ego.
-The fastest proposal that keeps a constant-velocity time to collision of `min_ttc_s` against the
-predicted agents (the closed-loop TTC test, applied along the plan) is taken; if none does, the one
-that does best, an emergency stop included. Lateral: the smoothed route centerline.
+over-brake for a vehicle that cuts in close but no slower than the ego), jerk-limited from the ego's
+current acceleration and through the tracker's actuator lag, so that consecutive plans join smoothly
+and can be tracked. Each proposal drives towards
+- the target speed: a fraction of the speed limit / route-curvature profile (the proposals differ
+  here), capped to stop where the ego yields and to approach junctions slowly;
+- the nearest agent on the path corridor ahead, and agents alongside predicted to cut in.
+The ego yields to an agent predicted to cross its corridor within `gap_acceptance_s` of it: before
+the junction the conflict lies in (where lanes cross the path), else some metres before the conflict;
+once in a junction it clears it. The first proposal that keeps a constant-velocity time to collision
+of `min_ttc_s` against the predictions all along (the closed-loop TTC test, applied to the plan) is
+taken; if none does, the one that comes least close, a firm stop and, if every other one runs into an
+agent, an emergency stop included.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from envs.backend import AutopilotBackend
 from envs.geometry import box_corners, boxes_overlap, polyline_arclength, world_to_ego, wrap_angle
-from envs.scene import HISTORY_DT_S, SceneFrame, StaticMap
+from envs.scene import HISTORY_DT_S, EgoState, SceneFrame, StaticMap
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, PlannedTrajectory
 
 
@@ -40,7 +47,7 @@ class ExpertConfig:
     max_speed_mps: float = 30.0
     speed_limit_margin_mps: float = 0.5  # stay this far under the limit
     comfort_lateral_accel_mps2: float = 3.0  # sets the speed in curves
-    curve_decel_mps2: float = 1.5  # slow down ahead of curves at this rate
+    curve_decel_mps2: float = 1.5  # slow down ahead of curves (and junctions) at this rate
     min_target_speed_mps: float = 0.5
     # Car following: IDM parameters, blended with the constant-acceleration heuristic (ACC model).
     idm_max_accel_mps2: float = 1.5
@@ -48,39 +55,55 @@ class ExpertConfig:
     idm_time_headway_s: float = 1.5
     idm_jam_distance_m: float = 4.0
     acc_coolness: float = 0.99  # 0: plain IDM; near 1: trust the constant-acceleration heuristic
-    # Limits of the planned speed profile: within the comfort bounds (-4.05 m/s^2, 4.13 m/s^3), with
-    # room for the tracker's overshoot.
+    # Limits of the planned speed profile: within the comfort bounds (-4.05 m/s^2, 4.13 m/s^3 after
+    # the metric's smoothing), with room for the tracker's overshoot.
     max_decel_mps2: float = 3.5
     max_jerk_mps3: float = 2.5
-    firm_decel_mps2: float = 4.0  # a firm stop, quick but within the comfort bound on deceleration
-    firm_jerk_mps3: float = 20.0
+    firm_decel_mps2: float = 3.8  # a firm stop: quick, still within the comfort bound on deceleration
+    firm_jerk_mps3: float = 6.0
     emergency_decel_mps2: float = 6.0  # an emergency stop, when every other proposal comes within
-    emergency_jerk_mps3: float = 20.0  # `emergency_ttc_s` of a collision
-    emergency_ttc_s: float = 0.5
+    emergency_jerk_mps3: float = 20.0  # `emergency_ttc_s` of a collision (a TTC of 0 is a contact)
+    emergency_ttc_s: float = 0.1
+    actuator_lag_s: float = 0.2  # the tracker's first-order lag on acceleration (envs.controller)
     # Path.
-    corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     path_preview_m: float = 150.0  # >= 3 s at the top speed, and room to see curves and conflicts coming
     path_step_m: float = 1.0
     path_smoothing_m: float = 3.0  # half window of the moving average over the route centerline
-    road_edge_margin_m: float = 0.4  # kept between the ego's box on the path and the drivable area's edge
+    rejoin_m: float = 6.0  # the path leaves the ego where it is and joins the route over this distance
+    road_edge_margin_m: float = 0.55  # kept between the ego's box on the path and the drivable area's edge
     road_check_m: float = 40.0  # of the path checked against the drivable area
     max_road_shift_m: float = 1.0  # the most the path is shifted sideways to keep that margin
     road_shift_step_m: float = 0.1
     road_shift_ramp_m: float = 5.0  # shifts are blended in and out over this distance
-    # Yielding.
-    prediction_horizon_s: float = 5.0
+    # Prediction.
+    prediction_horizon_s: float = 5.0  # for yielding
     prediction_step_s: float = 0.25
-    gap_acceptance_s: float = 1.5  # required time gap to a crossing agent, before and after
-    stop_before_conflict_m: float = 7.0  # outside junctions, the ego's front stands this far before a conflict
-    junction_stop_margin_m: float = 1.0  # the ego's front stands this far before a junction it yields at
-    junction_commit_m: float = 1.5  # once the ego's front is this far into a junction, it clears it
-    junction_lane_half_width_m: float = 1.4  # a lane within the ego's half width plus this crosses the path,
-    junction_min_angle_rad: float = np.pi / 3  # at more than this angle (lanes branching off ours do not)
-    junction_check_m: float = 60.0  # of the path checked for crossing lanes
-    stop_decel_mps2: float = 1.5  # the target speed falls to 0 at the stop point at this rate
-    min_crossing_speed_mps: float = 3.0  # speed assumed to clear a conflict when starting from rest
+    lane_match_heading_rad: float = np.pi / 9  # an agent this well aligned with a lane it is on
+    on_lane_m: float = 1.0  # (its centerline this close) follows the lane graph
+    max_hypotheses: int = 4  # ways through the lane graph per agent
+    lane_successor_gap_m: float = 8.0  # a lane starting this close ahead of another's end (within the angle
+    lane_successor_angle_rad: float = np.pi / 4  # of its direction, heading within twice it) continues it
+    max_predicted_accel_mps2: float = 6.0  # agents speeding up are predicted to keep doing so, within this,
+    accel_horizon_s: float = 1.5  # for this long
+    erratic_speed_mps: float = 2.0  # an agent whose motion differs this much from its heading and speed slides
+    # Following and yielding.
+    corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     same_direction_rad: float = np.pi / 6  # an agent heading along the path within this merges, not crosses
-    lane_match_heading_rad: float = np.pi / 9  # an agent this well aligned with the lane it is on follows it
+    gap_acceptance_s: float = 1.5  # required time gap to a crossing agent, before and after
+    min_crossing_speed_mps: float = 3.0  # speed assumed to clear a conflict when starting from rest
+    stop_before_conflict_m: float = 7.0  # outside junctions, the ego's front stands this far before a conflict,
+    min_stop_gap_m: float = 2.0  # or, where it cannot stop comfortably so early, at least this far
+    stop_decel_mps2: float = 1.5  # the target speed falls to 0 at the stop point at this rate
+    yield_standstill_mps: float = 0.3  # slower than this while yielding, the ego waits where it is
+    # Junctions: where a lane crosses the path at more than `junction_min_angle_rad` within the ego's
+    # half width plus `junction_lane_half_width_m` (lanes branching off the ego's do not).
+    junction_min_angle_rad: float = np.pi / 3
+    junction_lane_half_width_m: float = 2.0
+    junction_check_m: float = 60.0  # of the path checked for crossing lanes
+    junction_stop_margin_m: float = 1.5  # the ego's front stands this far before a junction it yields at
+    junction_commit_m: float = 1.5  # once the ego's front is this far into a junction, it clears it
+    junction_approach_speed_mps: float = 4.0
+    junction_accel_mps2: float = 2.2  # for an extra proposal in a junction: clearing it briskly
     # Speed proposals and their check.
     speed_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25, 0.0)  # of the target speed profile
     rollout_step_s: float = 0.1
@@ -100,7 +123,7 @@ class ExpertPolicy:
         self.config = config
         self._env = None
         self._autopilot = False
-        self._road: tuple[int, RoadMap] | None = None  # (id of the static map, what the expert reads of it)
+        self._road: tuple[StaticMap, RoadMap] | None = None  # the static map and what the expert reads of it
 
     def attach(self, env) -> None:
         self._env = env.unwrapped
@@ -120,53 +143,87 @@ class ExpertPolicy:
             speed = max(0.0, scene.ego.speed_mps)
             t = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
             return PlannedTrajectory(np.stack([speed * t, np.zeros(PLAN_STEPS)], axis=1))
-        return PlannedTrajectory(self.plan(scene, self._road_map()))
+        return PlannedTrajectory(self.plan(scene, self._road_map(), self._env.backend.ego_wheelbase_m))
 
     def _road_map(self) -> "RoadMap":
         static_map = self._env.backend.static_map()
-        if self._road is None or self._road[0] != id(static_map):
-            self._road = (id(static_map), RoadMap(static_map))
+        if self._road is None or self._road[0] is not static_map:  # a new episode's map
+            c = self.config
+            self._road = (static_map, RoadMap(static_map, c.lane_successor_gap_m, c.lane_successor_angle_rad))
         return self._road[1]
 
     # ----------------------------------------------------------------------------------------
-    def plan(self, scene: SceneFrame, road: "RoadMap | None" = None) -> np.ndarray:
-        """(6, 2) ego-frame waypoints. With the road map the path keeps the ego's box on the drivable area
-        and agents on a lane are predicted to follow its curvature."""
+    def plan(self, scene: SceneFrame, road: "RoadMap | None" = None, wheelbase_m: float = 0.0) -> np.ndarray:
+        """(6, 2) ego-frame waypoints. With the road map the path keeps the ego's box (a centre-referenced
+        bicycle of `wheelbase_m`) on the drivable area, junctions are found and agents on a lane are
+        predicted along the lane graph."""
         c = self.config
         path = self._path_ahead(scene)
         if road is not None:
-            path = self._keep_on_road(path, scene.ego, road.drivable_area)
+            path = self._keep_on_road(path, scene.ego, road.drivable_area, wheelbase_m)
         path_s = polyline_arclength(path)
-        yaw_rates = _history_turn_rates(scene)
-        if road is not None:
-            on_lane = road.turn_rates(scene.all_agents, c.lane_match_heading_rad)
-            yaw_rates = np.where(np.isnan(on_lane), yaw_rates, on_lane)
-        junction = None if road is None else road.crossed(path, scene.ego.width_m / 2 + c.junction_lane_half_width_m,
-                                                          c.junction_min_angle_rad, round(c.junction_check_m / c.path_step_m))
-        leaders, stop_s = self._obstacles(scene, path, path_s, yaw_rates, junction)
-        # Yielding caps the target speed: braking at `stop_decel_mps2` to standstill at the stop point.
-        v_target = np.minimum(self._target_speeds(scene, path, path_s),
-                              np.sqrt(2 * c.stop_decel_mps2 * np.maximum(stop_s - path_s, 0.0)))
+        # Predictions, long and coarse for yielding, short and at the rollout's steps for the TTC check.
+        prediction_times = np.arange(c.prediction_step_s, c.prediction_horizon_s + 1e-9, c.prediction_step_s)
         times = c.rollout_step_s * np.arange(1, round(c.ttc_check_horizon_s / c.rollout_step_s) + 1)
-        agents_future = _predict_ctrv(scene.all_agents, yaw_rates, times)
-        # Comfortable proposals, fastest first; then a firm stop; an emergency stop only if all come too close.
-        proposals = [(f * v_target, c.max_decel_mps2, c.max_jerk_mps3) for f in c.speed_fractions]
-        proposals.append((0.0 * v_target, c.firm_decel_mps2, c.firm_jerk_mps3))
-        proposals.append((0.0 * v_target, c.emergency_decel_mps2, c.emergency_jerk_mps3))
-        best_ttc, best_s = -1.0, None
-        for k, (desired, decel, jerk) in enumerate(proposals):
-            if k == len(proposals) - 1 and best_ttc >= c.emergency_ttc_s:
-                break
-            s, v = self._rollout(scene, path_s, desired, leaders, decel, jerk)
-            ttc = self._min_ttc(scene, path, path_s, s[: len(times)], v[: len(times)], agents_future)
-            if ttc > best_ttc:  # ties keep the gentler proposal
-                best_ttc, best_s = ttc, s
-            if ttc >= c.min_ttc_s:
-                break
+        grid = np.union1d(prediction_times, times)
+        owner, futures = self._predict(scene, road, grid)
+        predicted = futures[:, np.searchsorted(grid, prediction_times)]
+        near_future = futures[:, np.searchsorted(grid, times)]
+        junction = None if road is None else road.junctions(
+            path, scene.ego.width_m / 2 + c.junction_lane_half_width_m, c.junction_min_angle_rad, c.on_lane_m,
+            round(c.junction_check_m / c.path_step_m))
+        committed = _in_junction(junction, path_s, scene.ego.length_m / 2, c.junction_commit_m)
+        leaders, stop_s = self._obstacles(scene, path, path_s, owner, predicted, prediction_times, junction, committed)
+        if stop_s < np.inf and scene.ego.speed_mps < c.yield_standstill_mps:
+            stop_s = min(stop_s, 0.0)  # standing to yield: wait until clear, no inching to the next stop point
+        v_target = self._capped_target_speeds(scene, path, path_s, stop_s, junction)
+        s = self._choose_profile(scene, path, path_s, v_target, leaders, committed, owner, near_future)
         per_waypoint = round(PLAN_DT_S / c.rollout_step_s)
-        samples = np.minimum(best_s[per_waypoint - 1 :: per_waypoint], path_s[-1])
+        samples = np.minimum(s[per_waypoint - 1 :: per_waypoint], path_s[-1])
         world = np.stack([np.interp(samples, path_s, path[:, 0]), np.interp(samples, path_s, path[:, 1])], axis=1)
         return world_to_ego(world, scene.ego.xy, scene.ego.yaw_rad)
+
+    def _capped_target_speeds(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, stop_s: float,
+                              junction: np.ndarray | None) -> np.ndarray:
+        """(K,) target speed along the path: limit and curves, braking to stand at `stop_s` (to yield) at
+        `stop_decel_mps2`, and slow enough before junctions to stop there when a conflict shows up late."""
+        c = self.config
+        v_target = np.minimum(self._target_speeds(scene, path, path_s),
+                              np.sqrt(2 * c.stop_decel_mps2 * np.maximum(stop_s - path_s, 0.0)))
+        for front_at_start in _junction_starts(junction, path_s) - scene.ego.length_m / 2:
+            before = path_s < front_at_start
+            v_target[before] = np.minimum(v_target[before], np.sqrt(
+                c.junction_approach_speed_mps**2 + 2 * c.curve_decel_mps2 * (front_at_start - path_s[before])))
+        return v_target
+
+    def _choose_profile(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, v_target: np.ndarray,
+                        leaders: list, committed: bool, owner: np.ndarray, near_future: np.ndarray) -> np.ndarray:
+        """(T,) distance along the path every `rollout_step_s` of the chosen speed proposal.
+
+        Comfortable proposals, fastest first (in a junction one clearing it briskly before them), then a
+        firm stop, and an emergency stop only if all of them run into an agent. Each is scored by (comes
+        within `emergency_ttc_s` of a collision, summed shortfall of its TTC under `min_ttc_s` along the
+        checked part of the plan); the first without shortfall is taken, else the best scored."""
+        c = self.config
+        accel, decel, jerk = c.idm_max_accel_mps2, c.max_decel_mps2, c.max_jerk_mps3
+        proposals = [(f * v_target, accel, decel, jerk) for f in c.speed_fractions]
+        if committed:
+            proposals.insert(0, (v_target, c.junction_accel_mps2, decel, jerk))
+        proposals.append((0.0 * v_target, accel, c.firm_decel_mps2, c.firm_jerk_mps3))
+        proposals.append((0.0 * v_target, accel, c.emergency_decel_mps2, c.emergency_jerk_mps3))
+        checked = near_future.shape[1]
+        best_score, best_s = None, None
+        for k, (desired, max_accel, max_decel, max_jerk) in enumerate(proposals):
+            if k == len(proposals) - 1 and not best_score[0]:
+                break
+            s, v = self._rollout(scene, path_s, desired, leaders, max_accel, max_decel, max_jerk)
+            ttc = self._ttc_along(scene, path, path_s, s[:checked], v[:checked], owner, near_future)
+            score = (bool((ttc < c.emergency_ttc_s).any()), float(np.maximum(c.min_ttc_s - ttc, 0.0).sum()))
+            if best_score is None or score < best_score:  # ties keep the earlier, gentler proposal
+                best_score, best_s = score, s
+            if score[1] == 0.0:
+                break
+        return best_s
 
     def _path_ahead(self, scene: SceneFrame) -> np.ndarray:
         """(K, 2) smoothed route centerline from the ego's projection on, `path_preview_m` long, every `path_step_m`."""
@@ -178,17 +235,23 @@ class ExpertPolicy:
         raw = _along_polyline(pts, s_route, scene.route_progress_m + offsets)
         kernel = np.full(2 * half + 1, 1.0 / (2 * half + 1))
         smooth = np.stack([np.convolve(raw[:, k], kernel, mode="valid") for k in range(2)], axis=1)
-        # Start the path at the ego: the route may be offset laterally from where it drives.
-        return np.concatenate([scene.ego.xy[None], smooth[1:]])
+        # Start the path at the ego, off the route as it may be, and blend back onto the route.
+        along = c.path_step_m * np.arange(len(smooth))
+        return smooth + (scene.ego.xy - smooth[0]) * np.maximum(0.0, 1.0 - along / c.rejoin_m)[:, None]
 
-    def _keep_on_road(self, path: np.ndarray, ego, area) -> np.ndarray:
+    def _keep_on_road(self, path: np.ndarray, ego: EgoState, area, wheelbase_m: float) -> np.ndarray:
         """Shift the path sideways where the ego's box on it would come closer than `road_edge_margin_m` to
-        the drivable area's edge (the route's lanes need not join smoothly: highway-env's roundabout)."""
+        the drivable area's edge (the route's lanes need not join smoothly: highway-env's roundabout).
+
+        In a curve the box of a centre-referenced bicycle points out of the curve by its slip angle
+        asin(curvature x wheelbase / 2): its rear swings inside, its front outside."""
         c = self.config
         n = min(len(path), round(c.road_check_m / c.path_step_m) + 1)
         d = np.gradient(path[:n], axis=0)
-        yaw = np.arctan2(d[:, 1], d[:, 0])
-        normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=-1)  # (n, 2), to the left
+        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        normal = np.stack([-np.sin(heading), np.cos(heading)], axis=-1)  # (n, 2), to the left
+        curvature = np.gradient(heading) / np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+        yaw = heading - np.arcsin(np.clip(curvature * wheelbase_m / 2, -1.0, 1.0))
         k = round(c.max_road_shift_m / c.road_shift_step_m)
         shifts = c.road_shift_step_m * np.array(sorted(range(-k, k + 1), key=abs))  # (C,), smallest first
         centres = path[:n, None] + shifts[None, :, None] * normal[:, None]  # (n, C, 2)
@@ -197,14 +260,13 @@ class ExpertPolicy:
         corners = box_corners(boxes)
         inside = shapely.contains_xy(area, corners[..., 0], corners[..., 1]).all(axis=-1)  # (n, C)
         shift = np.where(inside.any(axis=1), shifts[inside.argmax(axis=1)], 0.0)
-        shift[0] = 0.0  # the path starts at the ego
         if not shift.any():
             return path
         # Hold each shift over the ramp, then blend: the shifted path stays smooth and keeps the margin.
         width = 2 * round(c.road_shift_ramp_m / c.path_step_m) + 1
         held = maximum_filter1d(np.maximum(shift, 0.0), width) + minimum_filter1d(np.minimum(shift, 0.0), width)
         shift = uniform_filter1d(held, width)
-        shift[0] = 0.0
+        shift *= np.minimum(1.0, c.path_step_m * np.arange(n) / c.rejoin_m)  # the path starts at the ego
         shifted = path.copy()
         shifted[:n] += shift[:, None] * normal
         return shifted
@@ -213,10 +275,9 @@ class ExpertPolicy:
         c = self.config
         limit = scene.speed_limit_mps if np.isfinite(scene.speed_limit_mps) else c.max_speed_mps
         v_max = min(c.max_speed_mps, limit - c.speed_limit_margin_mps)
-        # Curvature of the route part only: the joint to the ego is no curve.
-        heading = np.unwrap(np.arctan2(np.diff(path[1:, 1]), np.diff(path[1:, 0])))
-        curvature = np.abs(np.gradient(heading) / c.path_step_m)
-        curvature = np.concatenate([curvature[:1], curvature, curvature[-1:]])
+        heading = np.unwrap(np.arctan2(np.diff(path[:, 1]), np.diff(path[:, 0])))
+        curvature = np.abs(np.gradient(heading) / np.maximum(np.diff(path_s), 1e-6))
+        curvature = np.concatenate([curvature, curvature[-1:]])
         v_local = np.minimum(v_max, np.sqrt(c.comfort_lateral_accel_mps2 / np.maximum(curvature, 1e-6)))
         # Slow down ahead of curves: v(s)^2 <= v(s')^2 + 2 b (s' - s).
         allowed = np.sqrt(np.min(v_local[None, :] ** 2 + 2 * c.curve_decel_mps2
@@ -226,22 +287,25 @@ class ExpertPolicy:
 
     # ----------------------------------------------------------------------------------------
     def _rollout(self, scene: SceneFrame, path_s: np.ndarray, desired: np.ndarray, leaders: list,
-                 max_decel: float, max_jerk: float) -> tuple[np.ndarray, np.ndarray]:
+                 max_accel: float, max_decel: float, max_jerk: float) -> tuple[np.ndarray, np.ndarray]:
         """(T,), (T,): distance along the path and speed every `rollout_step_s` over the plan horizon,
         following `leaders` [(gap m, speed m/s)] that keep their speed."""
         c = self.config
         dt = c.rollout_step_s
-        s, speed, accel = 0.0, max(0.0, scene.ego.speed_mps), scene.ego.acceleration_mps2
+        s, speed = 0.0, max(0.0, scene.ego.speed_mps)
+        command = accel = scene.ego.acceleration_mps2
         gaps = np.array([g for g, _ in leaders])
         speeds = np.array([v for _, v in leaders])
+        blend = min(1.0, dt / c.actuator_lag_s)
         out_s, out_v = [], []
         for _ in range(round(PLAN_STEPS * PLAN_DT_S / dt)):
-            wanted = self._acc(speed, float(np.interp(s, path_s, desired)), gaps - s, speeds)
-            wanted = float(np.clip(wanted, -max_decel, c.idm_max_accel_mps2))
-            accel = float(np.clip(wanted, accel - max_jerk * dt, accel + max_jerk * dt))
+            wanted = self._acc(speed, float(np.interp(s, path_s, desired)), gaps - s, speeds, max_accel)
+            wanted = float(np.clip(wanted, -max_decel, max_accel))
+            command = float(np.clip(wanted, command - max_jerk * dt, command + max_jerk * dt))
+            accel += blend * (command - accel)  # what the tracker's actuator makes of it
             new_speed = max(0.0, speed + accel * dt)
             if new_speed == 0.0:
-                accel = 0.0  # standing still: braking does not push backwards
+                command = accel = 0.0  # standing still: braking does not push backwards
             s += 0.5 * (speed + new_speed) * dt
             speed = new_speed
             gaps = gaps + speeds * dt
@@ -249,10 +313,11 @@ class ExpertPolicy:
             out_v.append(speed)
         return np.array(out_s), np.array(out_v)
 
-    def _acc(self, v: float, v_desired: float, gaps_m: np.ndarray, obstacle_speeds: np.ndarray) -> float:
-        """ACC model acceleration (Treiber & Kesting, Traffic Flow Dynamics 11.3), the least over obstacles."""
+    def _acc(self, v: float, v_desired: float, gaps_m: np.ndarray, obstacle_speeds: np.ndarray, a: float) -> float:
+        """ACC model acceleration (Treiber & Kesting, Traffic Flow Dynamics 11.3) with maximum acceleration
+        `a`, the least over obstacles."""
         c = self.config
-        a, b = c.idm_max_accel_mps2, c.idm_comfort_decel_mps2
+        b = c.idm_comfort_decel_mps2
         free = a * (1.0 - (v / v_desired) ** 4) if v_desired > 0.0 else -np.inf
         if not len(gaps_m):
             return free
@@ -266,116 +331,190 @@ class ExpertPolicy:
         # The blend tempers the reaction to obstacles only, not the braking to a lower desired speed.
         return float(min(free, np.min(np.where(idm >= cah, idm, blended))))
 
-    def _obstacles(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, yaw_rates: np.ndarray,
-                   junction: np.ndarray | None) -> tuple[list[tuple[float, float]], float]:
+    def _predict(self, scene: SceneFrame, road: "RoadMap | None", times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hypotheses of the agents' future: (R,) the agent of each and (R, T, 4) its centre x, y, yaw and speed.
+
+        An agent driving along a lane follows each way the lane graph continues (it may turn at the next
+        junction); one off the lanes keeps its last turn rate. Either keeps speeding up as over its last
+        history frame for `accel_horizon_s` (pulling out), but one braking keeps its speed (it may as well
+        pull away again; at a crossing that is the worse case). One that moved unlike its heading and speed
+        say (a wreck sliding after a crash) keeps the motion seen over its last history frame."""
+        c = self.config
+        agents = scene.all_agents
+        velocity = agents.velocities_xy_mps.copy()
+        yaw_rate = np.zeros(len(agents))
+        accel = np.zeros(len(agents))
+        erratic = np.zeros(len(agents), dtype=bool)
+        hist = scene.agents
+        index = {int(i): k for k, i in enumerate(hist.ids)}
+        for j, agent_id in enumerate(agents.ids.tolist()):
+            k = index.get(agent_id)
+            if k is None or not hist.history_valid[k, -1]:
+                continue
+            past = hist.history_boxes[k, -1]
+            turn = wrap_angle(agents.boxes[j, 2] - past[2])
+            moved = (agents.boxes[j, :2] - past[:2]) / HISTORY_DT_S
+            mean_heading = past[2] + turn / 2  # the chord of a turn at constant rate
+            expected = agents.speeds_mps[j] * np.array([np.cos(mean_heading), np.sin(mean_heading)])
+            if np.linalg.norm(moved - expected) > c.erratic_speed_mps:
+                velocity[j], erratic[j] = moved, True
+            else:
+                yaw_rate[j] = turn / HISTORY_DT_S
+                # The mean speed over the frame is the speed at its middle.
+                accel[j] = np.clip((agents.speeds_mps[j] - np.linalg.norm(moved)) / (HISTORY_DT_S / 2),
+                                   0.0, c.max_predicted_accel_mps2)
+        distance, speed = _travel(np.linalg.norm(velocity, axis=1), accel, times, c.accel_horizon_s)
+        ctrv = _predict_ctrv(agents, velocity, yaw_rate, times, distance, speed)
+        on_lanes = [None] * len(agents) if road is None else road.lane_futures(
+            agents, ~erratic, times, distance, speed, c.lane_match_heading_rad, c.on_lane_m, c.max_hypotheses)
+        owner, futures = [], []
+        for j, lanes in enumerate(on_lanes):
+            hypotheses = ctrv[j][None] if lanes is None else lanes
+            owner += [j] * len(hypotheses)
+            futures.append(hypotheses)
+        if not futures:
+            return np.zeros(0, dtype=int), np.zeros((0, len(times), 4))
+        return np.array(owner), np.concatenate(futures)
+
+    def _obstacles(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, owner: np.ndarray,
+                   predicted: np.ndarray, times: np.ndarray, junction: np.ndarray | None,
+                   committed: bool) -> tuple[list[tuple[float, float]], float]:
         """Leaders [(gap from the ego's front to their back along the path m, their speed along it m/s)],
-        and how far the ego may drive before it has to stand to yield (inf: no need).
+        and how far the ego may drive before it has to stand to yield (inf: no need), given the agents'
+        predicted hypotheses (`owner`, `predicted` (R, T, 4) at `times`).
 
         `junction` (K,) marks the path samples that other lanes cross: the ego yields to a conflict in a
-        junction before the junction, and once its front is in one it clears it (waiting inside blocks
-        the crossing traffic, which then runs into it)."""
+        junction before the junction, and once `committed` to one it yields to nothing (waiting inside
+        blocks the crossing traffic, which then runs into it; the TTC check still brakes for danger)."""
         c = self.config
         agents = scene.all_agents
         if not len(agents):
             return [], np.inf
         ego = scene.ego
-        leaders, stop_s = [], np.inf
+        stop_s = np.inf
         # Agents on the corridor now: leaders; the nearest suffices.
         s_now, lat_now, tangent_now = _project_points(agents.boxes[:, :2], path, path_s)
         half = ego.width_m / 2 + agents.boxes[:, 4] / 2 + c.corridor_margin_m
         ahead = (np.abs(lat_now) < half) & (s_now > 0.0) & (s_now < path_s[-1] - 1e-6)
         along = np.einsum("nd,nd->n", agents.velocities_xy_mps, tangent_now)
         gap_now = s_now - ego.length_m / 2 - agents.boxes[:, 3] / 2
+        followed = set()
         if ahead.any():
-            j = np.flatnonzero(ahead)[np.argmin(gap_now[ahead])]
-            leaders.append((float(gap_now[j]), max(0.0, float(along[j]))))
+            followed.add(int(np.flatnonzero(ahead)[np.argmin(gap_now[ahead])]))
         # Agents predicted to enter the corridor.
         braking_distance = ego.speed_mps**2 / (2 * c.max_decel_mps2)
-        times = np.arange(c.prediction_step_s, c.prediction_horizon_s + 1e-9, c.prediction_step_s)
-        predicted = _predict_ctrv(agents, yaw_rates, times)[..., :2]  # (N, T, 2)
         path_heading = np.arctan2(tangent_now[:, 1], tangent_now[:, 0])
         same_direction = np.abs(wrap_angle(agents.boxes[:, 2] - path_heading)) < c.same_direction_rad
-        for j in np.flatnonzero(~ahead):
+        for r, j in enumerate(owner):
             behind_in_lane = np.abs(lat_now[j]) < half[j] and s_now[j] <= 0.0
-            if behind_in_lane:
-                continue  # followers adapt to us
-            s_p, lat_p, _ = _project_points(predicted[j], path, path_s)
+            if ahead[j] or behind_in_lane:
+                continue  # a leader, or a follower: followers adapt to us
+            s_p, lat_p, _ = _project_points(predicted[r, :, :2], path, path_s)
             inside = (np.abs(lat_p) < half[j]) & (s_p > 0.0) & (s_p < path_s[-1] - 1e-6)
             if not inside.any():
                 continue
             if same_direction[j] and np.isfinite(s_now[j]):
                 # Cutting in from alongside: follow it from now if it is ahead, else it merges behind.
                 if s_now[j] > 0.0:
-                    leaders.append((float(gap_now[j]), max(0.0, float(along[j]))))
+                    followed.add(int(j))
                 continue
             t_in, t_out = times[inside][0], times[inside][-1]
             s_conflict = float(s_p[inside][0])
             d_front = s_conflict - ego.length_m / 2 - agents.boxes[j, 4] / 2
             if d_front < braking_distance:
-                continue  # committed: cannot stop before it any more
+                continue  # too late to stop before it
             v_go = max(ego.speed_mps, c.min_crossing_speed_mps)
             ego_in = d_front / v_go
             ego_out = (d_front + ego.length_m + agents.boxes[j, 3] + agents.boxes[j, 4]) / v_go
-            if ego_in < t_out + c.gap_acceptance_s and ego_out > t_in - c.gap_acceptance_s:
-                stop_s = min(stop_s, self._yield_point(path_s, s_conflict, d_front, ego.length_m, junction))
+            if not committed and ego_in < t_out + c.gap_acceptance_s and ego_out > t_in - c.gap_acceptance_s:
+                stop_s = min(stop_s, self._yield_point(path_s, s_conflict, d_front, ego, junction,
+                                                       braking_distance))
+        leaders = [(float(gap_now[j]), max(0.0, float(along[j]))) for j in sorted(followed)]
         return leaders, stop_s
 
-    def _yield_point(self, path_s: np.ndarray, s_conflict: float, d_front: float, ego_length_m: float,
-                     junction: np.ndarray | None) -> float:
+    def _yield_point(self, path_s: np.ndarray, s_conflict: float, d_front: float, ego: EgoState,
+                     junction: np.ndarray | None, braking_distance_m: float) -> float:
         """How far the ego may drive when it yields to a conflict `d_front` ahead of its front."""
         c = self.config
+        comfortable_stop_m = ego.speed_mps**2 / (2 * c.idm_comfort_decel_mps2)
         i = int(np.searchsorted(path_s, s_conflict))
         if junction is None or i >= len(junction) or not junction[i]:
-            return d_front - c.stop_before_conflict_m
+            # As far back as it can stop without braking hard, short of the conflict.
+            return max(d_front - c.stop_before_conflict_m, min(comfortable_stop_m, d_front - c.min_stop_gap_m))
         start = i
         while start > 0 and junction[start - 1]:
             start -= 1
-        front_to_junction = path_s[start] - ego_length_m / 2
-        return front_to_junction - c.junction_stop_margin_m if front_to_junction > -c.junction_commit_m else np.inf
+        front_to_junction = path_s[start] - ego.length_m / 2
+        if front_to_junction - c.junction_stop_margin_m < braking_distance_m:
+            return np.inf  # too close to stop before the junction: clear it
+        return front_to_junction - c.junction_stop_margin_m
 
-    def _min_ttc(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, s: np.ndarray, v: np.ndarray,
-                 agents_future: np.ndarray) -> float:
-        """Least constant-velocity time to collision (the closed-loop TTC test) over the ego's planned
-        states `s`, `v` (T,) against the agents' predicted states (N, T, 3: x, y, yaw); 0 for a predicted
-        contact, inf if none within the projection."""
+    def _ttc_along(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, s: np.ndarray, v: np.ndarray,
+                   owner: np.ndarray, agents_future: np.ndarray) -> np.ndarray:
+        """(T,) constant-velocity time to collision (the closed-loop TTC test) at each of the ego's planned
+        states `s`, `v` (T,) against the agents' predicted hypotheses (`owner` (R,), (R, T, 4): x, y, yaw,
+        speed); 0 for a predicted contact, inf if none within the projection or where the ego stands."""
         c = self.config
         agents = scene.all_agents
+        ttc = np.full(len(s), np.inf)
         moving = v > c.stopped_speed_mps
-        if not len(agents) or not moving.any():
-            return np.inf
+        if not len(owner) or not moving.any():
+            return ttc
         ego = scene.ego
+        steps = np.flatnonzero(moving)
         s, v, agents_future = s[moving], v[moving], agents_future[:, moving]
+        length, width = agents.boxes[owner, 3], agents.boxes[owner, 4]
         xy = np.stack([np.interp(s, path_s, path[:, k]) for k in range(2)], axis=1)
         heading = np.unwrap(np.arctan2(np.diff(path[:, 1]), np.diff(path[:, 0])))
         yaw = np.interp(s, 0.5 * (path_s[:-1] + path_s[1:]), heading)
         direction = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)  # (T, 2)
         # Agents behind the ego's rear axle (by angle) are not tested, as in the metric.
         rear_axle = xy - 0.25 * ego.length_m * direction
-        ray = agents_future[..., :2] - rear_axle[None]  # (N, T, 2)
+        ray = agents_future[..., :2] - rear_axle[None]  # (R, T, 2)
         angle = np.arctan2(direction[None, :, 0] * ray[..., 1] - direction[None, :, 1] * ray[..., 0],
                            np.einsum("td,ntd->nt", direction, ray))
         tested = np.abs(angle) <= c.behind_angle_rad
         projection = c.ttc_projection_step_s * np.arange(round(c.ttc_projection_s / c.ttc_projection_step_s) + 1)
-        speed = agents.speeds_mps[:, None, None]
-        agent_xy = agents_future[:, :, None, :2] + speed[..., None] * projection[None, None, :, None] * np.stack(
-            [np.cos(agents_future[..., 2]), np.sin(agents_future[..., 2])], axis=-1)[:, :, None, :]  # (N, T, P, 2)
+        yaw_a = agents_future[..., 2]
+        agent_velocity = agents_future[..., 3:] * np.stack([np.cos(yaw_a), np.sin(yaw_a)], axis=-1)  # (R, T, 2)
+        agent_xy = agents_future[:, :, None, :2] + agent_velocity[:, :, None] * projection[None, None, :, None]
         ego_xy = xy[:, None, :] + (v[:, None] * projection[None, :])[..., None] * direction[:, None, :]  # (T, P, 2)
         # Only agents that can come within reach over the projection need the box test.
-        reach = 0.5 * (np.hypot(ego.length_m, ego.width_m) + np.hypot(agents.boxes[:, 3], agents.boxes[:, 4]))
+        reach = 0.5 * (np.hypot(ego.length_m, ego.width_m) + np.hypot(length, width))
         near = tested & (np.linalg.norm(agent_xy - ego_xy[None], axis=-1).min(axis=-1) <= reach[:, None])
         n, t = np.nonzero(near)
         if not len(n):
-            return np.inf
+            return ttc
         ego_boxes = np.concatenate([ego_xy[t], np.broadcast_to(np.stack(
             [yaw[t], np.full(len(t), ego.length_m), np.full(len(t), ego.width_m)], axis=-1)[:, None],
             (len(t), len(projection), 3))], axis=-1)
         agent_boxes = np.concatenate([agent_xy[n, t], np.broadcast_to(np.stack(
-            [agents_future[n, t, 2], agents.boxes[n, 3], agents.boxes[n, 4]], axis=-1)[:, None],
+            [agents_future[n, t, 2], length[n], width[n]], axis=-1)[:, None],
             (len(t), len(projection), 3))], axis=-1)
         hit = boxes_overlap(ego_boxes, agent_boxes)  # (pairs, P)
-        if not hit.any():
-            return np.inf
-        return float(projection[hit.argmax(axis=1)[hit.any(axis=1)]].min())
+        first = np.where(hit.any(axis=1), projection[hit.argmax(axis=1)], np.inf)
+        np.minimum.at(ttc, steps[t], first)
+        return ttc
+
+
+def _heading(vector: np.ndarray) -> float:
+    """Direction of a 2-vector, rad."""
+    return float(np.arctan2(vector[1], vector[0]))
+
+
+def _in_junction(junction: np.ndarray | None, path_s: np.ndarray, front_m: float, commit_m: float) -> bool:
+    """Whether the ego (its centre at the path's start, front `front_m` on) is in a junction: its body
+    on a marked sample of a run that began at least `commit_m` behind its front."""
+    if junction is None or not junction[path_s <= front_m].any():
+        return False
+    return bool(junction[0] or path_s[np.argmax(junction)] < front_m - commit_m)
+
+
+def _junction_starts(junction: np.ndarray | None, path_s: np.ndarray) -> np.ndarray:
+    """Arclengths at which the path enters a junction (a run of marked samples)."""
+    if junction is None:
+        return np.zeros(0)
+    return path_s[np.flatnonzero(junction & ~np.concatenate([[False], junction[:-1]]))]
 
 
 def _along_polyline(points: np.ndarray, s_points: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -411,62 +550,69 @@ def _project_points(points: np.ndarray, path: np.ndarray, path_s: np.ndarray):
     return s, lateral, tangent
 
 
-def _history_turn_rates(scene: SceneFrame) -> np.ndarray:
-    """(N,) yaw rate of every agent over its last history frame (0 without one), rad/s."""
-    agents = scene.all_agents
-    yaw_rate = np.zeros(len(agents))
-    hist = scene.agents
-    if len(hist.ids):
-        index = {int(i): k for k, i in enumerate(hist.ids)}
-        for j, agent_id in enumerate(agents.ids.tolist()):
-            k = index.get(agent_id)
-            if k is not None and hist.history_valid[k, -1]:
-                yaw_rate[j] = wrap_angle(agents.boxes[j, 2] - hist.history_boxes[k, -1, 2]) / HISTORY_DT_S
-    return yaw_rate
+def _travel(speed: np.ndarray, accel: np.ndarray, times_s: np.ndarray, accel_horizon_s: float):
+    """(N, T) distance and speed at `times_s` of agents keeping `accel` (N,) >= 0 for at most
+    `accel_horizon_s`, then their speed."""
+    held = np.minimum(times_s, accel_horizon_s)[None]
+    end_speed = speed[:, None] + accel[:, None] * held
+    distance = speed[:, None] * held + 0.5 * accel[:, None] * held**2 + end_speed * (times_s[None] - held)
+    return distance, end_speed
 
 
-def _predict_ctrv(agents, yaw_rate: np.ndarray, times_s: np.ndarray) -> np.ndarray:
-    """(N, T, 3) centre x, y and yaw of every agent at constant speed and turn rate."""
-    yaw = agents.boxes[:, 2]
-    heading = yaw[:, None] + yaw_rate[:, None] * times_s[None]  # (N, T)
+def _predict_ctrv(agents, velocity: np.ndarray, yaw_rate: np.ndarray, times_s: np.ndarray, distance: np.ndarray,
+                  speed: np.ndarray) -> np.ndarray:
+    """(N, T, 4) centre x, y, yaw and speed of every agent turning at a constant rate, at increasing `times_s`,
+    having travelled `distance` (N, T) at `speed` (N, T)."""
+    course = np.arctan2(velocity[:, 1], velocity[:, 0])
+    turn = yaw_rate[:, None] * times_s[None]  # (N, T)
     # Integrate in small steps: exact enough and free of the yaw_rate -> 0 singularity.
     dt = np.diff(np.concatenate([[0.0], times_s]))
-    mid_heading = heading - yaw_rate[:, None] * dt[None] / 2
-    step = agents.speeds_mps[:, None, None] * dt[None, :, None] * np.stack([np.cos(mid_heading), np.sin(mid_heading)], -1)
-    return np.concatenate([agents.boxes[:, None, :2] + np.cumsum(step, axis=1), heading[..., None]], axis=-1)
+    mid_course = course[:, None] + turn - yaw_rate[:, None] * dt[None] / 2
+    step = np.diff(np.concatenate([np.zeros((len(distance), 1)), distance], axis=1), axis=1)
+    direction = np.stack([np.cos(mid_course), np.sin(mid_course)], -1)
+    xy = agents.boxes[:, None, :2] + np.cumsum(step[..., None] * direction, axis=1)
+    yaw = agents.boxes[:, 2, None] + turn
+    return np.concatenate([xy, yaw[..., None], speed[..., None]], axis=-1)
+
+
+JOINED_M = 0.5  # lane ends and starts this close are joined
 
 
 class RoadMap:
     """What the expert reads of the static map: the drivable area, prepared for point tests (a copy: the
-    map's own stays untouched), and the lane centerlines as segments with their curvature."""
+    map's own stays untouched), and the lane centerlines as flat segments and as a lane graph."""
 
-    def __init__(self, static_map: StaticMap):
+    def __init__(self, static_map: StaticMap, successor_gap_m: float, successor_angle_rad: float):
         self.drivable_area = shapely.from_wkb(shapely.to_wkb(static_map.drivable_area))
         shapely.prepare(self.drivable_area)
-        starts, ends, curvatures, half_widths = [], [], [], []
-        for line in static_map.centerlines():
-            p = line.points_xy_m
-            if len(p) < 2:
-                continue
-            d = np.diff(p, axis=0)
-            length = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
-            heading = np.arctan2(d[:, 1], d[:, 0])
-            # Turn per metre at the inner vertices; a segment takes the mean of its two ends.
-            vertex = np.concatenate([[0.0], wrap_angle(np.diff(heading)) / (0.5 * (length[:-1] + length[1:])), [0.0]])
-            curvatures.append(0.5 * (vertex[:-1] + vertex[1:]))
-            starts.append(p[:-1])
-            ends.append(p[1:])
-            half_widths.append(np.full(len(d), 0.5 * line.lane_width_m))
-        self._a = np.concatenate(starts) if starts else np.zeros((0, 2))
-        self._b = np.concatenate(ends) if ends else np.zeros((0, 2))
-        self._curvature = np.concatenate(curvatures) if curvatures else np.zeros(0)
-        self._half_width = np.concatenate(half_widths) if half_widths else np.zeros(0)
+        self._lanes = [line.points_xy_m for line in static_map.centerlines() if len(line.points_xy_m) >= 2]
+        # Every lane's segments, flat: start, end, lane, arclength of the start along the lane.
+        self._a = np.concatenate([p[:-1] for p in self._lanes]) if self._lanes else np.zeros((0, 2))
+        self._b = np.concatenate([p[1:] for p in self._lanes]) if self._lanes else np.zeros((0, 2))
+        self._lane = np.concatenate([np.full(len(p) - 1, i) for i, p in enumerate(self._lanes)]).astype(int) \
+            if self._lanes else np.zeros(0, dtype=int)
+        self._s0 = np.concatenate([polyline_arclength(p)[:-1] for p in self._lanes]) if self._lanes else np.zeros(0)
         ab = self._b - self._a
         self._heading = np.arctan2(ab[:, 1], ab[:, 0])
+        # Lane B continues lane A where it starts at A's end, or a little ahead of it and heading about
+        # the same way (highway-env's roundabout leaves gaps of metres between its entries, exits and
+        # ring); not where it only starts beside A's end (the next lane over).
+        self._successors = []
+        for p in self._lanes:
+            end_heading = _heading(p[-1] - p[-2])
+            self._successors.append([
+                j for j, q in enumerate(self._lanes)
+                if np.linalg.norm(q[0] - p[-1]) <= JOINED_M
+                or (np.linalg.norm(q[0] - p[-1]) <= successor_gap_m
+                    and abs(wrap_angle(_heading(q[0] - p[-1]) - end_heading)) <= successor_angle_rad
+                    and abs(wrap_angle(_heading(q[1] - q[0]) - end_heading)) <= 2 * successor_angle_rad)])
+        self._routes_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
 
-    def crossed(self, path: np.ndarray, half_width_m: float, min_angle_rad: float, count: int) -> np.ndarray:
-        """(K,) bool: the first `count` path points that a lane at more than `min_angle_rad` to the path
-        passes within `half_width_m` of (a junction)."""
+    def junctions(self, path: np.ndarray, half_width_m: float, min_angle_rad: float, on_lane_m: float,
+                  count: int) -> np.ndarray:
+        """(K,) bool: the junctions on the first `count` path points. A junction runs from the start of the
+        lane the path is on where a lane at more than `min_angle_rad` to the path first passes within
+        `half_width_m` of it, to where no such lane does any more."""
         marked = np.zeros(len(path), dtype=bool)
         n = min(count, len(path))
         if n < 2 or not len(self._a):
@@ -476,26 +622,65 @@ class RoadMap:
         ab = self._b - self._a
         rel = path[:n, None, :] - self._a[None]  # (n, M, 2)
         t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
-        near = np.linalg.norm(rel - t[..., None] * ab, axis=-1) <= half_width_m
-        across = np.abs(wrap_angle(heading[:, None] - self._heading[None])) > min_angle_rad
-        across &= np.abs(wrap_angle(heading[:, None] - self._heading[None] - np.pi)) > min_angle_rad  # not oncoming
-        marked[:n] = (near & across).any(axis=1)
+        distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
+        angle = np.abs(wrap_angle(heading[:, None] - self._heading[None]))
+        crossed = ((distance <= half_width_m) & (angle > min_angle_rad) & (np.pi - angle > min_angle_rad)).any(axis=1)
+        marked[:n] = crossed
+        for first in np.flatnonzero(crossed & ~np.concatenate([[False], crossed[:-1]])):
+            along = np.where(angle[first] < min_angle_rad, distance[first], np.inf)
+            segment = int(np.argmin(along))
+            if along[segment] <= on_lane_m:  # back to where the path's lane into the junction begins
+                lane_start = self._lanes[self._lane[segment]][0]
+                entry = int(np.argmin(np.linalg.norm(path[: first + 1] - lane_start, axis=1)))
+                marked[entry:first] = True
         return marked
 
-    def turn_rates(self, agents, max_heading_error_rad: float) -> np.ndarray:
-        """(N,) yaw rate of an agent following the lane it is on (speed x curvature), rad/s; NaN where it
-        is on no lane within `max_heading_error_rad` of its heading (changing lanes, crossing a junction)."""
-        rates = np.full(len(agents), np.nan)
+    def lane_futures(self, agents, eligible: np.ndarray, times: np.ndarray, travelled: np.ndarray, speed: np.ndarray,
+                     max_heading_error_rad: float, max_offset_m: float, max_routes: int) -> list[np.ndarray | None]:
+        """Per agent, (H, T, 4) centre x, y, yaw and speed at `times`, having driven `travelled` (N, T) at `speed`
+        (N, T) along each of up to `max_routes` ways through the lane graph from the lane it is on; None for
+        one on no lane (or not `eligible`). On a lane: its centerline within `max_offset_m`, heading within
+        `max_heading_error_rad`."""
+        out: list[np.ndarray | None] = [None] * len(agents)
         if not len(agents) or not len(self._a):
-            return rates
+            return out
         xy, yaw = agents.boxes[:, :2], agents.boxes[:, 2]
         ab = self._b - self._a
         rel = xy[:, None, :] - self._a[None]  # (N, M, 2)
         t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
         distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
         aligned = np.abs(wrap_angle(yaw[:, None] - self._heading[None])) < max_heading_error_rad
-        distance = np.where(aligned & (distance <= self._half_width[None]), distance, np.inf)
+        distance = np.where(aligned & (distance <= max_offset_m), distance, np.inf)
         nearest = np.argmin(distance, axis=1)
-        found = np.isfinite(distance[np.arange(len(agents)), nearest])
-        rates[found] = agents.speeds_mps[found] * self._curvature[nearest[found]]
-        return rates
+        for j in np.flatnonzero(eligible & np.isfinite(distance[np.arange(len(agents)), nearest])):
+            m = nearest[j]
+            s_start = self._s0[m] + t[j, m] * np.linalg.norm(ab[m])
+            s_at = s_start + travelled[j]
+            futures = []
+            for route in self._routes(int(self._lane[m]), float(s_at[-1]), max_routes):
+                points, s_points = self._route_polyline(route)
+                heading = np.unwrap(np.arctan2(np.diff(points[:, 1]), np.diff(points[:, 0])))
+                course = np.interp(s_at, 0.5 * (s_points[:-1] + s_points[1:]), heading)
+                futures.append(np.concatenate([_along_polyline(points, s_points, s_at), course[:, None],
+                                               speed[j, :, None]], axis=1))
+            out[j] = np.stack(futures)
+        return out
+
+    def _routes(self, lane: int, reach_m: float, max_routes: int) -> list[tuple[int, ...]]:
+        """Lane sequences from `lane` through its successors, each until it is `reach_m` long or ends."""
+        done, todo = [], [((lane,), float(polyline_arclength(self._lanes[lane])[-1]))]
+        while todo:
+            route, length = todo.pop(0)
+            nxt = self._successors[route[-1]]
+            if length >= reach_m or not nxt or len(done) + len(todo) + len(nxt) > max_routes:
+                done.append(route)
+                continue
+            todo += [(route + (k,), length + float(polyline_arclength(self._lanes[k])[-1])) for k in nxt]
+        return done
+
+    def _route_polyline(self, route: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        if route not in self._routes_cache:
+            points = np.concatenate([self._lanes[k] for k in route])
+            keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
+            self._routes_cache[route] = (points[keep], polyline_arclength(points[keep]))
+        return self._routes_cache[route]

@@ -1,0 +1,82 @@
+"""The privileged expert in real highway-env episodes, and the trajectory tracker it drives through."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from envs.controller import TrajectoryController
+from envs.env import ClosedLoopEnv
+from envs.geometry import world_to_ego
+from envs.scene import EgoState
+from envs.sumo.kinematics import BicycleState, bicycle_step
+from envs.trajectory import PLAN_DT_S, PLAN_STEPS
+from eval.metrics.closed_loop import compute_closed_loop_metrics
+from eval.policies import make_policy
+from eval.rollout import rollout
+from scenarios.catalog import get_scenario
+
+EPISODE_S = 10.0
+
+
+@pytest.mark.parametrize("scenario, seed, min_progress_m", [("merge", 0, 100.0), ("intersection", 1, 15.0)])
+def test_expert_drives_without_fault(scenario, seed, min_progress_m):
+    env = ClosedLoopEnv(dataclasses.replace(get_scenario(scenario), duration_s=EPISODE_S))
+    result = rollout(env, make_policy("expert"), seed)
+    env.close()
+    assert result.log is not None, result.error
+    metrics = compute_closed_loop_metrics(result.log, None)
+    assert metrics["collisions_at_fault"] == 0
+    assert metrics["ego_progress_m"] > min_progress_m
+
+
+WHEELBASE_M = 5.0
+DT_S = 0.1
+TICKS_PER_PLAN = round(PLAN_DT_S / DT_S)
+
+
+def _ego(state: BicycleState) -> EgoState:
+    return EgoState(state.x_m, state.y_m, state.yaw_rad, state.speed_mps, state.acceleration_mps2,
+                    state.yaw_rate_radps, length_m=5.0, width_m=2.0)
+
+
+def _track(plan_world, state: BicycleState, seconds: float) -> list[BicycleState]:
+    """Replan every 0.5 s with `plan_world(state)` ((6, 2) world waypoints) and drive the bicycle."""
+    controller = TrajectoryController(WHEELBASE_M)
+    states = [state]
+    for tick in range(round(seconds / DT_S)):
+        ego = _ego(state)
+        if tick % TICKS_PER_PLAN == 0:
+            controller.set_plan(world_to_ego(plan_world(state), ego.xy, ego.yaw_rad), ego, tick * DT_S)
+        accel, steer = controller.control(ego, tick * DT_S, DT_S)
+        state = bicycle_step(state, accel, steer, DT_S, WHEELBASE_M, max_speed_mps=50.0)
+        states.append(state)
+    return states
+
+
+def test_tracker_reaches_the_speed_of_a_straight_plan():
+    speed = 12.0
+    t = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
+
+    def plan(state):  # straight along the x axis at `speed`, from where the ego is
+        return np.stack([state.x_m + speed * t, np.zeros(PLAN_STEPS)], axis=1)
+
+    states = _track(plan, BicycleState(0.0, 0.0, 0.0, 6.0), seconds=8.0)
+    assert abs(states[-1].speed_mps - speed) < 0.3
+    assert max(abs(s.y_m) for s in states) < 0.05
+    assert max(abs(s.acceleration_mps2) for s in states) <= 3.0 + 1e-9  # within the actuator's limits
+
+
+def test_tracker_follows_a_gentle_left_curve():
+    radius, speed = 60.0, 8.0
+    t = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
+
+    def plan(state):  # along the circle x = R sin(a), y = R (1 - cos(a)), from the ego's angle on it
+        start = np.arctan2(state.x_m, radius - state.y_m)
+        angle = start + speed * t / radius
+        return np.stack([radius * np.sin(angle), radius * (1 - np.cos(angle))], axis=1)
+
+    states = _track(plan, BicycleState(0.0, 0.0, 0.0, speed), seconds=6.0)
+    end = states[-1]
+    assert end.yaw_rad > 0.5 and end.y_m > 10.0  # turned left, about 48 m along the curve
+    assert abs(np.hypot(end.x_m, radius - end.y_m) - radius) < 0.3  # on the curve
