@@ -89,6 +89,13 @@ def failed_record(task: EpisodeTask, error: str) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
+def _init_worker() -> None:
+    # One BLAS / torch thread per worker: workers already use every core, and oversubscribed
+    # OpenMP threads made a 25 ms SparseAD step take over a second.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["MKL_NUM_THREADS"] = "1"
+
+
 class LocalExecutor:
     """Worker processes on this machine; a worker that dies fails only the episode it ran."""
 
@@ -106,7 +113,7 @@ class LocalExecutor:
         attempts = {t.key: 0 for t in tasks}
         context = multiprocessing.get_context("spawn")  # fresh interpreters: libsumo and torch threads stay sane
         while pending:
-            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context)
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context, initializer=_init_worker)
             in_flight = {}
             try:
                 while pending or in_flight:

@@ -1,0 +1,164 @@
+"""Where the expert expects other agents to go: along the lane graph, or at constant turn rate.
+
+`RoadMap` links the static map's centerlines into successors and predicts an agent on a lane along
+every way the lane continues; `predict_ctrv` covers agents off the lanes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from envs.geometry import polyline_arclength, wrap_angle
+from envs.scene import StaticMap
+
+JOINED_M = 0.5  # lane ends and starts this close are joined
+
+
+def heading(vector: np.ndarray) -> float:
+    """Direction of a 2-vector, rad."""
+    return float(np.arctan2(vector[1], vector[0]))
+
+
+def along_polyline(points: np.ndarray, s_points: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(Q, 2) points at arclengths `s` on the polyline, extended straight past either end."""
+    inside = np.clip(s, s_points[0], s_points[-1])
+    xy = np.stack([np.interp(inside, s_points, points[:, 0]), np.interp(inside, s_points, points[:, 1])], axis=1)
+    if len(points) >= 2:
+        first, last = points[1] - points[0], points[-1] - points[-2]
+        xy += np.minimum(s - s_points[0], 0.0)[:, None] * first / max(np.linalg.norm(first), 1e-9)
+        xy += np.maximum(s - s_points[-1], 0.0)[:, None] * last / max(np.linalg.norm(last), 1e-9)
+    return xy
+
+
+def travel(speed: np.ndarray, accel: np.ndarray, times_s: np.ndarray, accel_horizon_s: float):
+    """(N, T) distance and speed at `times_s` of agents keeping `accel` (N,) >= 0 for at most
+    `accel_horizon_s`, then their speed."""
+    held = np.minimum(times_s, accel_horizon_s)[None]
+    end_speed = speed[:, None] + accel[:, None] * held
+    distance = speed[:, None] * held + 0.5 * accel[:, None] * held**2 + end_speed * (times_s[None] - held)
+    return distance, end_speed
+
+
+def predict_ctrv(agents, velocity: np.ndarray, yaw_rate: np.ndarray, times_s: np.ndarray, distance: np.ndarray,
+                  speed: np.ndarray) -> np.ndarray:
+    """(N, T, 4) centre x, y, yaw and speed of every agent turning at a constant rate, at increasing `times_s`,
+    having travelled `distance` (N, T) at `speed` (N, T)."""
+    course = np.arctan2(velocity[:, 1], velocity[:, 0])
+    turn = yaw_rate[:, None] * times_s[None]  # (N, T)
+    # Integrate in small steps: exact enough and free of the yaw_rate -> 0 singularity.
+    dt = np.diff(np.concatenate([[0.0], times_s]))
+    mid_course = course[:, None] + turn - yaw_rate[:, None] * dt[None] / 2
+    step = np.diff(np.concatenate([np.zeros((len(distance), 1)), distance], axis=1), axis=1)
+    direction = np.stack([np.cos(mid_course), np.sin(mid_course)], -1)
+    xy = agents.boxes[:, None, :2] + np.cumsum(step[..., None] * direction, axis=1)
+    yaw = agents.boxes[:, 2, None] + turn
+    return np.concatenate([xy, yaw[..., None], speed[..., None]], axis=-1)
+
+
+class RoadMap:
+    """What the expert reads of the static map: the drivable area, prepared for point tests (a copy: the
+    map's own stays untouched), and the lane centerlines as flat segments and as a lane graph."""
+
+    def __init__(self, static_map: StaticMap, successor_gap_m: float, successor_angle_rad: float):
+        self.drivable_area = shapely.from_wkb(shapely.to_wkb(static_map.drivable_area))
+        shapely.prepare(self.drivable_area)
+        self._lanes = [line.points_xy_m for line in static_map.centerlines() if len(line.points_xy_m) >= 2]
+        # Every lane's segments, flat: start, end, lane, arclength of the start along the lane.
+        self._a = np.concatenate([p[:-1] for p in self._lanes]) if self._lanes else np.zeros((0, 2))
+        self._b = np.concatenate([p[1:] for p in self._lanes]) if self._lanes else np.zeros((0, 2))
+        self._lane = np.concatenate([np.full(len(p) - 1, i) for i, p in enumerate(self._lanes)]).astype(int) \
+            if self._lanes else np.zeros(0, dtype=int)
+        self._s0 = np.concatenate([polyline_arclength(p)[:-1] for p in self._lanes]) if self._lanes else np.zeros(0)
+        ab = self._b - self._a
+        self.heading = np.arctan2(ab[:, 1], ab[:, 0])
+        # Lane B continues lane A where it starts at A's end, or a little ahead of it and heading about
+        # the same way (highway-env's roundabout leaves gaps of metres between its entries, exits and
+        # ring); not where it only starts beside A's end (the next lane over).
+        self._successors = []
+        for p in self._lanes:
+            end_heading = heading(p[-1] - p[-2])
+            self._successors.append([
+                j for j, q in enumerate(self._lanes)
+                if np.linalg.norm(q[0] - p[-1]) <= JOINED_M
+                or (np.linalg.norm(q[0] - p[-1]) <= successor_gap_m
+                    and abs(wrap_angle(heading(q[0] - p[-1]) - end_heading)) <= successor_angle_rad
+                    and abs(wrap_angle(heading(q[1] - q[0]) - end_heading)) <= 2 * successor_angle_rad)])
+        self._routes_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+
+    def junctions(self, path: np.ndarray, half_width_m: float, min_angle_rad: float, on_lane_m: float,
+                  count: int) -> np.ndarray:
+        """(K,) bool: the junctions on the first `count` path points. A junction runs from the start of the
+        lane the path is on where a lane at more than `min_angle_rad` to the path first passes within
+        `half_width_m` of it, to where no such lane does any more."""
+        marked = np.zeros(len(path), dtype=bool)
+        n = min(count, len(path))
+        if n < 2 or not len(self._a):
+            return marked
+        d = np.gradient(path[:n], axis=0)
+        heading = np.arctan2(d[:, 1], d[:, 0])
+        ab = self._b - self._a
+        rel = path[:n, None, :] - self._a[None]  # (n, M, 2)
+        t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
+        distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
+        angle = np.abs(wrap_angle(heading[:, None] - self.heading[None]))
+        crossed = ((distance <= half_width_m) & (angle > min_angle_rad) & (np.pi - angle > min_angle_rad)).any(axis=1)
+        marked[:n] = crossed
+        for first in np.flatnonzero(crossed & ~np.concatenate([[False], crossed[:-1]])):
+            along = np.where(angle[first] < min_angle_rad, distance[first], np.inf)
+            segment = int(np.argmin(along))
+            if along[segment] <= on_lane_m:  # back to where the path's lane into the junction begins
+                lane_start = self._lanes[self._lane[segment]][0]
+                entry = int(np.argmin(np.linalg.norm(path[: first + 1] - lane_start, axis=1)))
+                marked[entry:first] = True
+        return marked
+
+    def lane_futures(self, agents, eligible: np.ndarray, times: np.ndarray, travelled: np.ndarray, speed: np.ndarray,
+                     max_heading_error_rad: float, max_offset_m: float, max_routes: int) -> list[np.ndarray | None]:
+        """Per agent, (H, T, 4) centre x, y, yaw and speed at `times`, having driven `travelled` (N, T) at `speed`
+        (N, T) along each of up to `max_routes` ways through the lane graph from the lane it is on; None for
+        one on no lane (or not `eligible`). On a lane: its centerline within `max_offset_m`, heading within
+        `max_heading_error_rad`."""
+        out: list[np.ndarray | None] = [None] * len(agents)
+        if not len(agents) or not len(self._a):
+            return out
+        xy, yaw = agents.boxes[:, :2], agents.boxes[:, 2]
+        ab = self._b - self._a
+        rel = xy[:, None, :] - self._a[None]  # (N, M, 2)
+        t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
+        distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
+        aligned = np.abs(wrap_angle(yaw[:, None] - self.heading[None])) < max_heading_error_rad
+        distance = np.where(aligned & (distance <= max_offset_m), distance, np.inf)
+        nearest = np.argmin(distance, axis=1)
+        for j in np.flatnonzero(eligible & np.isfinite(distance[np.arange(len(agents)), nearest])):
+            m = nearest[j]
+            s_start = self._s0[m] + t[j, m] * np.linalg.norm(ab[m])
+            s_at = s_start + travelled[j]
+            futures = []
+            for route in self._routes(int(self._lane[m]), float(s_at[-1]), max_routes):
+                points, s_points = self._route_polyline(route)
+                heading = np.unwrap(np.arctan2(np.diff(points[:, 1]), np.diff(points[:, 0])))
+                course = np.interp(s_at, 0.5 * (s_points[:-1] + s_points[1:]), heading)
+                futures.append(np.concatenate([along_polyline(points, s_points, s_at), course[:, None],
+                                               speed[j, :, None]], axis=1))
+            out[j] = np.stack(futures)
+        return out
+
+    def _routes(self, lane: int, reach_m: float, max_routes: int) -> list[tuple[int, ...]]:
+        """Lane sequences from `lane` through its successors, each until it is `reach_m` long or ends."""
+        done, todo = [], [((lane,), float(polyline_arclength(self._lanes[lane])[-1]))]
+        while todo:
+            route, length = todo.pop(0)
+            nxt = self._successors[route[-1]]
+            if length >= reach_m or not nxt or len(done) + len(todo) + len(nxt) > max_routes:
+                done.append(route)
+                continue
+            todo += [(route + (k,), length + float(polyline_arclength(self._lanes[k])[-1])) for k in nxt]
+        return done
+
+    def _route_polyline(self, route: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        if route not in self._routes_cache:
+            points = np.concatenate([self._lanes[k] for k in route])
+            keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
+            self._routes_cache[route] = (points[keep], polyline_arclength(points[keep]))
+        return self._routes_cache[route]
