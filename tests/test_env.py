@@ -81,7 +81,7 @@ def test_raw_control_mode():
 def test_collision_is_detected_and_terminates():
     env = ClosedLoopEnv("merge")
     obs, _ = env.reset(seed=0)
-    done, info = False, {}
+    info = {}
     for _ in range(30):  # full speed straight ahead into the traffic and the ramp's end
         obs, _, terminated, truncated, info = env.step(np.stack([np.arange(1, 7) * 20.0, np.zeros(6)], 1))
         if terminated or truncated:
