@@ -6,7 +6,8 @@ the ego box centre); yaw in radians relative to the ego heading; velocities in m
 
 | key                 | shape                     | content                                          |
 |---------------------|---------------------------|--------------------------------------------------|
-| ego_status          | (6,)                      | speed, longitudinal accel, yaw rate, length, width, speed limit |
+| ego_status          | (5,)                      | speed, longitudinal accel, yaw rate, length, width |
+| speed_limit         | (1,)                      | of the ego's lane, m/s (kept apart: not ego status)  |
 | ego_history         | (H, 4)                    | x, y, yaw, speed of the past H frames, oldest first (0.5 s apart) |
 | ego_history_mask    | (H,)                      |                                                  |
 | command             | (3,)                      | one-hot left / straight / right                   |
@@ -35,7 +36,7 @@ from envs.geometry import polyline_arclength, vectors_world_to_ego, world_to_ego
 from envs.scene import HISTORY_FRAMES, SceneFrame
 
 AGENT_FEATURES = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "class_id")
-EGO_STATUS_FEATURES = ("speed_mps", "acceleration_mps2", "yaw_rate_radps", "length_m", "width_m", "speed_limit_mps")
+EGO_STATUS_FEATURES = ("speed_mps", "acceleration_mps2", "yaw_rate_radps", "length_m", "width_m")
 
 
 OBS_BOUND = 1.0e4  # |value| bound of every real-valued entry (metres, m/s, rad): far beyond any scene
@@ -64,6 +65,7 @@ def observation_space(config: ObservationConfig) -> gym.spaces.Dict:
     return gym.spaces.Dict(
         {
             "ego_status": real(len(EGO_STATUS_FEATURES)),
+            "speed_limit": real(1),
             "ego_history": real(h, 4),
             "ego_history_mask": mask(h),
             "command": mask(3),
@@ -89,9 +91,10 @@ def encode_observation(scene: SceneFrame, config: ObservationConfig) -> dict[str
     obs: dict[str, np.ndarray] = {}
 
     obs["ego_status"] = np.array(
-        [ego.speed_mps, ego.acceleration_mps2, ego.yaw_rate_radps, ego.length_m, ego.width_m, scene.speed_limit_mps],
-        dtype=np.float32,
+        [ego.speed_mps, ego.acceleration_mps2, ego.yaw_rate_radps, ego.length_m, ego.width_m], dtype=np.float32
     )
+    # No limit known (off every lane so far) is encoded as the bound, i.e. "unlimited".
+    obs["speed_limit"] = np.array([min(scene.speed_limit_mps, OBS_BOUND)], dtype=np.float32)
     ego_hist = np.zeros((h, 4), np.float32)
     hist_xy = world_to_ego(scene.ego_history_boxes[:, :2], origin, yaw0)
     ego_hist[:, :2] = hist_xy

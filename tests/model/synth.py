@@ -49,7 +49,8 @@ def random_observation(
     o["ego_history"][:, 0] = speed * t
     o["ego_history"][:, 3] = speed
     o["ego_history_mask"][:] = 1.0
-    o["ego_status"][:] = [speed, 0.3, 0.01, 4.6, 1.9, 20.0]
+    o["ego_status"][:] = [speed, 0.3, 0.01, 4.6, 1.9]
+    o["speed_limit"][:] = 20.0
     return o
 
 
@@ -96,7 +97,8 @@ def road_scene(rng: np.random.Generator, config: ObservationConfig = DEFAULT, n_
     o["ego_history"][:, 2] = hth
     o["ego_history"][:, 3] = v
     o["ego_history_mask"][:] = 1.0
-    o["ego_status"][:] = [v, 0.0, v * kappa, 4.6, 1.9, 20.0]
+    o["ego_status"][:] = [v, 0.0, v * kappa, 4.6, 1.9]
+    o["speed_limit"][:] = 20.0
     cmd = Command.LEFT if kappa > 0.008 else Command.RIGHT if kappa < -0.008 else Command.STRAIGHT
     o["command"][int(cmd)] = 1.0
     a = config.max_agents

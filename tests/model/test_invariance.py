@@ -104,7 +104,7 @@ def test_no_ego_status(tiny_model, rng):
     assert "ego_status" not in MODEL_INPUT_KEYS
     obs = random_observation(rng)
     other = {k: v.copy() for k, v in obs.items()}
-    other["ego_status"][:] = [33.0, -4.0, 0.5, 6.0, 2.5, 5.0]
+    other["ego_status"][:] = [33.0, -4.0, 0.5, 6.0, 2.5]
     no_status = {k: v for k, v in obs.items() if k != "ego_status"}
     a, b, c = (_run(tiny_model, [o])[0] for o in (obs, other, no_status))
     assert torch.equal(a.plans, b.plans) and torch.equal(a.plans, c.plans)
