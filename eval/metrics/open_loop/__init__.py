@@ -1,0 +1,58 @@
+"""Open-loop planning metrics (METRICS.md, section "Open-loop planning"), one module per metric.
+
+Plain numpy in, dicts of floats out. Inputs are in the ego frame at the current time (x forward,
+y left, metres): plans and gt_plans (B, 6, 2) at 0.5 s spacing; agent_boxes (B, 6, N, 5) the
+ground-truth boxes (x, y, yaw, length, width) at the same 6 future times, agent_valid (B, 6, N).
+Every horizon metric is reported in both conventions, "per_step" (UniAD) and "running_mean"
+(ST-P3 / VAD), see `eval.metrics.open_loop.common`.
+
+Example::
+
+    import numpy as np
+    from eval.metrics.open_loop import l2_errors, occupancy_collisions, sparse_collisions
+
+    t = np.arange(1, 7) * 0.5
+    gt = np.stack([5.0 * t, np.zeros(6)], -1)[None]  # (1, 6, 2): 5 m/s straight ahead
+    plan = gt + np.array([0.0, 1.0])                 # 1 m to the left throughout
+    l2_errors(plan, gt)["per_step"]["l2_3s"]         # 1.0
+    agents = np.array([[[[20.0, 0.0, 0.0, 4.0, 2.0]]] * 6])  # (1, 6, 1, 5): a parked car ahead
+    occupancy_collisions(plan, gt, agents)["obj_box_col"]["running_mean"]["obj_box_col_avg"]
+    sparse_collisions(plan, gt, agents)["gt_masked"]["per_step"]["col_3s"]
+"""
+
+from eval.metrics.open_loop.command import COMMAND_LATERAL_THRESHOLD_M, command_from_future
+from eval.metrics.open_loop.common import (
+    EGO_LENGTH_M,
+    EGO_WIDTH_M,
+    NUM_WAYPOINTS,
+    WAYPOINT_DT_S,
+    summarise_horizon,
+)
+from eval.metrics.open_loop.l2 import l2_errors
+from eval.metrics.open_loop.occupancy_collision import (
+    BevGrid,
+    OccupancyEgo,
+    occupancy_collision_flags,
+    occupancy_collisions,
+    rasterise_boxes,
+)
+from eval.metrics.open_loop.sparse_collision import plan_headings, sparse_collision_flags, sparse_collisions
+
+__all__ = [
+    "COMMAND_LATERAL_THRESHOLD_M",
+    "EGO_LENGTH_M",
+    "EGO_WIDTH_M",
+    "NUM_WAYPOINTS",
+    "WAYPOINT_DT_S",
+    "BevGrid",
+    "OccupancyEgo",
+    "command_from_future",
+    "l2_errors",
+    "occupancy_collision_flags",
+    "occupancy_collisions",
+    "plan_headings",
+    "rasterise_boxes",
+    "sparse_collision_flags",
+    "sparse_collisions",
+    "summarise_horizon",
+]
