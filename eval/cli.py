@@ -35,7 +35,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from tqdm import tqdm
 
-    from eval.runner import LocalExecutor, RayExecutor, RunPlan, count_missing, run
+    from eval.runner import LocalExecutor, RayExecutor, RunPlan, count_missing, plan_keys, run
     from eval.store import ResultsStore
     from eval.summary import print_table, write_summary
     from scenarios.catalog import load_suite
@@ -54,8 +54,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store = ResultsStore(out)
     plan = RunPlan(scenarios=suite.scenarios, seeds=seeds, policies=policies)
     missing = count_missing(plan, store)
-    total = len({("expert",) + (s, seed) for s in plan.scenarios for seed in seeds} |
-                {(p, s, seed) for p in policies for s in plan.scenarios for seed in seeds})
+    total = len(plan_keys(plan))
     workers = args.workers or os.cpu_count() or 1
     if args.executor == "ray":
         import tempfile

@@ -48,11 +48,8 @@ def run_episode(task: EpisodeTask) -> dict:
     from eval.rollout import rollout
     from scenarios.catalog import get_scenario
 
-    record = {"policy": task.policy, "scenario": task.scenario, "seed": task.seed, "agents": task.agents,
-              "family": "", "simulator": "", "status": "failed", "error": "", "end_reason": "error",
-              "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
-              "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
-              "worker_pid": os.getpid()}
+    record = failed_record(task, "")  # filled in as the episode gets along
+    record["worker_pid"] = os.getpid()
     start = time.perf_counter()
     try:
         spec = get_scenario(task.scenario)
@@ -82,10 +79,12 @@ def run_episode(task: EpisodeTask) -> dict:
 
 
 def failed_record(task: EpisodeTask, error: str) -> dict:
+    """The record of an episode that produced nothing (the base every record starts from)."""
     return {"policy": task.policy, "scenario": task.scenario, "seed": task.seed, "agents": task.agents,
             "family": "", "simulator": "", "status": "failed", "error": error, "end_reason": "error",
             "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
-            "expert_progress_m": math.nan, "worker_pid": -1}
+            "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
+            "worker_pid": -1}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -208,8 +207,12 @@ def run(plan: RunPlan, store: ResultsStore, executor, progress: Callable[[int], 
     return written
 
 
+def plan_keys(plan: RunPlan) -> set[tuple]:
+    """Store keys of every episode the plan needs, the expert references included."""
+    policies = set(plan.policies) | {REFERENCE_POLICY}
+    return {(p, s, seed, REACTIVE) for p in policies for s in plan.scenarios for seed in plan.seeds}
+
+
 def count_missing(plan: RunPlan, store: ResultsStore) -> int:
-    keys = {(REFERENCE_POLICY, s, seed, REACTIVE) for s in plan.scenarios for seed in plan.seeds}
-    keys |= {(p, s, seed, REACTIVE) for p in plan.policies for s in plan.scenarios for seed in plan.seeds}
-    return sum(not store.has(k) for k in keys)
+    return sum(not store.has(k) for k in plan_keys(plan))
 
