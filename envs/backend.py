@@ -50,6 +50,16 @@ class SimulatorBackend(abc.ABC):
     def route(self) -> Route:
         """The ego's route for this episode (fixed at reset)."""
 
+    def set_traffic_enabled(self, enabled: bool) -> None:
+        """Whether the simulator has road users besides the ego; applies from the next `reset` on.
+
+        Disabled (non-reactive mode, `envs.replay`): `reset` builds the same episode (map, route,
+        ego start, signals) with no other road user, and none is ever added later. Backends without
+        the switch keep their traffic and only accept `True`.
+        """
+        if not enabled:
+            raise NotImplementedError(f"{type(self).__name__} cannot switch its traffic off")
+
     def traffic_lights(self) -> dict[str, TrafficLight]:
         """Signal state per centerline `element_id`; empty where the map has no lights."""
         return {}

@@ -5,6 +5,10 @@ our controller at the simulator rate, or with `action_mode="control"` a raw
 (acceleration m/s^2, steering rad) pair held for one planning period. One `step` = one planning
 period (`sim_hz / plan_hz` simulator ticks). Every tick is logged for the metrics
 (`episode_log()`), and our own oriented-box test finds collisions on every tick.
+
+Agents are reactive by default (the simulator drives them and they react to the ego). With
+`reset(options={"replay_log": log})` the episode is non-reactive: the backend's traffic is switched
+off and the agents of a logged episode (`envs.replay`) are replayed tick by tick instead.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ from envs.factory import make_backend
 from envs.geometry import boxes_overlap
 from envs.lanes import LaneLocator, RouteTracker
 from envs.observation import ObservationConfig, encode_observation, observation_space
-from envs.scene import SceneFrame
+from envs.replay import LoggedAgents
+from envs.scene import AgentsSnapshot, SceneFrame
 from envs.scene_builder import HistoryBuffer, SceneBuilder
 from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionError, validate_waypoints
 from scenarios.spec import ScenarioSpec
@@ -65,6 +70,7 @@ class ClosedLoopEnv(gym.Env):
         self.controller = TrajectoryController(self.backend.ego_wheelbase_m, c)
         self._scene: SceneFrame | None = None
         self._autopilot = False
+        self._replay: LoggedAgents | None = None
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -86,13 +92,23 @@ class ClosedLoopEnv(gym.Env):
     def episode_log(self) -> EpisodeLog:
         return self._recorder.finish()
 
+    @property
+    def agents_mode(self) -> str:
+        """The agents of this episode: "non-reactive" (a replayed log) or "reactive" (the simulator's)."""
+        return "non-reactive" if self._replay is not None else "reactive"
+
     # ----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """`options={"replay_log": EpisodeLog | LoggedAgents}` makes this episode non-reactive (the log
+        must come from the same scenario and seed: `ValueError` otherwise); without it, reactive."""
         super().reset(seed=seed)
         if seed is None:
             seed = int(self.np_random.integers(0, 2**31 - 1))
         self.seed_value = int(seed)
         self._autopilot = False
+        self._scene = None  # no step() on a half-reset episode if the replay log is rejected below
+        self._replay = _replay_from(options)
+        self.backend.set_traffic_enabled(self._replay is None)
         self.backend.reset(self.seed_value)
         self._tick = 0
         static_map, route = self.backend.static_map(), self.backend.route()
@@ -100,18 +116,23 @@ class ClosedLoopEnv(gym.Env):
         self._builder = SceneBuilder(static_map, route, obs_cfg.perception_range_m, obs_cfg.points_per_element)
         self._locator = LaneLocator(static_map)
         ego = self.backend.ego_state()
+        if self._replay is not None:
+            self._replay.check_matches(self.spec_scenario.name, self.backend.sim_dt_s, static_map, route, ego)
         self._tracker = RouteTracker(route.points_xy_m, ego.xy)
         self._history = HistoryBuffer()
         self._recorder = EpisodeRecorder(self.backend.sim_dt_s, route.length_m, static_map.drivable_area)
         self.controller.reset()
         self._collided = False
         self._speed_limit = np.inf  # until the ego is on a lane that has one
-        self._observe_tick(self.backend.agents())
+        self._observe_tick(self._agents_now())
         return self._make_observation(), self._info()
 
     def step(self, action):
         if self._scene is None:
             raise RuntimeError("call reset() before step()")
+        if self._autopilot and self._replay is not None:
+            raise RuntimeError("the simulator's autopilot cannot see replayed agents (it would drive through "
+                               "them): a non-reactive episode needs a policy that drives through actions")
         action = self._check_action(action)
         if self.config.action_mode == "trajectory":
             self.controller.set_plan(action, self._scene.ego, self._time_s)
@@ -126,8 +147,7 @@ class ClosedLoopEnv(gym.Env):
                 self.backend.set_ego_control(accel, steer)
             self.backend.tick()
             self._tick += 1
-            agents = self.backend.agents()
-            collided_now |= self._observe_tick(agents)
+            collided_now |= self._observe_tick(self._agents_now())
             if collided_now and self.config.terminate_on_collision:
                 break
         self._collided |= collided_now
@@ -155,7 +175,11 @@ class ClosedLoopEnv(gym.Env):
             raise InvalidActionError(f"control action {a.tolist()} outside {self.action_space}")
         return a
 
-    def _observe_tick(self, agents) -> bool:
+    def _agents_now(self) -> AgentsSnapshot:
+        """The agents at the current tick: the logged ones when replaying, else the simulator's."""
+        return self._replay.snapshot(self._tick) if self._replay is not None else self.backend.agents()
+
+    def _observe_tick(self, agents: AgentsSnapshot) -> bool:
         """Log the current tick; returns whether the ego overlaps any agent."""
         ego = self.backend.ego_state()
         self._ego = ego
@@ -176,7 +200,15 @@ class ClosedLoopEnv(gym.Env):
 
     def _info(self) -> dict:
         return {"time_s": self._time_s, "route_progress_m": self._tracker.progress_m, "collided": self._collided,
-                "command": int(self._scene.command) if self._scene else None, "seed": self.seed_value}
+                "command": int(self._scene.command) if self._scene else None, "seed": self.seed_value,
+                "agents": self.agents_mode}
 
     def close(self) -> None:
         self.backend.close()
+
+
+def _replay_from(options: dict | None) -> LoggedAgents | None:
+    log = (options or {}).get("replay_log")
+    if log is None:
+        return None
+    return log if isinstance(log, LoggedAgents) else LoggedAgents(log)

@@ -115,3 +115,34 @@ class EpisodeRecorder:
             ran_red_light=np.array([row[10] for row in self._rows], dtype=bool),
             drivable_area=self._drivable_area,
         )
+
+
+# ----------------------------------------------------------------------------------------------
+# Serialisation: a log as a flat dict of numpy arrays (for .npz files), and back.
+_ARRAY_FIELDS = ("time_s", "ego_boxes", "ego_speed_mps", "ego_acceleration_mps2", "ego_yaw_rate_radps",
+                 "ego_lane_heading_rad", "ego_in_multiple_lanes", "speed_limit_mps", "route_progress_m",
+                 "agent_ids", "agent_classes", "agent_boxes", "agent_velocities_xy_mps", "agent_valid",
+                 "simulator_collision", "ran_red_light")
+
+
+def log_to_arrays(log: EpisodeLog, prefix: str = "log__") -> dict[str, np.ndarray]:
+    """Every field as an array; the drivable area as WKB bytes (uint8)."""
+    out = {prefix + name: np.asarray(getattr(log, name)) for name in _ARRAY_FIELDS}
+    out[prefix + "dt_s"] = np.asarray(log.dt_s, dtype=np.float64)
+    out[prefix + "route_length_m"] = np.asarray(log.route_length_m, dtype=np.float64)
+    out[prefix + "drivable_area_wkb"] = np.frombuffer(shapely.to_wkb(log.drivable_area), dtype=np.uint8)
+    return out
+
+
+def log_from_arrays(arrays, prefix: str = "log__") -> EpisodeLog:
+    """Inverse of `log_to_arrays`; `arrays` is any mapping (an open NpzFile works)."""
+    missing = [n for n in (*_ARRAY_FIELDS, "dt_s", "route_length_m", "drivable_area_wkb") if prefix + n not in arrays]
+    if missing:
+        raise KeyError(f"episode log lacks field(s) {missing}")
+    fields = {name: np.asarray(arrays[prefix + name]) for name in _ARRAY_FIELDS}
+    return EpisodeLog(
+        dt_s=float(arrays[prefix + "dt_s"]),
+        route_length_m=float(arrays[prefix + "route_length_m"]),
+        drivable_area=shapely.from_wkb(np.asarray(arrays[prefix + "drivable_area_wkb"]).tobytes()),
+        **fields,
+    )

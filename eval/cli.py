@@ -31,63 +31,178 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from tqdm import tqdm
-
-    from eval.runner import LocalExecutor, RayExecutor, RunPlan, count_missing, plan_keys, run
-    from eval.store import ResultsStore
-    from eval.summary import print_table, write_summary
-    from scenarios.catalog import load_suite
-
-    console = Console()
-    suite = load_suite(args.suite)
-    seeds = args.seeds or suite.seeds
-    policies = tuple(dict.fromkeys(p.strip() for p in args.policy.split(",") if p.strip()))
+def _policies_arg(text: str, console) -> tuple[str, ...] | None:
     from eval.policies import POLICIES
 
+    policies = tuple(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
     for p in policies:
         if p not in POLICIES:
             console.print(f"[red]unknown policy {p!r}; known: {', '.join(POLICIES)}[/red]")
-            return 2
-    out = Path(args.out or Path("runs") / f"{suite.name}")
-    store = ResultsStore(out)
-    plan = RunPlan(scenarios=suite.scenarios, seeds=seeds, policies=policies)
-    missing = count_missing(plan, store)
-    total = len(plan_keys(plan))
+            return None
+    return policies
+
+
+def _executor(args: argparse.Namespace):
+    from eval.runner import LocalExecutor, RayExecutor
+
     workers = args.workers or os.cpu_count() or 1
     if args.executor == "ray":
         import tempfile
 
         # Ray puts unix sockets under its temp dir, whose paths must stay under 107 bytes.
-        executor = RayExecutor(workers, address=args.address, temp_dir=tempfile.mkdtemp(prefix="ray", dir="/tmp"))
-    else:
-        executor = LocalExecutor(workers)
-    console.print(f"suite [bold]{suite.name}[/bold]: {len(plan.scenarios)} scenarios x {len(seeds)} seeds; "
-                  f"policies {', '.join(policies)} (+ expert reference); {total - missing} of {total} episodes "
-                  f"already in {out}; {args.executor} executor, {workers} workers")
+        return RayExecutor(workers, address=args.address, temp_dir=tempfile.mkdtemp(prefix="ray", dir="/tmp")), workers
+    return LocalExecutor(workers), workers
+
+
+def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str) -> tuple[list[dict], dict]:
+    """Run the plan's missing episodes with a progress bar; returns (records of the plan, summary)."""
+    from tqdm import tqdm
+
+    from eval.metrics.closed_loop import METRIC_CHOICES
+    from eval.runner import count_missing, ensure_expert_logs, plan_keys, run
+    from eval.store import ResultsStore
+    from eval.summary import write_summary
+
+    store = ResultsStore(out)
+    executor, workers = _executor(args)
     start = time.perf_counter()
+    if plan.needs_expert_logs:
+        from sparsead.dataset import shard_path
+
+        need = [(s, seed) for s in plan.scenarios for seed in plan.seeds
+                if not shard_path(plan.expert_logs_dir, f"{s}__seed{seed}__expert").exists()]
+        if need:
+            console.print(f"collecting {len(need)} expert logs into {plan.expert_logs_dir}")
+            bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)
+            ensure_expert_logs(plan, executor, lambda r: bar.update(1))
+            bar.close()
+    missing, total = count_missing(plan, store), len(plan_keys(plan))
+    console.print(f"suite [bold]{suite_name}[/bold]: {len(plan.scenarios)} scenarios x {len(plan.seeds)} seeds; "
+                  f"policies {', '.join(plan.policies)} (+ expert reference); agents {', '.join(plan.agents)}; "
+                  f"{total - missing} of {total} episodes already in {out}; {args.executor} executor, {workers} workers")
     bar = tqdm(total=missing, unit="episode", dynamic_ncols=True, disable=missing == 0)
 
     def on_record(record: dict) -> None:
         bar.update(1)
         if record["status"] != "ok":
-            bar.write(f"episode failed: {record['policy']} {record['scenario']} seed {record['seed']}: {record['error']}")
+            bar.write(f"episode failed: {record['policy']} {record['scenario']} seed {record['seed']} "
+                      f"({record['agents']}): {record['error']}")
 
     run(plan, store, executor, on_record=on_record)
     bar.close()
-    from eval.metrics.closed_loop import METRIC_CHOICES
-
-    scenario_list = ", ".join(f"'{s}'" for s in plan.scenarios)
-    policy_list = ", ".join(f"'{p}'" for p in set(policies) | {"expert"})
-    seed_list = ", ".join(str(s) for s in seeds)
-    records = store.records(f"scenario IN ({scenario_list}) AND policy IN ({policy_list}) AND seed IN ({seed_list})")
+    keys = plan_keys(plan)
+    records = [r for r in store.records() if (r["policy"], r["scenario"], r["seed"], r["agents"]) in keys]
     summary = write_summary(out / "summary.json", records, {
-        "suite": suite.name, "seeds": list(seeds), "policies": list(policies), "agents": "reactive",
+        "suite": suite_name, "seeds": list(plan.seeds), "policies": list(plan.policies), "agents": list(plan.agents),
         "metric_choices": METRIC_CHOICES, "wall_time_s": time.perf_counter() - start,
+        "expert_logs": plan.expert_logs_dir,
     })
-    print_table(summary, list(policies) + [p for p in ("expert",) if p not in policies], console)
-    console.print(f"store: {store.episode_dir}  summary: {out / 'summary.json'}")
+    return records, summary
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from eval.runner import RunPlan
+    from eval.summary import print_table
+    from scenarios.catalog import load_suite
+
+    console = Console()
+    suite = load_suite(args.suite)
+    policies = _policies_arg(args.policy, console)
+    if policies is None:
+        return 2
+    out = Path(args.out or Path("runs") / f"{suite.name}")
+    agents = tuple(a.strip() for a in args.agents.split(",") if a.strip())
+    plan = RunPlan(scenarios=suite.scenarios, seeds=args.seeds or suite.seeds, policies=policies, agents=agents,
+                   expert_logs_dir=args.expert_logs or str(out / "expert_logs"),
+                   record_dir=str(out / "recordings") if args.record else None)
+    records, summary = _execute(plan, out, args, console, suite.name)
+    shown = list(policies) + [p for p in ("expert",) if p not in policies]
+    for mode in agents:
+        if mode == "open-loop":
+            from eval.compare import print_open_loop_table
+
+            print_open_loop_table(records, console)
+        else:
+            print_table(summary, shown, console, agents=mode)
+    console.print(f"store: {out / 'episodes'}  summary: {out / 'summary.json'}"
+                  + (f"  recordings: {plan.record_dir}" if plan.record_dir else ""))
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    import json
+
+    from rich.console import Console
+
+    from eval.compare import ground_truth_audit, print_audit, print_correlations, print_open_loop_table
+    from eval.correlation import correlation_table
+    from eval.report import write_report
+    from eval.runner import AGENTS_MODES, RunPlan
+    from eval.summary import print_table
+    from scenarios.catalog import load_suite
+
+    console = Console()
+    suite = load_suite(args.suite)
+    policies = _policies_arg(args.policies, console)
+    if policies is None:
+        return 2
+    out = Path(args.out or Path("runs") / f"compare-{suite.name}")
+    seeds = args.seeds or suite.seeds
+    plan = RunPlan(scenarios=suite.scenarios, seeds=seeds, policies=policies, agents=AGENTS_MODES,
+                   expert_logs_dir=args.expert_logs or str(out / "expert_logs"))
+    records, summary = _execute(plan, out, args, console, suite.name)
+    shown = list(policies) + [p for p in ("expert",) if p not in policies]
+    print_open_loop_table(records, console)
+    for mode in ("reactive", "non-reactive"):
+        print_table(summary, shown, console, agents=mode)
+    correlations = correlation_table(records, n_boot=args.bootstrap)
+    print_correlations(correlations, console)
+    audit = ground_truth_audit(plan.expert_logs_dir, set(plan.scenarios), set(seeds))
+    print_audit(audit, console)
+    (out / "compare.json").write_text(json.dumps({"correlations": correlations, "audit": audit}, indent=1,
+                                                 default=str, allow_nan=True))
+    meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
+    report = write_report(out, records, correlations, audit, meta)
+    console.print(f"comparison: {out / 'compare.json'}  report: {report}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    import json
+
+    from rich.console import Console
+
+    from eval.compare import ground_truth_audit
+    from eval.report import write_report
+    from eval.store import ResultsStore
+
+    console = Console()
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "episodes").is_dir():
+        console.print(f"[red]{run_dir}: not a run directory (no episodes/ folder)[/red]")
+        return 2
+    meta = {}
+    if (run_dir / "summary.json").exists():
+        summary = json.loads((run_dir / "summary.json").read_text())
+        meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
+    records = ResultsStore(run_dir).records()
+    logs = Path(meta.get("expert_logs") or run_dir / "expert_logs")
+    audit = ground_truth_audit(logs) if (logs / "episodes").is_dir() else []
+    path = write_report(run_dir, records, None, audit, meta)
+    console.print(f"report: {path}")
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from eval.recording import RecordingError, view
+
+    try:
+        view(args.file)
+    except (RecordingError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -115,9 +230,107 @@ def _cmd_list(args: argparse.Namespace) -> int:
     policies = Table(title="Policies")
     policies.add_column("policy")
     policies.add_column("description")
-    for name, (_, description) in POLICIES.items():
+    for name, (_, description, _privileged) in POLICIES.items():
         policies.add_row(name, description)
     console.print(policies)
+    return 0
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from tqdm import tqdm
+
+    from envs.perturbation import ControlNoise
+    from eval.collect import collect_episode, failed_collect_record, plan_collection
+    from eval.runner import LocalExecutor
+    from scenarios.catalog import get_scenario, load_suite
+    from sparsead.dataset import write_manifest
+
+    console = Console()
+    suite = load_suite(args.suite)
+    out = Path(args.out)
+    splits = {"train": args.train_seeds, "val": args.val_seeds, "test": args.test_seeds or suite.seeds}
+    seen: dict[int, str] = {}
+    for split, seeds in splits.items():
+        for s in seeds:
+            if s in seen and seen[s] != split:
+                console.print(f"[red]seed {s} is in both the {seen[s]} and the {split} split; splits are by seed[/red]")
+                return 2
+            seen[s] = split
+    simulator_of = {s: get_scenario(s).simulator for s in suite.scenarios}
+    sources = tuple(dict.fromkeys(x.strip() for x in args.sources.split(",") if x.strip()))
+    noise = ControlNoise(args.noise_accel, args.noise_steer, args.noise_tau)
+    tasks = []
+    for split, seeds in splits.items():
+        split_sources = sources if split in args.perturbed_splits.split(",") else ("expert",)
+        tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise,
+                                 simulator_of=simulator_of)
+    missing = [t for t in tasks if not t.path.exists()]
+    console.print(f"collect [bold]{suite.name}[/bold] into {out}: {len(tasks)} episodes "
+                  f"({len(tasks) - len(missing)} already there), sources {', '.join(sources)}")
+    bar = tqdm(total=len(missing), unit="episode", dynamic_ncols=True, disable=not missing)
+    failed = []
+
+    def on_done(record: dict) -> None:
+        bar.update(1)
+        if record["status"] != "ok":
+            failed.append(record)
+            bar.write(f"episode failed: {record['key']}: {record['error']}")
+
+    LocalExecutor(args.workers or os.cpu_count() or 1).map(missing, on_done, fn=collect_episode,
+                                                           on_failure=failed_collect_record)
+    bar.close()
+    manifest = write_manifest(out)
+    console.print(f"manifest: {out / 'manifest.json'}; frames by split {manifest['frames_by_split']}, "
+                  f"episodes by split {manifest['episodes_by_split']}; {len(failed)} failed")
+    return 0 if not failed else 1
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import json
+
+    from rich.console import Console
+
+    console = Console()
+    out = Path(args.out)
+    if args.model == "ego-mlp":
+        from sparsead.training.train_ego import train_ego_mlp_on_dataset
+
+        checkpoint = args.checkpoint or str(out / "ego_mlp.safetensors")
+        rec = train_ego_mlp_on_dataset(args.data, checkpoint, tuple(args.sources.split(",")), args.epochs, args.seed)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "ego_mlp_history.json").write_text(json.dumps(rec, indent=1))
+        console.print(f"ego-mlp: {rec['train_frames']} frames, val L2 {rec['final_val_l2_m']:.3f} m, "
+                      f"{rec['wall_time_s']:.0f} s -> {checkpoint}")
+        return 0
+    from tqdm import tqdm
+
+    from sparsead.training.train import TrainConfig, save_training_outputs, train
+
+    cfg = TrainConfig(model=args.config, data_root=args.data, sources=tuple(args.sources.split(",")), seed=args.seed,
+                      steps=args.steps, streams=args.streams, threads=args.threads)
+    checkpoint = args.checkpoint or str(out / f"sparsead_{args.config}.safetensors")
+    bar = tqdm(total=cfg.steps, unit="step", dynamic_ncols=True)
+
+    def progress(step: int, row: dict) -> None:
+        if "validation" in row:
+            v = row["validation"]
+            bar.write(f"step {v['step']}: val L2 avg {v['l2_avg__running_mean']:.3f} m (running_mean), "
+                      f"{v['l2_avg__per_step']:.3f} m (per_step), {v['frames']} frames")
+        else:
+            bar.n = step + 1
+            bar.set_postfix(loss=f"{row['total']:.2f}", plan=f"{row['plan_reg']:.3f}", epoch=row["epoch"])
+            bar.refresh()
+
+    result = train(cfg, progress)
+    bar.close()
+    record = save_training_outputs(result, cfg, out, checkpoint)
+    v = record["validation"][-1]
+    console.print(f"trained {args.config} on {result.train_frames} frames ({result.train_episodes} episodes) in "
+                  f"{result.wall_time_s / 60:.1f} min, peak RSS {result.peak_rss_mb:.0f} MB; final val L2 avg "
+                  f"{v['l2_avg__running_mean']:.3f} m running_mean / {v['l2_avg__per_step']:.3f} m per_step")
+    console.print(f"checkpoint: {checkpoint} ({Path(checkpoint).stat().st_size / 1e6:.1f} MB); "
+                  f"curve: {out / 'training_curve.png'}")
     return 0
 
 
@@ -132,7 +345,54 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.add_argument("--workers", type=int, default=None, help="parallel episodes (default: number of cores)")
     run_p.add_argument("--executor", choices=("local", "ray"), default="local")
     run_p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    run_p.add_argument("--agents", default="reactive",
+                       help="agents modes, comma-separated: reactive, non-reactive (expert-log replay), open-loop")
+    run_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
+    run_p.add_argument("--record", action="store_true", help="write a rerun .rrd per closed-loop episode")
     run_p.set_defaults(func=_cmd_run)
+    cmp_p = sub.add_parser("compare", help="open loop vs closed loop (reactive, non-reactive) on the same scenarios")
+    cmp_p.add_argument("--suite", default="smoke")
+    cmp_p.add_argument("--policies", default="sparsead,ego-mlp,constant-velocity,sparsead-degraded")
+    cmp_p.add_argument("--seeds", type=parse_seeds, default=None)
+    cmp_p.add_argument("--out", default=None, help="run directory (default runs/compare-<suite>); rerun to resume")
+    cmp_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
+    cmp_p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the intervals")
+    cmp_p.add_argument("--workers", type=int, default=None)
+    cmp_p.add_argument("--executor", choices=("local", "ray"), default="local")
+    cmp_p.add_argument("--address", default=None)
+    cmp_p.set_defaults(func=_cmd_compare)
+    rep_p = sub.add_parser("report", help="write RUN_DIR/report.html (tables and plots, one self-contained file)")
+    rep_p.add_argument("run_dir")
+    rep_p.set_defaults(func=_cmd_report)
+    view_p = sub.add_parser("view", help="open a .rrd recording in the rerun viewer")
+    view_p.add_argument("file")
+    view_p.set_defaults(func=_cmd_view)
+    col = sub.add_parser("collect", help="record expert episodes into a training / open-loop dataset")
+    col.add_argument("--suite", default="default", help="suite name or .toml: its scenarios are collected")
+    col.add_argument("--train-seeds", type=parse_seeds, default=parse_seeds("100-129"))
+    col.add_argument("--val-seeds", type=parse_seeds, default=parse_seeds("130-134"))
+    col.add_argument("--test-seeds", type=parse_seeds, default=None, help="default: the suite's own seeds")
+    col.add_argument("--sources", default="expert,dart", help="expert and/or dart (perturbed expert, highway-env only)")
+    col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
+    col.add_argument("--noise-accel", type=float, default=0.8, help="DART acceleration noise std, m/s^2")
+    col.add_argument("--noise-steer", type=float, default=0.02, help="DART steering noise std, rad")
+    col.add_argument("--noise-tau", type=float, default=1.0, help="DART noise correlation time, s")
+    col.add_argument("--out", default="data/expert", help="dataset root; rerun to resume")
+    col.add_argument("--workers", type=int, default=None)
+    col.set_defaults(func=_cmd_collect)
+    tr = sub.add_parser("train", help="train SparseAD (or the ego-status MLP) on collected expert data")
+    tr.add_argument("--model", choices=("sparsead", "ego-mlp"), default="sparsead")
+    tr.add_argument("--config", default="small", help="SparseAD config: tiny, small, base")
+    tr.add_argument("--data", default="data/expert", help="dataset root written by `sparsead collect`")
+    tr.add_argument("--sources", default="expert,dart", help="training sources (expert, dart, dagger)")
+    tr.add_argument("--steps", type=int, default=1200, help="SparseAD optimiser steps")
+    tr.add_argument("--streams", type=int, default=16, help="SparseAD episodes per batch")
+    tr.add_argument("--epochs", type=int, default=60, help="ego-MLP epochs")
+    tr.add_argument("--threads", type=int, default=2)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", default="runs/train", help="history, curve and (default) checkpoint go here")
+    tr.add_argument("--checkpoint", default=None, help="checkpoint path (default: in --out)")
+    tr.set_defaults(func=_cmd_train)
     list_p = sub.add_parser("list", help="show suites, scenarios and policies")
     list_p.set_defaults(func=_cmd_list)
     return parser

@@ -21,14 +21,16 @@ class RolloutResult:
     plans: list = field(default_factory=list)  # PlannedTrajectory per step, when kept
 
 
-def rollout(env, policy: Policy, seed: int, keep_plans: bool = False) -> RolloutResult:
-    """Run one episode; any exception ends it with `end_reason='error'` and the message kept."""
+def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_options: dict | None = None) -> RolloutResult:
+    """Run one episode; any exception ends it with `end_reason='error'` and the message kept.
+
+    `reset_options` go to `env.reset` (e.g. `{"replay_log": log}` for non-reactive agents)."""
     start = time.perf_counter()
     steps, act_time, plans = 0, 0.0, []
     try:
         if getattr(policy, "privileged", False):
             policy.attach(env)
-        obs, info = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed, options=reset_options)
         policy.reset(seed)
         while True:
             t0 = time.perf_counter()

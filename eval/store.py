@@ -17,6 +17,11 @@ import pyarrow.parquet as pq
 KEY_FIELDS = ("policy", "scenario", "seed", "agents")
 
 
+def episode_file_stem(key: tuple) -> str:
+    """A file name for an episode key (policy, scenario, seed, agents): safe characters only."""
+    return "__".join(re.sub(r"[^A-Za-z0-9_.-]", "-", str(part)) for part in key)
+
+
 def episode_key(record: dict) -> tuple:
     return tuple(record[k] for k in KEY_FIELDS)
 
@@ -28,8 +33,7 @@ class ResultsStore:
         self.episode_dir.mkdir(parents=True, exist_ok=True)
 
     def _path(self, key: tuple) -> Path:
-        safe = "__".join(re.sub(r"[^A-Za-z0-9_.-]", "-", str(part)) for part in key)
-        return self.episode_dir / f"{safe}.parquet"
+        return self.episode_dir / f"{episode_file_stem(key)}.parquet"
 
     def write(self, record: dict) -> Path:
         path = self._path(episode_key(record))

@@ -38,8 +38,7 @@ def _isnan(x) -> bool:
     return isinstance(x, float) and math.isnan(x)
 
 
-def summarize(records: list[dict]) -> dict:
-    """{'per_policy': {policy: agg}, 'per_family': {policy: {family: agg}}}."""
+def _summarize_mode(records: list[dict]) -> dict:
     per_policy, per_family = {}, {}
     for policy in sorted({r["policy"] for r in records}):
         mine = [r for r in records if r["policy"] == policy]
@@ -47,6 +46,16 @@ def summarize(records: list[dict]) -> dict:
         per_family[policy] = {f: _aggregate([r for r in mine if r["family"] == f])
                               for f in sorted({r["family"] for r in mine})}
     return {"per_policy": per_policy, "per_family": per_family}
+
+
+def summarize(records: list[dict]) -> dict:
+    """Closed-loop aggregates: {'per_policy', 'per_family'} for reactive agents (the default mode) and
+    the same under 'by_agents' for every closed-loop agents mode present."""
+    closed = [r for r in records if r.get("agents", "reactive") != "open-loop"]
+    modes = sorted({r.get("agents", "reactive") for r in closed})
+    by_agents = {m: _summarize_mode([r for r in closed if r.get("agents", "reactive") == m]) for m in modes}
+    reactive = by_agents.get("reactive", {"per_policy": {}, "per_family": {}})
+    return {**reactive, "by_agents": by_agents}
 
 
 def write_summary(path: Path, records: list[dict], meta: dict) -> dict:
@@ -63,12 +72,16 @@ def _json_default(value):
     return str(value)
 
 
-def print_table(summary: dict, policies: list[str], console=None) -> None:
+def print_table(summary: dict, policies: list[str], console=None, agents: str = "reactive") -> None:
     from rich.console import Console
     from rich.table import Table
 
     console = Console(width=max(140, (console or Console()).width))  # a wide table; do not squeeze it
-    table = Table(title="Closed loop, reactive agents: means over episodes (at-fault, coll.: counts)")
+    mode = summary.get("by_agents", {}).get(agents)
+    if mode is None:
+        return
+    summary = mode
+    table = Table(title=f"Closed loop, {agents} agents: means over episodes (at-fault, coll.: counts)")
     table.add_column("policy")
     table.add_column("family")
     table.add_column("n", justify="right")

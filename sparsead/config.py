@@ -206,7 +206,9 @@ TINY = SparseADConfig(
     planning_layers=1,
 )
 
-SMALL = SparseADConfig(name="small")
+# Tokens at every 2nd lane point and the 16 best-scored obstacles in the motion planner: on 2 CPU
+# cores that is ~5x cheaper per training step than every point and every query, for the same widths.
+SMALL = SparseADConfig(name="small", map_point_stride=2, motion_topk_instances=16)
 
 BASE = SparseADConfig(
     name="base",

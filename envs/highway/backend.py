@@ -107,6 +107,7 @@ class HighwayBackend(SimulatorBackend):
         self._time_s = 0.0
         self._next_spawn_s = 0.0
         self._next_id = 1
+        self._traffic = True
 
     @property
     def highway_env(self):
@@ -120,6 +121,12 @@ class HighwayBackend(SimulatorBackend):
             raise SimulatorError(f"highway-env reset failed: {err!r}") from err
         self._ego = self._env.unwrapped.vehicle
         self._ego.action = {"acceleration": 0.0, "steering": 0.0}
+        if not self._traffic:
+            # Built as usual (the same seed draws the same ego start), then emptied: an IDM car would
+            # brake for the ego, and an obstacle would crash it (highway-env then stops the car).
+            road = self._env.road
+            road.vehicles = [self._ego]
+            road.objects = [o for o in road.objects if isinstance(o, Landmark)]
         self._next_id = 1
         for obj in list(self._env.road.vehicles) + list(self._env.road.objects):
             self._assign_id(obj)
@@ -130,6 +137,10 @@ class HighwayBackend(SimulatorBackend):
         self._route = build_route(network, lanes, to_world(self._ego.position), self.params.route_ahead_m)
         self._time_s = 0.0
         self._next_spawn_s = self.params.spawn_period_s
+
+    def set_traffic_enabled(self, enabled: bool) -> None:
+        """Off: no other vehicle or obstacle after the next `reset`; the intersection spawns none."""
+        self._traffic = bool(enabled)
 
     def _assign_id(self, obj) -> int:
         # An attribute on the object: python id() values are reused once vehicles are removed.
@@ -150,7 +161,8 @@ class HighwayBackend(SimulatorBackend):
             # Vehicle.act(None) keeps the last action, so the ego keeps our control through road.act().
             road.step(self.sim_dt_s)
             self._time_s += self.sim_dt_s
-            if self.params.layout == "intersection" and self._time_s + 1e-9 >= self._next_spawn_s:
+            # Only the intersection spawns during an episode (the other layouts populate at reset).
+            if self._traffic and self.params.layout == "intersection" and self._time_s + 1e-9 >= self._next_spawn_s:
                 self._env._clear_vehicles()
                 self._env._spawn_vehicle(spawn_probability=self._env.config["spawn_probability"])
                 self._next_spawn_s += self.params.spawn_period_s

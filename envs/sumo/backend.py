@@ -112,6 +112,7 @@ class SumoBackend(AutopilotBackend):
             self._lane_light_links[lane] = on_route or links
 
         self._token: object | None = None
+        self._traffic = True
         self._reset_episode_state()
 
     def _ensure_workdir(self) -> None:
@@ -173,6 +174,12 @@ class SumoBackend(AutopilotBackend):
         self._sim_time_s = 0.0
         self._ego_default_modes = (31, 1621)
         self._reroute_pending = False
+
+    def set_traffic_enabled(self, enabled: bool) -> None:
+        """Off: the next `reset` runs as usual (warm-up with traffic, ego insertion: the same start time,
+        so the same signal phases, as a reactive episode of this seed), then removes every other road
+        user and sets SUMO's demand scale to 0, so that none is ever inserted again."""
+        self._traffic = bool(enabled)
 
     def _sumo_args(self, seed: int) -> list[str]:
         p = self.params
@@ -255,6 +262,8 @@ class SumoBackend(AutopilotBackend):
                 f"SUMO could not insert the ego on '{p.ego_route[0]}' lane {p.ego_depart_lane} at "
                 f"{p.ego_depart_pos_m} m within {p.ego_insert_timeout_s} s (traffic in the way)"
             )
+        if not self._traffic:
+            self._remove_traffic()
         self._ego_default_modes = (ls.vehicle.getSpeedMode(EGO_ID), ls.vehicle.getLaneChangeMode(EGO_ID))
         ls.vehicle.setSpeedMode(EGO_ID, 0)
         ls.vehicle.setLaneChangeMode(EGO_ID, 0)
@@ -267,6 +276,29 @@ class SumoBackend(AutopilotBackend):
         for pid in ls.person.getIDList():
             self._track(pid, person=True)
         self._sync_from_sumo(initial=True)
+
+    def _remove_traffic(self) -> None:
+        """Everyone but the ego leaves, now and for good (before any of them is subscribed to)."""
+        ls = libsumo()
+        ls.simulation.setScale(0.0)  # flows emit no more vehicles
+        ls.simulation.clearPending()  # none waiting for insertion is inserted
+        self._remove_vehicles(ls.vehicle.getLoadedIDList())  # running, and loaded ahead of departure
+        for pid in ls.person.getIDList():
+            ls.person.remove(pid)
+
+    def _remove_vehicles(self, ids) -> None:
+        ls = libsumo()
+        for vid in sorted(set(ids) - {EGO_ID}):
+            ls.vehicle.remove(vid)
+
+    def _keep_traffic_out(self) -> None:
+        """After each step without traffic: route files are read ahead in chunks, which setScale does not
+        thin, so whatever SUMO loaded in this step goes before it departs (or just after, when a vehicle
+        is loaded and inserted in the same step: it was never moved, and insertion keeps clear of the ego)."""
+        ls = libsumo()
+        self._remove_vehicles(ls.simulation.getLoadedIDList() + ls.simulation.getDepartedIDList())
+        for pid in ls.simulation.getDepartedPersonIDList():
+            ls.person.remove(pid)
 
     def _track(self, sumo_id: str, person: bool) -> None:
         """Give a newly seen road user its int id, read its static attributes, subscribe to its pose."""
@@ -346,11 +378,14 @@ class SumoBackend(AutopilotBackend):
             self._sim_time_s = ls.simulation.getTime()
             self._agents_cache = None
             self._lights_cache = None
-            for vid in ls.simulation.getDepartedIDList():
-                if vid != EGO_ID:
-                    self._track(vid, person=False)
-            for pid in ls.simulation.getDepartedPersonIDList():
-                self._track(pid, person=True)
+            if self._traffic:
+                for vid in ls.simulation.getDepartedIDList():
+                    if vid != EGO_ID:
+                        self._track(vid, person=False)
+                for pid in ls.simulation.getDepartedPersonIDList():
+                    self._track(pid, person=True)
+            else:
+                self._keep_traffic_out()
             if self._autopilot:
                 if self._reroute_pending:
                     self._reroute_pending = False

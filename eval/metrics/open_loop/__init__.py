@@ -29,6 +29,15 @@ from eval.metrics.open_loop.common import (
     summarise_horizon,
 )
 from eval.metrics.open_loop.l2 import l2_errors
+from eval.metrics.open_loop.motion import (
+    MOTION_MATCHING,
+    MOTION_MODES,
+    MOTION_STEPS,
+    MotionFrameResult,
+    aggregate_motion,
+    match_greedy_by_confidence,
+    motion_frame_metrics,
+)
 from eval.metrics.open_loop.occupancy_collision import (
     BevGrid,
     OccupancyEgo,
@@ -42,12 +51,19 @@ __all__ = [
     "COMMAND_LATERAL_THRESHOLD_M",
     "EGO_LENGTH_M",
     "EGO_WIDTH_M",
+    "MOTION_MATCHING",
+    "MOTION_MODES",
+    "MOTION_STEPS",
     "NUM_WAYPOINTS",
     "WAYPOINT_DT_S",
     "BevGrid",
+    "MotionFrameResult",
     "OccupancyEgo",
+    "aggregate_motion",
     "command_from_future",
     "l2_errors",
+    "match_greedy_by_confidence",
+    "motion_frame_metrics",
     "occupancy_collision_flags",
     "occupancy_collisions",
     "plan_headings",

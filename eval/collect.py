@@ -1,0 +1,157 @@
+"""`sparsead collect`: expert episodes from both simulators into dataset shards.
+
+Sources (see `sparsead.dataset`): `expert`, the expert's own run (its logged future is the label);
+`dart`, the expert's plans executed under `ControlNoise` (labels: the expert's plan from each
+perturbed state); `dagger`, another policy drives and the expert labels every state it visits.
+On SUMO the expert is SUMO's own driver, which plans nothing we can read, so SUMO gives clean
+`expert` episodes only (a perturbed or policy-driven SUMO episode is refused with a clear error).
+Each episode runs in a worker and is written as it ends; a rerun skips the shards already there.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from envs.perturbation import ControlNoise, PerturbedControls
+from sparsead.dataset import (
+    SOURCES,
+    SPLITS,
+    EpisodeMeta,
+    agent_future_labels,
+    ego_future_labels,
+    save_episode,
+    shard_path,
+)
+
+
+@dataclass(frozen=True)
+class CollectTask:
+    scenario: str
+    seed: int
+    split: str
+    source: str = "expert"
+    out_dir: str = "data/expert"
+    noise: ControlNoise | None = None  # dart only
+    driver: str = "expert"  # dagger: the policy that drives
+    driver_options: tuple = ()  # (key, value) pairs for `make_policy`
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
+        if self.source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
+
+    @property
+    def key(self) -> str:
+        return f"{self.scenario}__seed{self.seed}__{self.source}"
+
+    @property
+    def path(self) -> Path:
+        return shard_path(self.out_dir, self.key)
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def collect_episode(task: CollectTask) -> dict:
+    """Drive one episode, label its frames and write its shard; returns a status record (never raises)."""
+    from envs.env import ClosedLoopEnv
+    from eval.policies import make_policy
+    from scenarios.catalog import get_scenario
+
+    record = {"key": task.key, "scenario": task.scenario, "seed": task.seed, "source": task.source,
+              "split": task.split, "status": "failed", "error": "", "frames": 0, "wall_time_s": 0.0}
+    start = time.perf_counter()
+    env = None
+    try:
+        spec = get_scenario(task.scenario)
+        env = ClosedLoopEnv(spec)
+        expert = make_policy("expert")
+        expert.attach(env)
+        autopilot = getattr(expert, "_autopilot", False)
+        if task.source != "expert" and autopilot:
+            raise ValueError(f"{task.scenario}: source {task.source!r} needs an expert that plans from any state; "
+                             f"on {spec.simulator} the expert is the simulator's driver (use source 'expert')")
+        driver = expert if task.source != "dagger" else make_policy(task.driver, **dict(task.driver_options))
+        if task.source == "dart":
+            env.backend = PerturbedControls(env.backend, task.noise or ControlNoise())
+        obs, info = env.reset(seed=task.seed)
+        expert.reset(task.seed)
+        if driver is not expert:
+            driver.reset(task.seed)
+        frames, expert_plans, driven, end_reason = [], [], [], "time_limit"
+        while True:
+            frames.append(obs)
+            expert_plan = expert.act(obs)
+            plan = expert_plan if driver is expert else driver.act(obs)
+            expert_plans.append(expert_plan.waypoints_xy_m)
+            driven.append(plan.waypoints_xy_m)
+            obs, _, terminated, truncated, info = env.step(plan.waypoints_xy_m)
+            if terminated or truncated:
+                end_reason = "collision" if info["collided"] else "route_completed" if info.get("route_completed") else "time_limit"
+                break
+        log = env.episode_log()
+        tpp = spec.ticks_per_plan
+        frame_ticks = np.arange(len(frames)) * tpp
+        stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+        ego_xy, ego_yaw, ego_valid = ego_future_labels(log, frame_ticks, tpp)
+        agent_xy, agent_valid = agent_future_labels(log, frame_ticks, tpp, stacked["agent_ids"], stacked["agents_mask"])
+        expert_plans = np.stack(expert_plans)
+        if task.source == "expert":
+            target, target_valid = ego_xy, ego_valid
+        else:  # the expert's answer from the state actually visited
+            target, target_valid = expert_plans, np.ones(ego_valid.shape, dtype=bool)
+        labels = {
+            "frame_tick": frame_ticks, "frame_time_s": frame_ticks * log.dt_s,
+            "ego_future_xy_m": ego_xy.astype(np.float32), "ego_future_yaw_rad": ego_yaw.astype(np.float32),
+            "ego_future_valid": ego_valid, "agent_futures_xy_m": agent_xy.astype(np.float32),
+            "agent_futures_valid": agent_valid, "plan_target_xy_m": target.astype(np.float32),
+            "plan_target_valid": target_valid, "driven_plan_xy_m": np.stack(driven).astype(np.float32),
+        }
+        meta = EpisodeMeta(
+            scenario=task.scenario, seed=task.seed, simulator=spec.simulator, family=spec.family, source=task.source,
+            split=task.split, frames=len(frames), ticks=log.num_ticks, sim_dt_s=log.dt_s, ticks_per_plan=tpp,
+            end_reason=end_reason, driver=getattr(driver, "name", task.driver),
+            noise=asdict(task.noise or ControlNoise()) if task.source == "dart" else {}, code_commit=git_commit(),
+        )
+        save_episode(task.path, meta, stacked, labels, log)
+        record.update(status="ok", frames=len(frames), end_reason=end_reason, simulator=spec.simulator)
+    except Exception as err:  # one bad episode must not end the collection
+        record["error"] = "".join(traceback.format_exception_only(type(err), err)).strip()
+    finally:
+        if env is not None:
+            env.close()
+    record["wall_time_s"] = time.perf_counter() - start
+    return record
+
+
+def failed_collect_record(task: CollectTask, error: str) -> dict:
+    return {"key": task.key, "scenario": task.scenario, "seed": task.seed, "source": task.source,
+            "split": task.split, "status": "failed", "error": error, "frames": 0, "wall_time_s": 0.0}
+
+
+def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_dir: str, sources=("expert",),
+                    noise: ControlNoise | None = None, driver: str = "expert", driver_options: tuple = (),
+                    simulator_of: dict[str, str] | None = None) -> list[CollectTask]:
+    """Every (scenario, seed, source) task; perturbed sources only where the expert plans (highway-env)."""
+    tasks = []
+    for split, seeds in seeds_by_split.items():
+        for scenario in scenarios:
+            for seed in seeds:
+                for source in sources:
+                    if source != "expert" and simulator_of and simulator_of.get(scenario) == "sumo":
+                        continue
+                    tasks.append(CollectTask(scenario, seed, split, source, str(out_dir),
+                                             noise if source == "dart" else None, driver, driver_options))
+    return tasks

@@ -1,0 +1,1 @@
+"""Imitation training of SparseAD: data streams, K-means anchors, the training loop, curves."""

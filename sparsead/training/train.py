@@ -1,0 +1,207 @@
+"""`sparsead train`: imitation training of SparseAD on collected expert episodes.
+
+Schedule ("merged", the default): every loss from the start on streamed consecutive frames, so
+the two-level memory is trained with perception (the paper's stages 1 and 2 in one), then the
+last `planner_fraction` of the steps trains the motion planner with perception frozen (stage 3).
+The memory state is carried from frame to frame and detached between them (streaming training, as
+Sparse4D / StreamPETR); AdamW with linear warm-up and a cosine decay. Everything random is seeded
+from `TrainConfig.seed` and the thread count is fixed, so a rebuild gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from sparsead.config import get_config
+from sparsead.dataset import load_episodes, read_manifest
+from sparsead.losses import SparseADLoss
+from sparsead.memory import MemoryState, clear
+from sparsead.model import SparseAD
+from sparsead.targets import targets_from_observation
+from sparsead.training.anchors_fit import fit_anchors
+from sparsead.training.data import EpisodeStreams, FrameTable
+
+PERCEPTION_MODULES = ("obstacles", "map_perception")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every hyperparameter of a training run, in one place (saved with the checkpoint)."""
+
+    model: str = "small"
+    model_overrides: dict = field(default_factory=dict)
+    data_root: str = "data/expert"
+    sources: tuple[str, ...] = ("expert", "dart")
+    seed: int = 0
+    streams: int = 16  # episodes trained side by side = batch size (frames per step)
+    steps: int = 1200
+    lr: float = 1.5e-3
+    weight_decay: float = 0.01
+    warmup_steps: int = 50
+    min_lr_ratio: float = 0.05  # cosine decays to lr * this
+    grad_clip_norm: float = 5.0
+    planner_fraction: float = 0.2  # last part of the steps: planner only, perception frozen (stage 3)
+    val_every_steps: int = 300  # open-loop L2 on the validation split (and at the end)
+    val_max_episodes: int = 40
+    threads: int = 2
+    log_every_steps: int = 10
+
+    @property
+    def planner_start_step(self) -> int:
+        return int(round(self.steps * (1.0 - self.planner_fraction)))
+
+
+@dataclass
+class TrainResult:
+    model: SparseAD
+    history: list[dict]  # one row per logged step: step, lr, loss terms
+    validation: list[dict]  # one row per validation: step, L2 in both conventions
+    anchors: dict
+    wall_time_s: float
+    peak_rss_mb: float
+    train_frames: int
+    train_episodes: int
+
+
+def cosine_lr(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+def detach_state(state: MemoryState) -> MemoryState:
+    return dataclasses.replace(state, **{f.name: getattr(state, f.name).detach() for f in dataclasses.fields(state)})
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _targets(obs, labels, config):
+    return targets_from_observation(
+        obs, config, ego_future=labels["plan_target_xy_m"], agent_futures=labels["agent_futures_xy_m"],
+        ego_future_valid=labels["plan_target_valid"], agent_future_valid=labels["agent_futures_valid"],
+    )
+
+
+@torch.no_grad()
+def validate(model: SparseAD, table: FrameTable, max_episodes: int) -> dict:
+    """Open-loop L2 of the chosen plan against the logged ego future, memory running along each
+    episode (episodes of equal length are batched together). Both conventions, see METRICS.md."""
+    from eval.metrics.open_loop import l2_errors
+
+    was_training = model.training
+    model.eval()
+    plans, gts, valids = [], [], []
+    order = np.arange(min(max_episodes, len(table.lengths)))
+    for length in np.unique(table.lengths[order]):
+        group = order[table.lengths[order] == length]
+        state = model.initial_state(len(group))
+        for f in range(int(length)):
+            obs, labels = table.batch(table.starts[group] + f)
+            out = model(obs, state)
+            state = out.state
+            plans.append(out.plan.double().numpy())
+            gts.append(labels["ego_future_xy_m"].double().numpy())
+            valids.append(labels["ego_future_valid"].numpy())
+    model.train(was_training)
+    res = l2_errors(np.concatenate(plans), np.concatenate(gts), np.concatenate(valids))
+    flat = {f"{k}__{conv}": float(v) for conv, d in res.items() if isinstance(d, dict) for k, v in d.items()}
+    flat["frames"] = int(sum(len(p) for p in plans))
+    return flat
+
+
+def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None) -> TrainResult:
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    start = time.perf_counter()
+    read_manifest(cfg.data_root)  # a clear error when the dataset is missing
+    train_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["train"], cfg.sources))
+    val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
+    model_cfg = get_config(cfg.model, **cfg.model_overrides)
+    model = SparseAD(model_cfg)
+    model.reseed(cfg.seed)
+    anchors = fit_anchors(train_table, model_cfg.motion_modes, model_cfg.plan_modes, cfg.seed)
+    model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
+    model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
+    loss_fn = SparseADLoss(model_cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    streams = EpisodeStreams(train_table, cfg.streams, cfg.seed)
+    state = model.initial_state(cfg.streams)
+    history, validation = [], []
+    model.train()
+    for step in range(cfg.steps):
+        if step == cfg.planner_start_step:  # stage 3: perception frozen, the planner goes on
+            for name in PERCEPTION_MODULES:
+                getattr(model, name).requires_grad_(False)
+        for group in opt.param_groups:
+            group["lr"] = cosine_lr(step, cfg)
+        rows, fresh = streams.next_rows()
+        obs, labels = train_table.batch(rows)
+        state = clear(state, torch.from_numpy(fresh))
+        out = model(obs, state)
+        terms = loss_fn(out, _targets(obs, labels, model_cfg))
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
+        opt.step()
+        state = detach_state(out.state)
+        if step % cfg.log_every_steps == 0 or step == cfg.steps - 1:
+            row = {"step": step, "lr": opt.param_groups[0]["lr"], "epoch": streams.epochs_started,
+                   **{k: float(v.detach()) for k, v in terms.items()}}
+            history.append(row)
+            if progress:
+                progress(step, row)
+        if (step + 1) % cfg.val_every_steps == 0 or step == cfg.steps - 1:
+            v = {"step": step + 1, **validate(model, val_table, cfg.val_max_episodes)}
+            validation.append(v)
+            if progress:
+                progress(step, {"validation": v})
+    for name in PERCEPTION_MODULES:
+        getattr(model, name).requires_grad_(True)
+    model.eval()
+    return TrainResult(model, history, validation, anchors, time.perf_counter() - start, peak_rss_mb(),
+                       train_table.num_frames, len(train_table.lengths))
+
+
+def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | Path, checkpoint: str | Path) -> dict:
+    """Checkpoint (safetensors, with the training record in its metadata), history JSON, curve PNG."""
+    from sparsead.checkpoint import save_checkpoint
+    from sparsead.training.curves import plot_training_curves
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(cfg.data_root)
+    record = {
+        "train_config": {**asdict(cfg), "sources": list(cfg.sources)},
+        "data": {"root": cfg.data_root, "format": manifest["format"], "frames_by_split": manifest["frames_by_split"],
+                 "episodes_by_split": manifest["episodes_by_split"],
+                 "train_episodes": sorted(e["file"] for e in manifest["episodes"]
+                                          if e["split"] == "train" and e["source"] in cfg.sources),
+                 "collected_at_commit": sorted({e["code_commit"] for e in manifest["episodes"]})},
+        "anchors": {"classes_seen": result.anchors["classes_seen"],
+                    "plan_frames_per_command": result.anchors["plan_frames_per_command"]},
+        "validation": result.validation,
+        "wall_time_s": result.wall_time_s,
+        "peak_rss_mb": result.peak_rss_mb,
+        "train_frames": result.train_frames,
+    }
+    from eval.collect import git_commit
+
+    record["code_commit"] = git_commit()
+    save_checkpoint(result.model, checkpoint, {"training": json.dumps(record)})
+    (out_dir / "history.json").write_text(json.dumps({"history": result.history, **record}, indent=1))
+    plot_training_curves(result.history, result.validation, out_dir / "training_curve.png")
+    return record
