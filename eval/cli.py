@@ -42,6 +42,18 @@ def _policies_arg(text: str, console) -> tuple[str, ...] | None:
     return policies
 
 
+def parse_policy_options(items: list[str] | None) -> dict[str, tuple]:
+    """['sparsead:checkpoint=a.safetensors', ...] -> {'sparsead': (('checkpoint', 'a.safetensors'),)}."""
+    out: dict[str, dict] = {}
+    for item in items or []:
+        policy, sep, rest = item.partition(":")
+        key, eq, value = rest.partition("=")
+        if not (sep and eq and policy and key):
+            raise argparse.ArgumentTypeError(f"--policy-option: expected POLICY:KEY=VALUE, got {item!r}")
+        out.setdefault(policy, {})[key] = value
+    return {p: tuple(sorted(kv.items())) for p, kv in out.items()}
+
+
 def _executor(args: argparse.Namespace):
     from eval.runner import LocalExecutor, RayExecutor
 
@@ -115,6 +127,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("runs") / f"{suite.name}")
     agents = tuple(a.strip() for a in args.agents.split(",") if a.strip())
     plan = RunPlan(scenarios=suite.scenarios, seeds=args.seeds or suite.seeds, policies=policies, agents=agents,
+                   policy_options=parse_policy_options(args.policy_option),
                    expert_logs_dir=args.expert_logs or str(out / "expert_logs"),
                    record_dir=str(out / "recordings") if args.record else None)
     records, summary = _execute(plan, out, args, console, suite.name)
@@ -151,6 +164,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("runs") / f"compare-{suite.name}")
     seeds = args.seeds or suite.seeds
     plan = RunPlan(scenarios=suite.scenarios, seeds=seeds, policies=policies, agents=AGENTS_MODES,
+                   policy_options=parse_policy_options(args.policy_option),
                    expert_logs_dir=args.expert_logs or str(out / "expert_logs"))
     records, summary = _execute(plan, out, args, console, suite.name)
     shown = list(policies) + [p for p in ("expert",) if p not in policies]
@@ -263,8 +277,10 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     tasks = []
     for split, seeds in splits.items():
         split_sources = sources if split in args.perturbed_splits.split(",") else ("expert",)
-        tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise,
-                                 simulator_of=simulator_of)
+        driver_options = (("checkpoint", args.driver_checkpoint),) if args.driver_checkpoint else ()
+        expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
+        tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, args.driver,
+                                 driver_options, simulator_of=simulator_of, expert_options=expert_options)
     missing = [t for t in tasks if not t.path.exists()]
     console.print(f"collect [bold]{suite.name}[/bold] into {out}: {len(tasks)} episodes "
                   f"({len(tasks) - len(missing)} already there), sources {', '.join(sources)}")
@@ -308,9 +324,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     cfg = TrainConfig(model=args.config, data_root=args.data, sources=tuple(args.sources.split(",")), seed=args.seed,
-                      steps=args.steps, streams=args.streams, threads=args.threads)
+                      steps=args.steps, streams=args.streams, threads=args.threads, val_every_steps=args.val_every,
+                      stop_after_steps=args.stop_after)
     checkpoint = args.checkpoint or str(out / f"sparsead_{args.config}.safetensors")
-    bar = tqdm(total=cfg.steps, unit="step", dynamic_ncols=True)
+    bar = tqdm(total=min(cfg.steps, cfg.stop_after_steps or cfg.steps), unit="step", dynamic_ncols=True)
 
     def progress(step: int, row: dict) -> None:
         if "validation" in row:
@@ -349,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="agents modes, comma-separated: reactive, non-reactive (expert-log replay), open-loop")
     run_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
     run_p.add_argument("--record", action="store_true", help="write a rerun .rrd per closed-loop episode")
+    run_p.add_argument("--policy-option", action="append", metavar="POLICY:KEY=VALUE",
+                       help="an option for a policy's constructor, e.g. sparsead:checkpoint=my.safetensors")
     run_p.set_defaults(func=_cmd_run)
     cmp_p = sub.add_parser("compare", help="open loop vs closed loop (reactive, non-reactive) on the same scenarios")
     cmp_p.add_argument("--suite", default="smoke")
@@ -356,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_p.add_argument("--seeds", type=parse_seeds, default=None)
     cmp_p.add_argument("--out", default=None, help="run directory (default runs/compare-<suite>); rerun to resume")
     cmp_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
+    cmp_p.add_argument("--policy-option", action="append", metavar="POLICY:KEY=VALUE")
     cmp_p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the intervals")
     cmp_p.add_argument("--workers", type=int, default=None)
     cmp_p.add_argument("--executor", choices=("local", "ray"), default="local")
@@ -372,7 +392,13 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--train-seeds", type=parse_seeds, default=parse_seeds("100-129"))
     col.add_argument("--val-seeds", type=parse_seeds, default=parse_seeds("130-134"))
     col.add_argument("--test-seeds", type=parse_seeds, default=None, help="default: the suite's own seeds")
-    col.add_argument("--sources", default="expert,dart", help="expert and/or dart (perturbed expert, highway-env only)")
+    col.add_argument("--sources", default="expert,dart",
+                     help="expert, dart (perturbed expert) and/or dagger (--driver drives, the expert labels); "
+                          "dart and dagger on highway-env only")
+    col.add_argument("--driver", default="expert", help="the policy that drives dagger episodes")
+    col.add_argument("--driver-checkpoint", default=None, help="checkpoint option for --driver")
+    col.add_argument("--planner-labels-on-sumo", action="store_true",
+                     help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
     col.add_argument("--noise-accel", type=float, default=0.8, help="DART acceleration noise std, m/s^2")
     col.add_argument("--noise-steer", type=float, default=0.02, help="DART steering noise std, rad")
@@ -385,8 +411,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", default="small", help="SparseAD config: tiny, small, base")
     tr.add_argument("--data", default="data/expert", help="dataset root written by `sparsead collect`")
     tr.add_argument("--sources", default="expert,dart", help="training sources (expert, dart, dagger)")
-    tr.add_argument("--steps", type=int, default=1200, help="SparseAD optimiser steps")
+    tr.add_argument("--steps", type=int, default=3600, help="SparseAD optimiser steps")
     tr.add_argument("--streams", type=int, default=16, help="SparseAD episodes per batch")
+    tr.add_argument("--val-every", type=int, default=600, help="SparseAD steps between validations")
+    tr.add_argument("--stop-after", type=int, default=None,
+                    help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")
     tr.add_argument("--epochs", type=int, default=60, help="ego-MLP epochs")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)

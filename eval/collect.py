@@ -4,7 +4,8 @@ Sources (see `sparsead.dataset`): `expert`, the expert's own run (its logged fut
 `dart`, the expert's plans executed under `ControlNoise` (labels: the expert's plan from each
 perturbed state); `dagger`, another policy drives and the expert labels every state it visits.
 On SUMO the expert is SUMO's own driver, which plans nothing we can read, so SUMO gives clean
-`expert` episodes only (a perturbed or policy-driven SUMO episode is refused with a clear error).
+`expert` episodes (a perturbed or policy-driven SUMO episode is refused with a clear error) unless
+`expert_options` turn its autopilot off: then our own planner (`ExpertPolicy`) labels the states.
 Each episode runs in a worker and is written as it ends; a rerun skips the shards already there.
 """
 
@@ -40,6 +41,7 @@ class CollectTask:
     noise: ControlNoise | None = None  # dart only
     driver: str = "expert"  # dagger: the policy that drives
     driver_options: tuple = ()  # (key, value) pairs for `make_policy`
+    expert_options: tuple = ()  # e.g. (("use_autopilot", False),): our planner labels SUMO states
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -77,7 +79,7 @@ def collect_episode(task: CollectTask) -> dict:
     try:
         spec = get_scenario(task.scenario)
         env = ClosedLoopEnv(spec)
-        expert = make_policy("expert")
+        expert = make_policy("expert", **dict(task.expert_options))
         expert.attach(env)
         autopilot = getattr(expert, "_autopilot", False)
         if task.source != "expert" and autopilot:
@@ -143,15 +145,18 @@ def failed_collect_record(task: CollectTask, error: str) -> dict:
 
 def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_dir: str, sources=("expert",),
                     noise: ControlNoise | None = None, driver: str = "expert", driver_options: tuple = (),
-                    simulator_of: dict[str, str] | None = None) -> list[CollectTask]:
-    """Every (scenario, seed, source) task; perturbed sources only where the expert plans (highway-env)."""
+                    simulator_of: dict[str, str] | None = None, expert_options: tuple = ()) -> list[CollectTask]:
+    """Every (scenario, seed, source) task; perturbed sources only where the expert plans (highway-env,
+    or SUMO when `expert_options` turn SUMO's autopilot off)."""
+    planner_on_sumo = dict(expert_options).get("use_autopilot", True) is False
     tasks = []
     for split, seeds in seeds_by_split.items():
         for scenario in scenarios:
             for seed in seeds:
                 for source in sources:
-                    if source != "expert" and simulator_of and simulator_of.get(scenario) == "sumo":
+                    if source != "expert" and simulator_of and simulator_of.get(scenario) == "sumo" and not planner_on_sumo:
                         continue
                     tasks.append(CollectTask(scenario, seed, split, source, str(out_dir),
-                                             noise if source == "dart" else None, driver, driver_options))
+                                             noise if source == "dart" else None, driver, driver_options,
+                                             expert_options if source != "expert" else ()))
     return tasks

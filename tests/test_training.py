@@ -95,3 +95,10 @@ def test_planner_stage_freezes_perception(data_root):
     moved = [n for n, v in after.model.motion_planner.state_dict().items()
              if v.dtype.is_floating_point and not torch.equal(v, before.model.motion_planner.state_dict()[n])]
     assert moved
+
+
+def test_a_partial_rebuild_reproduces_the_full_runs_first_validation(data_root):
+    full = train(tiny_config(data_root))
+    partial = train(TrainConfig(**{**tiny_config(data_root).__dict__, "stop_after_steps": 3}))
+    assert partial.validation == full.validation[:1]
+    assert [h["step"] for h in partial.history] == [0, 1, 2]

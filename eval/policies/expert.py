@@ -120,15 +120,16 @@ class ExpertPolicy:
     name = "expert"
     privileged = True
 
-    def __init__(self, config: ExpertConfig = ExpertConfig()):
+    def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True):
         self.config = config
+        self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
         self._env = None
         self._autopilot = False
         self._road: tuple[StaticMap, RoadMap] | None = None  # the static map and what the expert reads of it
 
     def attach(self, env) -> None:
         self._env = env.unwrapped
-        self._autopilot = isinstance(self._env.backend, AutopilotBackend)
+        self._autopilot = self.use_autopilot and isinstance(self._env.backend, AutopilotBackend)
         if self._autopilot:
             self._env.enable_autopilot()
 

@@ -14,8 +14,10 @@ def plot_training_curves(history: list[dict], validation: list[dict], path: str 
     fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(13, 4.5))
     steps = [h["step"] for h in history]
     terms = [k for k in history[0] if k not in ("step", "lr", "epoch")] if history else []
-    for k in terms:
-        ax_loss.plot(steps, [h[k] for h in history], label=k, lw=2.0 if k == "total" else 1.0)
+    colors = plt.cm.tab20.colors  # 16+ loss terms: tab10 would repeat colours
+    for i, k in enumerate(terms):
+        ax_loss.plot(steps, [h[k] for h in history], label=k, lw=2.0 if k == "total" else 1.0,
+                     color="black" if k == "total" else colors[i % len(colors)])
     ax_loss.set_yscale("log")
     ax_loss.set_xlabel("step")
     ax_loss.set_ylabel("weighted loss term")

@@ -43,17 +43,18 @@ class TrainConfig:
     sources: tuple[str, ...] = ("expert", "dart")
     seed: int = 0
     streams: int = 16  # episodes trained side by side = batch size (frames per step)
-    steps: int = 1200
+    steps: int = 3600
     lr: float = 1.5e-3
     weight_decay: float = 0.01
     warmup_steps: int = 50
     min_lr_ratio: float = 0.05  # cosine decays to lr * this
     grad_clip_norm: float = 5.0
     planner_fraction: float = 0.2  # last part of the steps: planner only, perception frozen (stage 3)
-    val_every_steps: int = 300  # open-loop L2 on the validation split (and at the end)
+    val_every_steps: int = 600  # open-loop L2 on the validation split (and at the end)
     val_max_episodes: int = 40
     threads: int = 2
     log_every_steps: int = 10
+    stop_after_steps: int | None = None  # end early on the full run's schedule (a partial rebuild, to check it)
 
     @property
     def planner_start_step(self) -> int:
@@ -142,7 +143,8 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
     state = model.initial_state(cfg.streams)
     history, validation = [], []
     model.train()
-    for step in range(cfg.steps):
+    last = cfg.steps if cfg.stop_after_steps is None else min(cfg.steps, cfg.stop_after_steps)
+    for step in range(last):
         if step == cfg.planner_start_step:  # stage 3: perception frozen, the planner goes on
             for name in PERCEPTION_MODULES:
                 getattr(model, name).requires_grad_(False)
@@ -158,13 +160,13 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
         opt.step()
         state = detach_state(out.state)
-        if step % cfg.log_every_steps == 0 or step == cfg.steps - 1:
+        if step % cfg.log_every_steps == 0 or step == last - 1:
             row = {"step": step, "lr": opt.param_groups[0]["lr"], "epoch": streams.epochs_started,
                    **{k: float(v.detach()) for k, v in terms.items()}}
             history.append(row)
             if progress:
                 progress(step, row)
-        if (step + 1) % cfg.val_every_steps == 0 or step == cfg.steps - 1:
+        if (step + 1) % cfg.val_every_steps == 0 or step == last - 1:
             v = {"step": step + 1, **validate(model, val_table, cfg.val_max_episodes)}
             validation.append(v)
             if progress:
