@@ -137,3 +137,13 @@ def test_a_broken_shard_is_named_in_the_error(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"format": "other/0", "episodes": []}))
     with pytest.raises(DatasetError, match="field 'format'"):
         read_manifest(tmp_path)
+
+
+def test_our_planner_can_label_perturbed_sumo_states(tmp_path):
+    task = CollectTask("sumo-merge-light", 1, "train", "dart", str(tmp_path), expert_options=(("use_autopilot", False),))
+    rec = collect_episode(task)
+    assert rec["status"] == "ok", rec
+    ep = load_episode(task.path)
+    assert ep.meta.simulator == "sumo" and ep.meta.source == "dart"
+    np.testing.assert_array_equal(ep.labels["plan_target_xy_m"], ep.labels["driven_plan_xy_m"])
+    assert ep.labels["plan_target_xy_m"][5:, -1, 0].max() > 5.0  # real plans ahead, not the autopilot's stand-in
