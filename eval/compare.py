@@ -33,13 +33,14 @@ KEY_PAIRS = (  # the correlations printed in the terminal; every pair is in comp
 def ground_truth_audit(logs_dir: str | Path, scenarios=None, seeds=None) -> list[dict]:
     """Per simulator and metric: the frame-weighted collision rate of the logged expert futures."""
     from eval.open_loop import ground_truth_audit as audit_episode
-    from sparsead.dataset import load_episode
+    from sparsead.dataset import load_episode, read_meta
 
     per_sim: dict[str, list[tuple[dict, int]]] = {}
     for path in sorted(Path(logs_dir, "episodes").glob("*__expert.npz")):
-        episode = load_episode(path)
-        if (scenarios is not None and episode.meta.scenario not in scenarios) or (seeds is not None and episode.meta.seed not in seeds):
+        meta = read_meta(path)  # the header only: a dataset root also holds the train / val shards
+        if (scenarios is not None and meta.scenario not in scenarios) or (seeds is not None and meta.seed not in seeds):
             continue
+        episode = load_episode(path)
         row = audit_episode(episode)
         per_sim.setdefault(episode.meta.simulator, []).append((row, int(row["frames"])))
     out = []

@@ -77,9 +77,9 @@ def run_episode(task: EpisodeTask) -> dict:
         options = None
         if task.agents == NON_REACTIVE:
             from envs.replay import LoggedAgents
-            from sparsead.dataset import load_episode
+            from sparsead.dataset import load_episode_log
 
-            options = {"replay_log": LoggedAgents(load_episode(task.expert_log).log, scenario=task.scenario)}
+            options = {"replay_log": LoggedAgents(load_episode_log(task.expert_log), scenario=task.scenario)}
         result = rollout(env, policy, task.seed, keep_plans=task.record_dir is not None, reset_options=options)
         record.update(steps=result.steps, end_reason=result.end_reason, act_time_s=result.act_time_s)
         if result.log is None:

@@ -22,17 +22,23 @@ class CheckpointMismatchError(ValueError):
     """A checkpoint does not fit the model it is loaded into."""
 
 
+def write_state_dict(model: nn.Module, path: str | Path, reserved: dict[str, str],
+                     extra_metadata: dict | None = None) -> None:
+    """Write `model.state_dict()` to a safetensors file with `reserved` metadata (config, format)
+    plus `extra_metadata` (non-strings as JSON), which may not override a reserved key."""
+    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+    metadata = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (extra_metadata or {}).items()}
+    if set(metadata) & set(reserved):
+        raise ValueError(f"extra_metadata may not use the reserved keys {', '.join(repr(k) for k in reserved)}")
+    metadata.update(reserved)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(path), metadata=metadata)
+
+
 def save_checkpoint(model: nn.Module, path: str | Path, extra_metadata: dict[str, str] | None = None) -> None:
     """Write `model.state_dict()` (weights and persistent buffers) and its config to `path`."""
     config: SparseADConfig = model.config  # type: ignore[assignment]
-    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
-    metadata = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (extra_metadata or {}).items()}
-    if CONFIG_KEY in metadata or FORMAT_KEY in metadata:
-        raise ValueError(f"extra_metadata may not use the reserved keys {CONFIG_KEY!r}, {FORMAT_KEY!r}")
-    metadata[CONFIG_KEY] = config.to_json()
-    metadata[FORMAT_KEY] = FORMAT
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=metadata)
+    write_state_dict(model, path, {CONFIG_KEY: config.to_json(), FORMAT_KEY: FORMAT}, extra_metadata)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:

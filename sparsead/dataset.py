@@ -198,6 +198,13 @@ def load_episode(path: str | Path, with_log: bool = True) -> EpisodeData:
     return EpisodeData(meta, obs, labels, log)
 
 
+def load_episode_log(path: str | Path) -> EpisodeLog:
+    """Only the simulator-rate log of a shard (npz members decompress lazily: obs and labels are skipped)."""
+    read_meta(path)  # the format check, with the file named on failure
+    with np.load(Path(path), allow_pickle=False) as z:
+        return log_from_arrays(z)
+
+
 # ----------------------------------------------------------------------------------------------
 def shard_path(root: str | Path, meta_or_key) -> Path:
     key = meta_or_key.key if isinstance(meta_or_key, EpisodeMeta) else str(meta_or_key)

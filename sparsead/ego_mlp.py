@@ -39,13 +39,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from torch import nn
 
 from envs.scene import HISTORY_FRAMES
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, PlannedTrajectory
-from sparsead.checkpoint import CheckpointMismatchError
+from sparsead.checkpoint import CheckpointMismatchError, read_metadata, write_state_dict
 
 log = logging.getLogger(__name__)
 
@@ -302,19 +301,10 @@ def train_ego_mlp(
 # ---------------------------------------------------------------------------------- checkpoints
 def save_ego_mlp(model: EgoMLP, path: str | Path, extra_metadata: Mapping[str, Any] | None = None) -> None:
     """Write every weight and buffer (normalisation included) and the config to `path`."""
-    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
-    metadata = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (extra_metadata or {}).items()}
-    if CONFIG_KEY in metadata or FORMAT_KEY in metadata:
-        raise ValueError(f"extra_metadata may not use the reserved keys {CONFIG_KEY!r}, {FORMAT_KEY!r}")
-    metadata[CONFIG_KEY] = model.config.to_json()
-    metadata[FORMAT_KEY] = FORMAT
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=metadata)
+    write_state_dict(model, path, {CONFIG_KEY: model.config.to_json(), FORMAT_KEY: FORMAT}, extra_metadata)
 
 
-def read_ego_mlp_metadata(path: str | Path) -> dict[str, str]:
-    with safe_open(str(path), framework="pt") as f:
-        return dict(f.metadata() or {})
+read_ego_mlp_metadata = read_metadata  # the same safetensors header read as SparseAD's
 
 
 def read_ego_mlp_config(path: str | Path) -> EgoMLPConfig:
