@@ -60,7 +60,8 @@ class RoadMap:
     """What the expert reads of the static map: the drivable area, prepared for point tests (a copy: the
     map's own stays untouched), and the lane centerlines as flat segments and as a lane graph."""
 
-    def __init__(self, static_map: StaticMap, successor_gap_m: float, successor_angle_rad: float):
+    def __init__(self, static_map: StaticMap, successor_gap_m: float, successor_angle_rad: float,
+                 merge_gap_m: float = 0.0):
         self.drivable_area = shapely.from_wkb(shapely.to_wkb(static_map.drivable_area))
         shapely.prepare(self.drivable_area)
         self._lanes = [line.points_xy_m for line in static_map.centerlines() if len(line.points_xy_m) >= 2]
@@ -84,6 +85,18 @@ class RoadMap:
                 or (np.linalg.norm(q[0] - p[-1]) <= successor_gap_m
                     and abs(wrap_angle(heading(q[0] - p[-1]) - end_heading)) <= successor_angle_rad
                     and abs(wrap_angle(heading(q[1] - q[0]) - end_heading)) <= 2 * successor_angle_rad)])
+        # A lane that ends with nothing ahead (an acceleration lane) merges into the nearest parallel
+        # lane starting beside its end: highway-env then steers its cars there, whether or not the
+        # gap is safe, so the merge must be foreseen.
+        for i, p in enumerate(self._lanes):
+            if self._successors[i] or merge_gap_m <= 0.0:
+                continue
+            end_heading = heading(p[-1] - p[-2])
+            beside = [(float(np.linalg.norm(q[0] - p[-1])), j) for j, q in enumerate(self._lanes)
+                      if j != i and np.linalg.norm(q[0] - p[-1]) <= merge_gap_m
+                      and abs(wrap_angle(heading(q[1] - q[0]) - end_heading)) <= successor_angle_rad]
+            if beside:
+                self._successors[i] = [min(beside)[1]]
         self._routes_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     def junctions(self, path: np.ndarray, half_width_m: float, min_angle_rad: float, on_lane_m: float,

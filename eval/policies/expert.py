@@ -62,6 +62,8 @@ class ExpertConfig:
     max_jerk_mps3: float = 2.5
     firm_decel_mps2: float = 3.8  # a firm stop: quick, still within the comfort bound on deceleration
     firm_jerk_mps3: float = 6.0
+    hard_decel_mps2: float = 5.0  # between the firm and the emergency stop: no harder than needed
+    hard_jerk_mps3: float = 12.0
     emergency_decel_mps2: float = 6.0  # an emergency stop, when every other proposal comes within
     emergency_jerk_mps3: float = 20.0  # `emergency_ttc_s` of a collision (a TTC of 0 is a contact)
     emergency_ttc_s: float = 0.1
@@ -84,9 +86,17 @@ class ExpertConfig:
     max_hypotheses: int = 4  # ways through the lane graph per agent
     lane_successor_gap_m: float = 8.0  # a lane starting this close ahead of another's end (within the angle
     lane_successor_angle_rad: float = np.pi / 4  # of its direction, heading within twice it) continues it
+    lane_merge_gap_m: float = 6.0  # a lane ending with nothing ahead merges into a parallel one starting this close
     max_predicted_accel_mps2: float = 6.0  # agents speeding up are predicted to keep doing so, within this,
     accel_horizon_s: float = 1.5  # for this long
     erratic_speed_mps: float = 2.0  # an agent whose motion differs this much from its heading and speed slides
+    # Leaders are rolled out braking for `leader_brake_horizon_s` as hard as they were seen braking, or as
+    # IDM says they must for their own leader (the car two ahead: highway-env spawns cars close behind
+    # others, and they brake hard at once), within `leader_max_brake_mps2`.
+    leader_brake_horizon_s: float = 1.0
+    leader_idm_accel_mps2: float = 3.0  # a typical IDM maximum acceleration, which scales its braking term
+    leader_max_brake_mps2: float = 6.0
+    contact_margin_m: float = 0.3  # a rollout coming this close to a leader's back counts as a contact
     # Following and yielding.
     corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     same_direction_rad: float = np.pi / 6  # an agent heading along the path within this merges, not crosses
@@ -151,7 +161,8 @@ class ExpertPolicy:
         static_map = self._env.backend.static_map()
         if self._road is None or self._road[0] is not static_map:  # a new episode's map
             c = self.config
-            self._road = (static_map, RoadMap(static_map, c.lane_successor_gap_m, c.lane_successor_angle_rad))
+            self._road = (static_map, RoadMap(static_map, c.lane_successor_gap_m, c.lane_successor_angle_rad,
+                                                  c.lane_merge_gap_m))
         return self._road[1]
 
     # ----------------------------------------------------------------------------------------
@@ -168,14 +179,15 @@ class ExpertPolicy:
         prediction_times = np.arange(c.prediction_step_s, c.prediction_horizon_s + 1e-9, c.prediction_step_s)
         times = c.rollout_step_s * np.arange(1, round(c.ttc_check_horizon_s / c.rollout_step_s) + 1)
         grid = np.union1d(prediction_times, times)
-        owner, futures = self._predict(scene, road, grid)
+        owner, futures, observed_accel = self._predict(scene, road, grid)
         predicted = futures[:, np.searchsorted(grid, prediction_times)]
         near_future = futures[:, np.searchsorted(grid, times)]
         junction = None if road is None else road.junctions(
             path, scene.ego.width_m / 2 + c.junction_lane_half_width_m, c.junction_min_angle_rad, c.on_lane_m,
             round(c.junction_check_m / c.path_step_m))
         committed = _in_junction(junction, path_s, scene.ego.length_m / 2, c.junction_commit_m)
-        leaders, stop_s = self._obstacles(scene, path, path_s, owner, predicted, prediction_times, junction, committed)
+        leaders, stop_s = self._obstacles(scene, path, path_s, owner, predicted, prediction_times, junction, committed,
+                                          observed_accel)
         if stop_s < np.inf and scene.ego.speed_mps < c.yield_standstill_mps:
             stop_s = min(stop_s, 0.0)  # standing to yield: wait until clear, no inching to the next stop point
         v_target = self._capped_target_speeds(scene, path, path_s, stop_s, junction)
@@ -203,27 +215,30 @@ class ExpertPolicy:
         """(T,) distance along the path every `rollout_step_s` of the chosen speed proposal.
 
         Comfortable proposals, fastest first (in a junction one clearing it briskly before them), then a
-        firm stop, and an emergency stop only if all of them run into an agent. Each is scored by (comes
-        within `emergency_ttc_s` of a collision, summed shortfall of its TTC under `min_ttc_s` along the
-        checked part of the plan); the first without shortfall is taken, else the best scored."""
+        firm stop, and a hard and an emergency stop only if all of them run into an agent. Each is scored by (comes
+        within `emergency_ttc_s` of a collision or its rollout within `contact_margin_m` of a leader, how far
+        into the leader it runs, summed shortfall of its TTC under `min_ttc_s` along the checked part of the
+        plan); the first without shortfall is taken, else the best scored."""
         c = self.config
         accel, decel, jerk = c.idm_max_accel_mps2, c.max_decel_mps2, c.max_jerk_mps3
         proposals = [(f * v_target, accel, decel, jerk) for f in c.speed_fractions]
         if committed:
             proposals.insert(0, (v_target, c.junction_accel_mps2, decel, jerk))
         proposals.append((0.0 * v_target, accel, c.firm_decel_mps2, c.firm_jerk_mps3))
-        proposals.append((0.0 * v_target, accel, c.emergency_decel_mps2, c.emergency_jerk_mps3))
+        last_resorts = [(0.0 * v_target, accel, c.hard_decel_mps2, c.hard_jerk_mps3),
+                        (0.0 * v_target, accel, c.emergency_decel_mps2, c.emergency_jerk_mps3)]
         checked = near_future.shape[1]
         best_score, best_s = None, None
-        for k, (desired, max_accel, max_decel, max_jerk) in enumerate(proposals):
-            if k == len(proposals) - 1 and not best_score[0]:
-                break
-            s, v = self._rollout(scene, path_s, desired, leaders, max_accel, max_decel, max_jerk)
+        for k, (desired, max_accel, max_decel, max_jerk) in enumerate(proposals + last_resorts):
+            if k >= len(proposals) and not best_score[0]:
+                break  # harder stops only when every gentler proposal runs into an agent
+            s, v, overrun = self._rollout(scene, path_s, desired, leaders, max_accel, max_decel, max_jerk)
             ttc = self._ttc_along(scene, path, path_s, s[:checked], v[:checked], owner, near_future)
-            score = (bool((ttc < c.emergency_ttc_s).any()), float(np.maximum(c.min_ttc_s - ttc, 0.0).sum()))
+            score = (overrun > 0.0 or bool((ttc < c.emergency_ttc_s).any()), overrun,
+                     float(np.maximum(c.min_ttc_s - ttc, 0.0).sum()))
             if best_score is None or score < best_score:  # ties keep the earlier, gentler proposal
                 best_score, best_s = score, s
-            if score[1] == 0.0:
+            if score[2] == 0.0 and not score[0]:
                 break
         return best_s
 
@@ -289,18 +304,23 @@ class ExpertPolicy:
 
     # ----------------------------------------------------------------------------------------
     def _rollout(self, scene: SceneFrame, path_s: np.ndarray, desired: np.ndarray, leaders: list,
-                 max_accel: float, max_decel: float, max_jerk: float) -> tuple[np.ndarray, np.ndarray]:
+                 max_accel: float, max_decel: float, max_jerk: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(T,), (T,): distance along the path and speed every `rollout_step_s` over the plan horizon,
-        following `leaders` [(gap m, speed m/s)] that keep their speed."""
+        following `leaders` [(gap m, speed m/s, acceleration m/s^2 <= 0 held for `leader_brake_horizon_s`,
+        then their speed)]; and how far (m) the ego comes within `contact_margin_m` of a leader's back
+        (0: never; leaders already that close do not count, braking cannot undo that)."""
         c = self.config
         dt = c.rollout_step_s
         s, speed = 0.0, max(0.0, scene.ego.speed_mps)
         command = accel = scene.ego.acceleration_mps2
-        gaps = np.array([g for g, _ in leaders])
-        speeds = np.array([v for _, v in leaders])
+        gaps = np.array([g for g, _, _ in leaders])
+        speeds = np.array([v for _, v, _ in leaders])
+        braking = np.array([a for _, _, a in leaders])
         blend = min(1.0, dt / c.actuator_lag_s)
         out_s, out_v = [], []
-        for _ in range(round(PLAN_STEPS * PLAN_DT_S / dt)):
+        ahead = gaps > c.contact_margin_m
+        overrun = 0.0
+        for step in range(round(PLAN_STEPS * PLAN_DT_S / dt)):
             wanted = self._acc(speed, float(np.interp(s, path_s, desired)), gaps - s, speeds, max_accel)
             wanted = float(np.clip(wanted, -max_decel, max_accel))
             command = float(np.clip(wanted, command - max_jerk * dt, command + max_jerk * dt))
@@ -310,10 +330,15 @@ class ExpertPolicy:
                 command = accel = 0.0  # standing still: braking does not push backwards
             s += 0.5 * (speed + new_speed) * dt
             speed = new_speed
-            gaps = gaps + speeds * dt
+            leader_accel = braking if (step + 1) * dt <= c.leader_brake_horizon_s else 0.0
+            new_speeds = np.maximum(0.0, speeds + leader_accel * dt)
+            gaps = gaps + 0.5 * (speeds + new_speeds) * dt
+            speeds = new_speeds
+            if ahead.any():
+                overrun = max(overrun, float(np.max(c.contact_margin_m - (gaps - s)[ahead])))
             out_s.append(s)
             out_v.append(speed)
-        return np.array(out_s), np.array(out_v)
+        return np.array(out_s), np.array(out_v), overrun
 
     def _acc(self, v: float, v_desired: float, gaps_m: np.ndarray, obstacle_speeds: np.ndarray, a: float) -> float:
         """ACC model acceleration (Treiber & Kesting, Traffic Flow Dynamics 11.3) with maximum acceleration
@@ -333,8 +358,10 @@ class ExpertPolicy:
         # The blend tempers the reaction to obstacles only, not the braking to a lower desired speed.
         return float(min(free, np.min(np.where(idm >= cah, idm, blended))))
 
-    def _predict(self, scene: SceneFrame, road: RoadMap | None, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hypotheses of the agents' future: (R,) the agent of each and (R, T, 4) its centre x, y, yaw and speed.
+    def _predict(self, scene: SceneFrame, road: RoadMap | None,
+                 times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hypotheses of the agents' future: (R,) the agent of each and (R, T, 4) its centre x, y, yaw and speed;
+        and (N,) each agent's acceleration over its last history frame, m/s^2 (NaN where unknown).
 
         An agent driving along a lane follows each way the lane graph continues (it may turn at the next
         junction); one off the lanes keeps its last turn rate. Either keeps speeding up as over its last
@@ -345,7 +372,7 @@ class ExpertPolicy:
         agents = scene.all_agents
         velocity = agents.velocities_xy_mps.copy()
         yaw_rate = np.zeros(len(agents))
-        accel = np.zeros(len(agents))
+        observed_accel = np.full(len(agents), np.nan)
         erratic = np.zeros(len(agents), dtype=bool)
         hist = scene.agents
         index = {int(i): k for k, i in enumerate(hist.ids)}
@@ -360,11 +387,12 @@ class ExpertPolicy:
             expected = agents.speeds_mps[j] * np.array([np.cos(mean_heading), np.sin(mean_heading)])
             if np.linalg.norm(moved - expected) > c.erratic_speed_mps:
                 velocity[j], erratic[j] = moved, True
+                observed_accel[j] = 0.0
             else:
                 yaw_rate[j] = turn / HISTORY_DT_S
                 # The mean speed over the frame is the speed at its middle.
-                accel[j] = np.clip((agents.speeds_mps[j] - np.linalg.norm(moved)) / (HISTORY_DT_S / 2),
-                                   0.0, c.max_predicted_accel_mps2)
+                observed_accel[j] = (agents.speeds_mps[j] - np.linalg.norm(moved)) / (HISTORY_DT_S / 2)
+        accel = np.clip(np.nan_to_num(observed_accel), 0.0, c.max_predicted_accel_mps2)
         distance, speed = travel(np.linalg.norm(velocity, axis=1), accel, times, c.accel_horizon_s)
         ctrv = predict_ctrv(agents, velocity, yaw_rate, times, distance, speed)
         on_lanes = [None] * len(agents) if road is None else road.lane_futures(
@@ -375,14 +403,14 @@ class ExpertPolicy:
             owner += [j] * len(hypotheses)
             futures.append(hypotheses)
         if not futures:
-            return np.zeros(0, dtype=int), np.zeros((0, len(times), 4))
-        return np.array(owner), np.concatenate(futures)
+            return np.zeros(0, dtype=int), np.zeros((0, len(times), 4)), observed_accel
+        return np.array(owner), np.concatenate(futures), observed_accel
 
     def _obstacles(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, owner: np.ndarray,
                    predicted: np.ndarray, times: np.ndarray, junction: np.ndarray | None,
-                   committed: bool) -> tuple[list[tuple[float, float]], float]:
-        """Leaders [(gap from the ego's front to their back along the path m, their speed along it m/s)],
-        and how far the ego may drive before it has to stand to yield (inf: no need), given the agents'
+                   committed: bool, observed_accel: np.ndarray) -> tuple[list[tuple[float, float, float]], float]:
+        """Leaders [(gap from the ego's front to their back along the path m, their speed along it m/s, the
+        braking they are rolled out with m/s^2)], and how far the ego may drive before it has to stand to yield (inf: no need), given the agents'
         predicted hypotheses (`owner`, `predicted` (R, T, 4) at `times`).
 
         `junction` (K,) marks the path samples that other lanes cross: the ego yields to a conflict in a
@@ -431,8 +459,28 @@ class ExpertPolicy:
             if not committed and ego_in < t_out + c.gap_acceptance_s and ego_out > t_in - c.gap_acceptance_s:
                 stop_s = min(stop_s, self._yield_point(path_s, s_conflict, d_front, ego, junction,
                                                        braking_distance))
-        leaders = [(float(gap_now[j]), max(0.0, float(along[j]))) for j in sorted(followed)]
+        leaders = [(float(gap_now[j]), max(0.0, float(along[j])),
+                    self._leader_braking(j, s_now, agents.boxes[:, 3], along, ahead, float(observed_accel[j])))
+                   for j in sorted(followed)]
         return leaders, stop_s
+
+    def _leader_braking(self, j: int, s_now: np.ndarray, lengths: np.ndarray, along: np.ndarray,
+                        on_path: np.ndarray, observed_accel_mps2: float) -> float:
+        """The deceleration (<= 0, m/s^2) leader `j` is rolled out with: the harder of how it was seen
+        braking (NaN: not seen yet) and IDM's braking term against the next agent ahead of it on the path
+        (agents `on_path` at arclengths `s_now` with `lengths` and speeds `along` the path)."""
+        c = self.config
+        seen = min(0.0, observed_accel_mps2) if np.isfinite(observed_accel_mps2) else 0.0
+        beyond = on_path & (s_now > s_now[j])
+        if not beyond.any():
+            return seen
+        k = int(np.flatnonzero(beyond)[np.argmin(s_now[beyond])])
+        gap = max(float(s_now[k] - s_now[j] - (lengths[j] + lengths[k]) / 2), 0.1)
+        v, closing = max(0.0, float(along[j])), float(along[j] - along[k])
+        a, b = c.leader_idm_accel_mps2, c.idm_comfort_decel_mps2
+        desired_gap = c.idm_jam_distance_m + max(0.0, v * c.idm_time_headway_s + v * closing / (2 * np.sqrt(a * b)))
+        idm_braking = -a * (desired_gap / gap) ** 2
+        return max(-c.leader_max_brake_mps2, min(seen, idm_braking))
 
     def _yield_point(self, path_s: np.ndarray, s_conflict: float, d_front: float, ego: EgoState,
                      junction: np.ndarray | None, braking_distance_m: float) -> float:
@@ -447,9 +495,15 @@ class ExpertPolicy:
         while start > 0 and junction[start - 1]:
             start -= 1
         front_to_junction = path_s[start] - ego.length_m / 2
-        if front_to_junction - c.junction_stop_margin_m < braking_distance_m:
-            return np.inf  # too close to stop before the junction: clear it
-        return front_to_junction - c.junction_stop_margin_m
+        if front_to_junction - c.junction_stop_margin_m >= braking_distance_m:
+            return front_to_junction - c.junction_stop_margin_m
+        # Too close to stop before the junction. An ego no faster than the junction approach speed (one that
+        # crept in) stops short of the conflict if it still can, rather than creep on into crossing
+        # traffic; a faster one clears the junction.
+        short_of_conflict = min(comfortable_stop_m, d_front - c.min_stop_gap_m)
+        if ego.speed_mps <= c.junction_approach_speed_mps and short_of_conflict >= braking_distance_m:
+            return short_of_conflict
+        return np.inf
 
     def _ttc_along(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, s: np.ndarray, v: np.ndarray,
                    owner: np.ndarray, agents_future: np.ndarray) -> np.ndarray:
