@@ -323,8 +323,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
+    given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
+             "val_every_steps": args.val_every}  # unset ones keep TrainConfig's defaults
     cfg = TrainConfig(model=args.config, data_root=args.data, sources=tuple(args.sources.split(",")), seed=args.seed,
-                      steps=args.steps, streams=args.streams, threads=args.threads, val_every_steps=args.val_every,
+                      threads=args.threads, **{k: v for k, v in given.items() if v is not None},
                       stop_after_steps=args.stop_after)
     checkpoint = args.checkpoint or str(out / f"sparsead_{args.config}.safetensors")
     bar = tqdm(total=min(cfg.steps, cfg.stop_after_steps or cfg.steps), unit="step", dynamic_ncols=True)
@@ -411,9 +413,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", default="small", help="SparseAD config: tiny, small, base")
     tr.add_argument("--data", default="data/expert", help="dataset root written by `sparsead collect`")
     tr.add_argument("--sources", default="expert,dart", help="training sources (expert, dart, dagger)")
-    tr.add_argument("--steps", type=int, default=3600, help="SparseAD optimiser steps")
-    tr.add_argument("--streams", type=int, default=16, help="SparseAD episodes per batch")
-    tr.add_argument("--val-every", type=int, default=600, help="SparseAD steps between validations")
+    tr.add_argument("--steps", type=int, default=None, help="SparseAD optimiser steps (default: TrainConfig's)")
+    tr.add_argument("--clips", type=int, default=None, help="SparseAD clips per step, the batch size")
+    tr.add_argument("--burn-in", type=int, default=None,
+                    help="SparseAD frames per clip run without gradient to fill the memory")
+    tr.add_argument("--train-frames", type=int, default=None,
+                    help="SparseAD frames per clip trained, memory carried between them")
+    tr.add_argument("--val-every", type=int, default=None, help="SparseAD steps between validations")
     tr.add_argument("--stop-after", type=int, default=None,
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")
     tr.add_argument("--epochs", type=int, default=60, help="ego-MLP epochs")

@@ -1,8 +1,9 @@
 """Observation dicts (numpy, from `envs.observation`) -> batched float tensors for the model.
 
 The model reads only `MODEL_INPUT_KEYS`. `ego_status` is deliberately absent: SparseAD plans
-without ego status (no shortcut learning), and `ego_history` is read only for the memory bank's
-ego-motion transform (its last entry, the previous frame's pose in the current ego frame).
+without ego status (no shortcut learning). Of `ego_history` it reads the past poses (x, y, yaw), never
+the speed column: the last entry (the previous frame's pose in the current ego frame) for the memory
+bank's ego-motion transform, all of them for the ego query (the paper's ego historical trajectory).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ MODEL_INPUT_KEYS = (
     "map_traffic_lights",  # (B, M)
     "map_mask",  # (B, M)
     "command",  # (B, 3) one-hot left / straight / right
-    "ego_history",  # (B, H, 4): only [:, -1, :3], for the memory transform
+    "ego_history",  # (B, H, 4): only [..., :3], the past poses (memory transform, ego query)
     "ego_history_mask",  # (B, H)
 )
 

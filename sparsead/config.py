@@ -55,14 +55,17 @@ class SparseADConfig:
 
     # --- sparse perception ---------------------------------------------------------------
     det_decoder_layers: int = 2
-    det_num_queries: int = 48  # learnable detection queries N_d^i
+    det_token_proposals: int = 40  # detection queries initialised from the best-scored sensor tokens
+    det_num_queries: int = 8  # learnable detection queries N_d^i (beside the token proposals)
     det_memory_topk: int = 16  # K_d: scene-level queries stored per frame and propagated
     max_instances: int = 32  # instance-level memory capacity N_i^m (track slots)
     map_decoder_layers: int = 2
-    map_queries_per_class: tuple[int, ...] = (10, 12, 6, 10)  # learnable map queries per class
-    map_memory_topk_per_class: tuple[int, ...] = (4, 4, 2, 4)  # K_o per class stored per frame
-    bezier_pieces_per_class: tuple[int, ...] = (7, 3, 7, 1)  # <max pieces, max degree>, paper
-    bezier_degree_per_class: tuple[int, ...] = (3, 2, 3, 1)
+    map_token_proposals: int = 48  # map queries initialised from the best-scored sensor tokens (any class)
+    map_queries_per_class: tuple[int, ...] = (2, 2, 2, 2)  # learnable map queries per class
+    map_memory_topk_per_class: tuple[int, ...] = (4, 4, 4, 2)  # K_o per class stored per frame
+    bezier_pieces_per_class: tuple[int, ...] = (7, 7, 7, 1)  # <max pieces, max degree>, paper
+    bezier_degree_per_class: tuple[int, ...] = (3, 3, 3, 1)
+    proposal_gate_m: float = 2.0  # training: a token this close to a GT object (element midpoint) may propose it
     map_sample_points: int = 10  # S points sampled on each curve for downstream use
 
     # --- memory bank ---------------------------------------------------------------------
@@ -81,7 +84,9 @@ class SparseADConfig:
     plan_steps: int = 6  # 3 s at 0.5 s
     plan_modes: int = 6  # modes per command
     motion_layers: int = 2
-    motion_topk_instances: int = 0  # obstacles entering the motion planner, by score; 0 = all
+    motion_max_instances: int = 32  # obstacles entering the motion planner: scored > motion_min_score nearest
+    motion_min_score: float = 0.3  # first (none is dropped while fewer than this many are), then by score
+    ego_history_query: bool = True  # the ego query from its past poses (paper); False: zero history (ablation)
     planning_layers: int = 1
     detach_perception_for_motion: bool = False  # True: stage-3 style frozen perception
     association_gate_m: float = 4.0  # observed agent <-> decoded instance, centre distance
@@ -96,6 +101,9 @@ class SparseADConfig:
     match_cost_map_class: float = 2.0
     match_cost_map_points: float = 0.5
     box_code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    w_det_proposal: float = 1.0  # focal loss of the token proposal heads (detection, map)
+    w_map_proposal: float = 1.0
+    w_aux_layers: float = 1.0  # each earlier decoder layer's detection / map loss, relative to the last's
     w_det_cls: float = 2.0
     w_det_box: float = 0.25
     w_map_cls: float = 2.0
@@ -139,15 +147,12 @@ class SparseADConfig:
             raise ValueError("memory_frames must be < motion_steps (temporal PE alignment)")
         if self.plan_steps > self.motion_steps:
             raise ValueError("plan_steps must be <= motion_steps")
-        for f in ("motion_modes", "plan_modes", "memory_frames", "max_instances", "det_memory_topk"):
+        for f in ("motion_modes", "plan_modes", "memory_frames", "max_instances", "det_memory_topk",
+                  "motion_max_instances", "det_token_proposals", "map_token_proposals"):
             if getattr(self, f) < 1:
                 raise ValueError(f"SparseADConfig.{f} must be >= 1")
 
     # --- derived -------------------------------------------------------------------------
-    @property
-    def map_num_queries(self) -> int:
-        return sum(self.map_queries_per_class)
-
     @property
     def map_memory_topk(self) -> int:
         return sum(self.map_memory_topk_per_class)
@@ -157,9 +162,19 @@ class SparseADConfig:
         return max(p * d + 1 for p, d in zip(self.bezier_pieces_per_class, self.bezier_degree_per_class))
 
     @property
+    def map_num_queries(self) -> int:
+        """Map queries beside the memory ones: token proposals + learnable."""
+        return self.map_token_proposals + sum(self.map_queries_per_class)
+
+    @property
     def num_obstacle_queries(self) -> int:
-        """Queries of the obstacle decoder: memory top-k + learnable + track slots."""
-        return self.det_memory_topk + self.det_num_queries + self.max_instances
+        """Queries of the obstacle decoder: memory top-k + token proposals + learnable + track slots."""
+        return self.det_memory_topk + self.det_token_proposals + self.det_num_queries + self.max_instances
+
+    @property
+    def track_slot_start(self) -> int:
+        """Obstacle queries [track_slot_start:] are the track slots."""
+        return self.det_memory_topk + self.det_token_proposals + self.det_num_queries
 
     # --- serialisation -------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -195,20 +210,22 @@ TINY = SparseADConfig(
     ffn_dim=64,
     map_point_stride=4,
     det_decoder_layers=1,
-    det_num_queries=8,
+    det_token_proposals=8,
+    det_num_queries=4,
     det_memory_topk=4,
     max_instances=8,
     map_decoder_layers=1,
-    map_queries_per_class=(2, 2, 2, 2),
+    map_token_proposals=8,
+    map_queries_per_class=(1, 1, 1, 1),
     map_memory_topk_per_class=(1, 1, 1, 1),
     map_sample_points=6,
+    motion_max_instances=8,
     motion_layers=1,
     planning_layers=1,
 )
 
-# Tokens at every 2nd lane point and the 16 best-scored obstacles in the motion planner: on 2 CPU
-# cores that is ~5x cheaper per training step than every point and every query, for the same widths.
-SMALL = SparseADConfig(name="small", map_point_stride=2, motion_topk_instances=16)
+# Tokens at every 2nd lane point: on 2 CPU cores about half the cost of every point, for the same widths.
+SMALL = SparseADConfig(name="small", map_point_stride=2)
 
 BASE = SparseADConfig(
     name="base",
@@ -217,13 +234,16 @@ BASE = SparseADConfig(
     ffn_dim=1024,
     dropout=0.1,
     det_decoder_layers=6,
-    det_num_queries=644,
+    det_token_proposals=300,
+    det_num_queries=344,
     det_memory_topk=256,
     max_instances=128,
     map_decoder_layers=6,
+    map_token_proposals=80,
     map_queries_per_class=(25, 35, 15, 30),
     map_memory_topk_per_class=(10, 14, 6, 12),
     map_sample_points=20,
+    motion_max_instances=128,
     motion_layers=3,
     planning_layers=2,
 )

@@ -176,3 +176,9 @@ class MotionAwareLayerNorm(nn.Module):
 def inverse_sigmoid(x: Tensor, eps: float = 1e-4) -> Tensor:
     x = x.clamp(eps, 1.0 - eps)
     return torch.log(x / (1.0 - x))
+
+
+def gather_rows(x: Tensor, index: Tensor) -> Tensor:
+    """x (B, N, ...) and index (B, K) long -> (B, K, ...)."""
+    view = index.shape + (1,) * (x.dim() - 2)
+    return torch.gather(x, 1, index.view(view).expand(index.shape + x.shape[2:]))

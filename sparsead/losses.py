@@ -56,11 +56,11 @@ def softmax_focal_loss(logits: Tensor, labels: Tensor, alpha: float, gamma: floa
 
 
 def focal_class_cost(logits: Tensor, gt_classes: Tensor, alpha: float, gamma: float) -> Tensor:
-    """DETR-style matching cost from focal terms: logits (Q, C), gt_classes (G,) -> (Q, G)."""
-    p = torch.sigmoid(logits)
+    """DETR-style matching cost from focal terms: logits (B, Q, C), gt_classes (B, G) long -> (B, Q, G)."""
+    p = torch.sigmoid(logits.detach())
     pos = alpha * (1 - p) ** gamma * -torch.log(p + 1e-8)
     neg = (1 - alpha) * p**gamma * -torch.log(1 - p + 1e-8)
-    return (pos - neg)[:, gt_classes]
+    return torch.gather(pos - neg, 2, gt_classes[:, None, :].expand(-1, p.shape[1], -1))
 
 
 def winner_takes_all(pred: Tensor, gt: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -91,8 +91,57 @@ def multimodal_regression_loss(pred: Tensor, logits: Tensor, gt: Tensor, valid: 
 
 
 # ---------------------------------------------------------------------------------------------
+# matching
+# ---------------------------------------------------------------------------------------------
+FREE, EXCLUDED = -1, -2  # `query_gt` codes: matched by Hungarian; never matched (a negative)
+
+
+def hungarian(cost: Tensor, query_ok: Tensor, gt_ok: Tensor) -> Matches:
+    """Per batch element, the assignment of the `query_ok` rows to the `gt_ok` columns of cost (B, Q, G)
+    of least total cost: [(query idx, gt idx)]."""
+    cost_np = cost.detach().float().cpu().numpy()
+    q_ok, g_ok = query_ok.cpu().numpy(), gt_ok.cpu().numpy()
+    out: Matches = []
+    for b in range(cost_np.shape[0]):
+        q, g = np.flatnonzero(q_ok[b]), np.flatnonzero(g_ok[b])
+        if len(q) == 0 or len(g) == 0:
+            out.append((np.zeros(0, np.int64), np.zeros(0, np.int64)))
+            continue
+        r, c = linear_sum_assignment(np.nan_to_num(cost_np[b][np.ix_(q, g)], nan=_INF, posinf=_INF))
+        out.append((q[r], g[c]))
+    return out
+
+
+def _with_fixed(matches: Matches, query_gt: Tensor) -> Matches:
+    """Add the fixed pairs (query_gt >= 0) to Hungarian matches."""
+    fixed = query_gt.cpu().numpy()
+    out: Matches = []
+    for b, (qi, gi) in enumerate(matches):
+        fq = np.flatnonzero(fixed[b] >= 0)
+        out.append((np.concatenate([qi, fq]).astype(np.int64), np.concatenate([gi, fixed[b, fq]]).astype(np.int64)))
+    return out
+
+
+def _pair_index(matches: Matches, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """Matches -> flat (batch, query, gt) index tensors."""
+    bs = [np.full(len(m[0]), b, np.int64) for b, m in enumerate(matches)]
+    cat = lambda parts: torch.as_tensor(np.concatenate(parts) if parts else np.zeros(0, np.int64), device=device)  # noqa: E731
+    return cat(bs), cat([m[0] for m in matches]), cat([m[1] for m in matches])
+
+
+# ---------------------------------------------------------------------------------------------
 # detection
 # ---------------------------------------------------------------------------------------------
+def detection_cost(class_logits: Tensor, box_reg: Tensor, gt_classes: Tensor, gt_box_reg: Tensor,
+                   cfg: SparseADConfig) -> Tensor:
+    """(B, Q, NC), (B, Q, 8), (B, G) long, (B, G, 8) -> matching cost (B, Q, G): focal class cost +
+    weighted L1 box cost."""
+    c_cls = focal_class_cost(class_logits, gt_classes, cfg.focal_alpha, cfg.focal_gamma)
+    w = torch.tensor(cfg.box_code_weights, dtype=box_reg.dtype, device=box_reg.device)
+    c_box = ((box_reg.detach()[:, :, None] - gt_box_reg[:, None]).abs() * w).sum(-1)
+    return cfg.match_cost_class * c_cls + cfg.match_cost_box * c_box
+
+
 def match_detections(
     class_logits: Tensor,  # (B, Q, NC)
     box_reg: Tensor,  # (B, Q, 8)
@@ -101,23 +150,20 @@ def match_detections(
     gt_box_reg: Tensor,  # (B, G, 8)
     gt_valid: Tensor,  # (B, G) bool
     cfg: SparseADConfig,
+    query_gt: Tensor | None = None,  # (B, Q) long: a GT index (a track slot following it), FREE or EXCLUDED
 ) -> Matches:
-    """Hungarian matching per batch element on focal class cost + weighted L1 box cost."""
-    w = torch.tensor(cfg.box_code_weights, dtype=box_reg.dtype, device=box_reg.device)
-    out: Matches = []
-    with torch.no_grad():
-        for b in range(class_logits.shape[0]):
-            g = torch.nonzero(gt_valid[b]).flatten()
-            q = torch.nonzero(~query_pad[b]).flatten()
-            if g.numel() == 0 or q.numel() == 0:
-                out.append((np.zeros(0, np.int64), np.zeros(0, np.int64)))
-                continue
-            c_cls = focal_class_cost(class_logits[b, q], gt_classes[b, g], cfg.focal_alpha, cfg.focal_gamma)
-            c_box = ((box_reg[b, q, None] - gt_box_reg[b, None, g]).abs() * w).sum(-1)
-            cost = cfg.match_cost_class * c_cls + cfg.match_cost_box * c_box
-            r, c = linear_sum_assignment(cost.float().cpu().numpy())
-            out.append((q.cpu().numpy()[r], g.cpu().numpy()[c]))
-    return out
+    """Hungarian matching per batch element on focal class cost + weighted L1 box cost. Queries bound to
+    a GT (`query_gt` >= 0, MOTR-style track queries) keep it; the other GTs go to the FREE queries."""
+    if query_gt is None:
+        query_gt = torch.full(query_pad.shape, FREE, dtype=torch.long, device=query_pad.device)
+    query_gt = torch.where(query_pad, torch.full_like(query_gt, EXCLUDED), query_gt)
+    taken = torch.zeros_like(gt_valid)
+    bound = query_gt >= 0
+    if bool(bound.any()):
+        bb, qq = torch.nonzero(bound, as_tuple=True)
+        taken[bb, query_gt[bb, qq]] = True
+    cost = detection_cost(class_logits, box_reg, gt_classes, gt_box_reg, cfg)
+    return _with_fixed(hungarian(cost, query_gt == FREE, gt_valid & ~taken), query_gt)
 
 
 def detection_loss(
@@ -130,30 +176,52 @@ def detection_loss(
     cfg: SparseADConfig,
 ) -> tuple[Tensor, Tensor]:
     """(focal classification, weighted L1 box), both normalised by the number of GT objects."""
+    bi, qi, gi = _pair_index(matches, class_logits.device)
     target = torch.zeros_like(class_logits)
-    pred_rows, gt_rows = [], []
-    for b, (qi, gi) in enumerate(matches):
-        qi_t = torch.as_tensor(qi, dtype=torch.long, device=class_logits.device)
-        gi_t = torch.as_tensor(gi, dtype=torch.long, device=class_logits.device)
-        target[b, qi_t, gt_classes[b, gi_t]] = 1.0
-        pred_rows.append(box_reg[b, qi_t])
-        gt_rows.append(gt_box_reg[b, gi_t])
-    n = max(sum(len(m[0]) for m in matches), 1)
+    target[bi, qi, gt_classes[bi, gi]] = 1.0
+    n = max(len(qi), 1)
     focal = sigmoid_focal_loss(class_logits, target, cfg.focal_alpha, cfg.focal_gamma)
     focal = (focal * (~query_pad)[..., None].to(focal.dtype)).sum() / n
     w = torch.tensor(cfg.box_code_weights, dtype=box_reg.dtype, device=box_reg.device)
-    box = ((torch.cat(pred_rows) - torch.cat(gt_rows)).abs() * w).sum() / n
+    box = ((box_reg[bi, qi] - gt_box_reg[bi, gi]).abs() * w).sum() / n
     return focal, box
+
+
+# ---------------------------------------------------------------------------------------------
+# token proposals
+# ---------------------------------------------------------------------------------------------
+def proposal_targets(token_xy: Tensor, token_pad: Tensor, gt_xy: Tensor, gt_valid: Tensor,
+                     gate_m: float) -> Matches:
+    """Which token proposes which GT object: (B, T, 2), (B, T) bool, (B, G, 2), (B, G) bool -> per batch
+    element [(token idx, gt idx)], one token per object, least total distance, none farther than `gate_m`."""
+    distance = torch.cdist(gt_xy.float(), token_xy.float()).transpose(1, 2)  # (B, T, G)
+    distance = distance.masked_fill(distance > gate_m, _INF)
+    matches = hungarian(distance, ~token_pad, gt_valid)
+    d = distance.detach().cpu().numpy()
+    return [(t[d[b, t, g] < _INF], g[d[b, t, g] < _INF]) for b, (t, g) in enumerate(matches)]
+
+
+def proposal_loss(logits: Tensor, token_pad: Tensor, gt_classes: Tensor, matches: Matches,
+                  cfg: SparseADConfig) -> Tensor:
+    """Focal loss of the token proposal head: logits (B, T, NC), one positive per matched GT (its class),
+    normalised by the number of matched GTs."""
+    bi, ti, gi = _pair_index(matches, logits.device)
+    target = torch.zeros_like(logits)
+    target[bi, ti, gt_classes[bi, gi]] = 1.0
+    focal = sigmoid_focal_loss(logits, target, cfg.focal_alpha, cfg.focal_gamma)
+    return (focal * (~token_pad)[..., None].to(focal.dtype)).sum() / max(len(ti), 1)
 
 
 # ---------------------------------------------------------------------------------------------
 # map
 # ---------------------------------------------------------------------------------------------
-def _point_cost(pred: Tensor, gt: Tensor, gt_directed: Tensor) -> tuple[Tensor, Tensor]:
-    """pred (Q, S, 2), gt (G, S, 2), gt_directed (G,) bool -> (cost (Q, G) mean L1, reversed (Q, G))."""
-    fwd = (pred[:, None] - gt[None]).abs().mean((-1, -2))
-    rev = (pred[:, None] - gt.flip(1)[None]).abs().mean((-1, -2))
-    rev = torch.where(gt_directed[None], torch.full_like(rev, _INF), rev)
+def map_point_cost(pred: Tensor, gt: Tensor, gt_directed: Tensor) -> tuple[Tensor, Tensor]:
+    """pred (B, Q, S, 2), gt (B, G, S, 2), gt_directed (B, G) bool -> (cost (B, Q, G) mean L1 over points,
+    reversed (B, Q, G) bool: the reversed GT is the closer; never for directed ones)."""
+    pred = pred.detach()
+    fwd = (pred[:, :, None] - gt[:, None]).abs().mean((-1, -2))
+    rev = (pred[:, :, None] - gt.flip(2)[:, None]).abs().mean((-1, -2))
+    rev = torch.where(gt_directed[:, None], torch.full_like(rev, _INF), rev)
     return torch.minimum(fwd, rev), rev < fwd
 
 
@@ -168,20 +236,11 @@ def match_map(
 ) -> MapMatches:
     """Hungarian matching on focal class cost + L1 on sampled points (direction-free for every
     class but centerlines, whose point order is the driving direction)."""
-    out: MapMatches = []
-    with torch.no_grad():
-        for b in range(class_logits.shape[0]):
-            g = torch.nonzero(gt_valid[b]).flatten()
-            q = torch.nonzero(~query_pad[b]).flatten()
-            if g.numel() == 0 or q.numel() == 0:
-                out.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool)))
-                continue
-            c_cls = focal_class_cost(class_logits[b, q], gt_types[b, g], cfg.focal_alpha, cfg.focal_gamma)
-            c_pts, rev = _point_cost(points[b, q], gt_points[b, g], gt_types[b, g] == MapElementType.CENTERLINE)
-            cost = cfg.match_cost_map_class * c_cls + cfg.match_cost_map_points * c_pts
-            r, c = linear_sum_assignment(cost.float().cpu().numpy())
-            out.append((q.cpu().numpy()[r], g.cpu().numpy()[c], rev.cpu().numpy()[r, c]))
-    return out
+    c_cls = focal_class_cost(class_logits, gt_types, cfg.focal_alpha, cfg.focal_gamma)
+    c_pts, rev = map_point_cost(points, gt_points, gt_types == MapElementType.CENTERLINE)
+    matches = hungarian(cfg.match_cost_map_class * c_cls + cfg.match_cost_map_points * c_pts, ~query_pad, gt_valid)
+    rev_np = rev.cpu().numpy()
+    return [(q, g_, rev_np[b, q, g_]) for b, (q, g_) in enumerate(matches)]
 
 
 def map_loss(
@@ -194,20 +253,17 @@ def map_loss(
     cfg: SparseADConfig,
 ) -> tuple[Tensor, Tensor]:
     """(class focal, mean L1 on sampled points of matched pairs), normalised by #GT elements."""
+    bi, qi, gi = _pair_index([(q, g_) for q, g_, _ in matches], points.device)
+    rev = torch.as_tensor(np.concatenate([r for _, _, r in matches]) if matches else np.zeros(0, bool),
+                          dtype=torch.bool, device=points.device)
     target = torch.zeros_like(class_logits)
-    pred_rows, gt_rows = [], []
-    for b, (qi, gi, rev) in enumerate(matches):
-        qi_t = torch.as_tensor(qi, dtype=torch.long, device=points.device)
-        gi_t = torch.as_tensor(gi, dtype=torch.long, device=points.device)
-        target[b, qi_t, gt_types[b, gi_t]] = 1.0
-        g = gt_points[b, gi_t]
-        r = torch.as_tensor(rev, dtype=torch.bool, device=points.device)[:, None, None]
-        pred_rows.append(points[b, qi_t])
-        gt_rows.append(torch.where(r, g.flip(1), g))
-    n = max(sum(len(m[0]) for m in matches), 1)
+    target[bi, qi, gt_types[bi, gi]] = 1.0
+    n = max(len(qi), 1)
     focal = sigmoid_focal_loss(class_logits, target, cfg.focal_alpha, cfg.focal_gamma)
     focal = (focal * (~query_pad)[..., None].to(focal.dtype)).sum() / n
-    pts = (torch.cat(pred_rows) - torch.cat(gt_rows)).abs().mean((-1, -2)).sum() / n
+    g_ = gt_points[bi, gi]
+    g_ = torch.where(rev[:, None, None], g_.flip(1), g_)
+    pts = (points[bi, qi] - g_).abs().mean((-1, -2)).sum() / n
     return focal, pts
 
 
@@ -222,15 +278,8 @@ def motion_loss(
     pairs: Matches,  # per batch element: (motion instance idx, gt idx)
 ) -> tuple[Tensor, Tensor]:
     """Winner-takes-all over modes on ADE for matched agents: (L1 reg, mode CE)."""
-    p, lg, g, v = [], [], [], []
-    for b, (ni, gi) in enumerate(pairs):
-        ni_t = torch.as_tensor(ni, dtype=torch.long, device=trajs.device)
-        gi_t = torch.as_tensor(gi, dtype=torch.long, device=trajs.device)
-        p.append(trajs[b, ni_t])
-        lg.append(mode_logits[b, ni_t])
-        g.append(gt_futures[b, gi_t])
-        v.append(gt_future_valid[b, gi_t])
-    return multimodal_regression_loss(torch.cat(p), torch.cat(lg), torch.cat(g), torch.cat(v))
+    bi, ni, gi = _pair_index(pairs, trajs.device)
+    return multimodal_regression_loss(trajs[bi, ni], mode_logits[bi, ni], gt_futures[bi, gi], gt_future_valid[bi, gi])
 
 
 def planning_loss(
@@ -249,29 +298,40 @@ def planning_loss(
 # ego-agent relationship (EAR)
 # ---------------------------------------------------------------------------------------------
 def _along_path(path: Tensor, s: Tensor) -> tuple[Tensor, Tensor]:
-    """Points at arclengths s (T,) along a polyline path (L, 2) starting at the origin.
+    """Points at arclengths s (B, T) along polylines path (B, L, 2) starting at the origin.
 
-    Beyond the end the path is extended along its last heading. Returns xy (T, 2), yaw (T,).
+    Beyond the end a path is extended along its last heading; a path that does not move is
+    extended straight ahead (ego heading 0). Returns xy (B, T, 2), yaw (B, T).
     """
-    seg = path[1:] - path[:-1]
+    seg = path[:, 1:] - path[:, :-1]  # (B, L-1, 2)
     seg_len = seg.norm(dim=-1)
-    keep = seg_len > 1e-6
-    if not bool(keep.any()):  # stationary: extend straight ahead (ego heading 0)
-        return torch.stack([s, torch.zeros_like(s)], -1), torch.zeros_like(s)
-    seg, seg_len, start = seg[keep], seg_len[keep], path[:-1][keep]
-    cum = torch.cat([seg_len.new_zeros(1), seg_len.cumsum(0)])
-    j = (torch.searchsorted(cum, s, right=True) - 1).clamp(0, len(seg_len) - 1)
-    frac = (s - cum[j]) / seg_len[j]  # may exceed 1 on the last segment: extrapolation
-    xy = start[j] + frac[:, None] * seg[j]
-    yaw = torch.atan2(seg[j, 1], seg[j, 0])
-    return xy, yaw
+    real = seg_len > 1e-6
+    n = seg.shape[1]
+    cum = torch.cat([seg_len.new_zeros(seg_len.shape[0], 1), seg_len.cumsum(1)], 1)  # (B, L)
+    j = (torch.searchsorted(cum.contiguous(), s.contiguous(), right=True) - 1).clamp(0, n - 1)
+    idx = torch.arange(n, device=path.device).expand_as(real)
+    last_real = torch.where(real, idx, torch.full_like(idx, -1)).cummax(1).values  # last real segment <= i
+    first_real = torch.where(real, idx, torch.full_like(idx, n)).flip(1).cummin(1).values.flip(1)  # first >= i
+    jj = torch.gather(last_real, 1, j)
+    jj = torch.where(jj >= 0, jj, torch.gather(first_real, 1, j)).clamp(0, n - 1)
+
+    def at(x: Tensor) -> Tensor:
+        return torch.gather(x, 1, jj[..., None].expand(-1, -1, x.shape[-1]) if x.dim() == 3 else jj)
+
+    step = at(seg)
+    frac = (s - at(cum[:, :-1])) / at(seg_len).clamp_min(1e-6)  # may exceed 1 on the last segment
+    xy = at(path[:, :-1]) + frac[..., None] * step
+    yaw = torch.atan2(step[..., 1], step[..., 0])
+    still = ~real.any(1)[:, None]
+    xy = torch.where(still[..., None], torch.stack([s, torch.zeros_like(s)], -1), xy)
+    return xy, torch.where(still, torch.zeros_like(yaw), yaw)
 
 
 def ear_labels(
-    ego_future: Tensor,  # (T, 2) GT ego positions at t = dt .. T dt, current ego frame
-    agent_futures: Tensor,  # (A, T', 2) GT agent positions at the same times (T' >= T allowed)
-    agent_future_valid: Tensor | None = None,  # (A, T') bool
-    ego_future_valid: Tensor | None = None,  # (T,) bool
+    ego_future: Tensor,  # (T, 2) or (B, T, 2) GT ego positions at t = dt .. T dt, current ego frame
+    agent_futures: Tensor,  # (A, T', 2) or (B, A, T', 2) GT agent positions at the same times (T' >= T)
+    agent_future_valid: Tensor | None = None,  # (A, T') or (B, A, T') bool
+    ego_future_valid: Tensor | None = None,  # (T,) or (B, T) bool
     dt_s: float = 0.5,
     lateral_thresh_m: float = 4.0,
     lateral_min_m: float = 1.0,
@@ -293,28 +353,34 @@ def ear_labels(
       E_down driven slower (s (1 - f)): FRONT if the agent is ahead of the GT ego and within
       longitudinal_thresh_m of E_up[t] in E_up's lane (|lateral| < lane_half_width_m); BACK if it
       is behind the GT ego and within the threshold of E_down[t] in its lane.
-    Returns (A, 2) long: [:, 0] lateral in (LEFT, RIGHT, NONE), [:, 1] longitudinal in (FRONT,
-    BACK, NONE); IGNORE (-1) for agents without any valid common step.
+    Returns (A, 2) (or (B, A, 2)) long: [..., 0] lateral in (LEFT, RIGHT, NONE), [..., 1] longitudinal in
+    (FRONT, BACK, NONE); IGNORE (-1) for agents without any valid common step.
     """
-    t = ego_future.shape[0]
-    a = agent_futures.shape[0]
+    single = ego_future.dim() == 2
+    if single:
+        ego_future, agent_futures = ego_future[None], agent_futures[None]
+        agent_future_valid = None if agent_future_valid is None else agent_future_valid[None]
+        ego_future_valid = None if ego_future_valid is None else ego_future_valid[None]
+    bsz, t = ego_future.shape[:2]
+    a = agent_futures.shape[1]
     ego = ego_future.float()
-    ag = agent_futures[:, :t].float()
-    av = torch.ones(a, t, dtype=torch.bool, device=ego.device) if agent_future_valid is None else agent_future_valid[:, :t].bool()
+    ag = agent_futures[:, :, :t].float()  # (B, A, T, 2)
+    av = torch.ones(bsz, a, t, dtype=torch.bool, device=ego.device) if agent_future_valid is None \
+        else agent_future_valid[:, :, :t].bool()
     if ego_future_valid is not None:
-        av = av & ego_future_valid.bool()[None, :t]
-    labels = torch.full((a, 2), EAR_NONE, dtype=torch.long, device=ego.device)
+        av = av & ego_future_valid.bool()[:, None, :t]
+    labels = torch.full((bsz, a, 2), EAR_NONE, dtype=torch.long, device=ego.device)
     if a == 0:
-        return labels
-    yaw, _ = trajectory_headings(ego)  # (T,)
-    path = torch.cat([ego.new_zeros(1, 2), ego], 0)
-    s = torch.cat([ego.new_zeros(1), (path[1:] - path[:-1]).norm(dim=-1).cumsum(0)])[1:]  # (T,)
+        return labels[0] if single else labels
+    yaw, _ = trajectory_headings(ego)  # (B, T)
+    path = torch.cat([ego.new_zeros(bsz, 1, 2), ego], 1)  # (B, T + 1, 2)
+    s = (path[:, 1:] - path[:, :-1]).norm(dim=-1).cumsum(1)  # (B, T)
     time = torch.arange(1, t + 1, device=ego.device, dtype=ego.dtype) * dt_s
     up_xy, up_yaw = _along_path(path, s * (1 + speed_factor) + 0.5 * accel_mps2 * time**2)
     down_xy, down_yaw = _along_path(path, s * (1 - speed_factor))
 
     def rel(xy: Tensor, yaw_: Tensor) -> Tensor:  # agents in the frame of pose (xy, yaw) at each t
-        return frame_to_local(ag.transpose(0, 1), xy, yaw_).transpose(0, 1)  # (A, T, 2)
+        return frame_to_local(ag.transpose(1, 2), xy, yaw_).transpose(1, 2)  # (B, A, T, 2)
 
     gt_rel, up_rel, down_rel = rel(ego, yaw), rel(up_xy, up_yaw), rel(down_xy, down_yaw)
     lat_abs = gt_rel[..., 1].abs()
@@ -324,17 +390,17 @@ def ear_labels(
     back = av & (gt_rel[..., 0] < 0) & (down_rel[..., 0].abs() < longitudinal_thresh_m) & (down_rel[..., 1].abs() < lane_half_width_m)
     lon_hit = front | back
     lon_code = torch.where(back, EAR_BACK, EAR_FRONT)
-    idx = torch.arange(t, device=ego.device).expand(a, t)
+    idx = torch.arange(t, device=ego.device).expand(bsz, a, t)
 
     def last(hit: Tensor, code: Tensor) -> Tensor:
-        j = torch.where(hit, idx, torch.full_like(idx, -1)).max(dim=1).values
-        picked = code.gather(1, j.clamp_min(0)[:, None]).squeeze(1)
+        j = torch.where(hit, idx, torch.full_like(idx, -1)).max(dim=-1).values
+        picked = code.gather(-1, j.clamp_min(0)[..., None]).squeeze(-1)
         return torch.where(j >= 0, picked, torch.full_like(picked, EAR_NONE))
 
-    labels[:, 0] = last(lat_hit, lat_code)
-    labels[:, 1] = last(lon_hit, lon_code)
-    labels[~av.any(dim=1)] = IGNORE
-    return labels
+    labels[..., 0] = last(lat_hit, lat_code)
+    labels[..., 1] = last(lon_hit, lon_code)
+    labels[~av.any(dim=-1)] = IGNORE
+    return labels[0] if single else labels
 
 
 def ear_loss(logits: Tensor, labels: Tensor, alpha: float, gamma: float) -> Tensor:
@@ -450,26 +516,73 @@ def plan_l2(output: "SparseADOutput", targets: "SparseADTargets") -> Tensor:
 
 
 class SparseADLoss(nn.Module):
-    """All SparseAD losses, weighted by the config; returns {term: weighted scalar, "total": sum}."""
+    """All SparseAD losses, weighted by the config; returns {term: weighted scalar, "total": sum}.
+
+    Detection and map are supervised at every decoder layer (each layer matched on its own; earlier
+    layers weighted by `w_aux_layers`), and so are the token proposal heads. Track slots bound to a
+    ground-truth identity (`targets.track_gt`, MOTR-style) are supervised with that object only; the
+    other objects are matched (Hungarian) to the other queries."""
 
     def __init__(self, config: SparseADConfig):
         super().__init__()
         self.config = config
 
     def forward(self, out: "SparseADOutput", tgt: "SparseADTargets") -> dict[str, Tensor]:
+        return self.compute(out, tgt)[0]
+
+    def _query_gt(self, out: "SparseADOutput", tgt: "SparseADTargets") -> Tensor | None:
+        """(B, Nq) GT index of each obstacle query bound to one, FREE or EXCLUDED; None: all free."""
+        if tgt.track_gt is None:
+            return None
+        det = out.detections
+        b, nq = det.padding.shape
+        s = det.track_slot_start
+        query_gt = torch.full((b, nq), FREE, dtype=torch.long, device=det.padding.device)
+        query_gt[:, s:] = torch.where(tgt.track_gt >= 0, tgt.track_gt, torch.full_like(tgt.track_gt, EXCLUDED))
+        return query_gt
+
+    def detection_matches(self, out: "SparseADOutput", tgt: "SparseADTargets") -> Matches:
+        """The last decoder layer's detection matches alone (what track identities need, no loss)."""
+        logits, box_reg = out.detections.layers[-1]
+        return match_detections(logits, box_reg, out.detections.padding, tgt.agent_classes, tgt.agent_box_reg,
+                                tgt.agent_valid, self.config, self._query_gt(out, tgt))
+
+    def compute(self, out: "SparseADOutput", tgt: "SparseADTargets") -> tuple[dict[str, Tensor], Matches]:
+        """The loss terms and the last decoder layer's detection matches [(query idx, gt idx)]."""
         cfg = self.config
         det, mp = out.detections, out.map
         terms: dict[str, Tensor] = {}
 
-        det_matches = match_detections(
-            det.class_logits, det.box_reg, det.padding, tgt.agent_classes, tgt.agent_box_reg, tgt.agent_valid, cfg
-        )
-        cls, box = detection_loss(det.class_logits, det.box_reg, det.padding, tgt.agent_classes, tgt.agent_box_reg, det_matches, cfg)
-        terms["det_cls"], terms["det_box"] = cfg.w_det_cls * cls, cfg.w_det_box * box
+        query_gt = self._query_gt(out, tgt)
+        n_layers = len(det.layers)
+        det_cls = det_box = 0.0
+        for layer, (logits, box_reg) in enumerate(det.layers):
+            matches = match_detections(logits, box_reg, det.padding, tgt.agent_classes, tgt.agent_box_reg,
+                                       tgt.agent_valid, cfg, query_gt)
+            cls, box = detection_loss(logits, box_reg, det.padding, tgt.agent_classes, tgt.agent_box_reg, matches, cfg)
+            w = 1.0 if layer == n_layers - 1 else cfg.w_aux_layers
+            det_cls, det_box = det_cls + w * cls, det_box + w * box
+        det_matches = matches
+        terms["det_cls"], terms["det_box"] = cfg.w_det_cls * det_cls, cfg.w_det_box * det_box
+        proposals = proposal_targets(out.token_positions, out.token_padding, tgt.agent_boxes[..., :2],
+                                     tgt.agent_valid, cfg.proposal_gate_m)
+        terms["det_proposal"] = cfg.w_det_proposal * proposal_loss(det.proposal_logits, out.token_padding,
+                                                                   tgt.agent_classes, proposals, cfg)
 
-        map_matches = match_map(mp.class_logits, mp.points, mp.padding, tgt.map_types, tgt.map_points, tgt.map_valid, cfg)
-        cls, pts = map_loss(mp.class_logits, mp.points, mp.padding, tgt.map_types, tgt.map_points, map_matches, cfg)
-        terms["map_cls"], terms["map_pts"] = cfg.w_map_cls * cls, cfg.w_map_pts * pts
+        n_layers = len(mp.layers)
+        map_cls = map_pts = 0.0
+        for layer, (logits, points) in enumerate(mp.layers):
+            matches = match_map(logits, points, mp.padding, tgt.map_types, tgt.map_points, tgt.map_valid, cfg)
+            cls, pts = map_loss(logits, points, mp.padding, tgt.map_types, tgt.map_points, matches, cfg)
+            w = 1.0 if layer == n_layers - 1 else cfg.w_aux_layers
+            map_cls, map_pts = map_cls + w * cls, map_pts + w * pts
+        terms["map_cls"], terms["map_pts"] = cfg.w_map_cls * map_cls, cfg.w_map_pts * map_pts
+        sm = tgt.map_points.shape[2]
+        midpoints = 0.5 * (tgt.map_points[:, :, (sm - 1) // 2] + tgt.map_points[:, :, sm // 2])
+        proposals = proposal_targets(out.token_positions, out.token_padding, midpoints, tgt.map_valid,
+                                     cfg.proposal_gate_m)
+        terms["map_proposal"] = cfg.w_map_proposal * proposal_loss(mp.proposal_logits, out.token_padding,
+                                                                   tgt.map_types, proposals, cfg)
 
         # matched obstacle query -> motion instance
         pairs = self._motion_pairs(out.motion_index, det_matches, det.padding.shape[1])
@@ -482,12 +595,9 @@ class SparseADLoss(nn.Module):
         reg, pcls = planning_loss(out.plans, out.plan_logits, tgt.command, tgt.ego_future, tgt.ego_future_valid)
         terms["plan_reg"], terms["plan_cls"] = cfg.w_plan_reg * reg, cfg.w_plan_cls * pcls
 
-        logits, labels = [], []
-        dev = out.instance_ear_logits.device
-        for b, (ni, gi) in enumerate(pairs):
-            logits.append(out.instance_ear_logits[b, torch.as_tensor(ni, dtype=torch.long, device=dev)])
-            labels.append(tgt.ear_labels[b, torch.as_tensor(gi, dtype=torch.long, device=dev)])
-        terms["ear"] = cfg.w_ear * ear_loss(torch.cat(logits), torch.cat(labels), cfg.ear_focal_alpha, cfg.focal_gamma)
+        bi, ni, gi = _pair_index(pairs, out.instance_ear_logits.device)
+        terms["ear"] = cfg.w_ear * ear_loss(out.instance_ear_logits[bi, ni], tgt.ear_labels[bi, gi],
+                                            cfg.ear_focal_alpha, cfg.focal_gamma)
 
         terms["kinematic"] = cfg.w_kinematic * kinematic_loss(out.ego_status, tgt.ego_kinematics, tgt.ego_kinematics_valid)
 
@@ -502,7 +612,7 @@ class SparseADLoss(nn.Module):
         terms["map_boundary"] = cfg.w_map_boundary * map_boundary_loss(out.command_plans, tgt.map_polylines, boundary, cfg.boundary_dist_thresh_m)
         terms["map_direction"] = cfg.w_map_direction * map_direction_loss(out.command_plans, tgt.map_polylines, centre, cfg.direction_dist_thresh_m)
         terms["total"] = torch.stack(list(terms.values())).sum()
-        return terms
+        return terms, det_matches
 
     @staticmethod
     def _motion_pairs(motion_index: Tensor, det_matches: Matches, num_queries: int) -> Matches:

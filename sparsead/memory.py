@@ -207,19 +207,33 @@ def push_ego(state: MemoryState, ego_motion_query: Tensor, ego_traj: Tensor) -> 
     )
 
 
+def _greedy_keep(xy: Tensor, eligible: Tensor, radius_m: float) -> Tensor:
+    """Greedy suppression in the given (score) order: xy (B, N, 2), eligible (B, N) bool -> kept (B, N)
+    bool; a candidate is dropped when a kept one earlier in the order lies within `radius_m`."""
+    keep = eligible.clone()
+    if radius_m <= 0 or xy.shape[1] < 2:
+        return keep
+    close = torch.cdist(xy, xy) < radius_m  # (B, N, N)
+    later = torch.triu(torch.ones(xy.shape[1], xy.shape[1], dtype=torch.bool, device=xy.device), 1)
+    for j in range(xy.shape[1]):  # N steps, each over the whole batch
+        keep &= ~(keep[:, j, None] & later[j][None] & close[:, j])
+    return keep
+
+
 def update_instances(
     state: MemoryState, tracks: FrameInstances, candidates: FrameInstances, config: SparseADConfig
-) -> tuple[MemoryState, Tensor, Tensor]:
+) -> tuple[MemoryState, Tensor, Tensor, Tensor]:
     """Update the instance-level memory after a frame.
 
     tracks: the outputs of the I track-slot queries (slot i <-> memory slot i).
-    candidates: the outputs of the other obstacle queries (memory top-k + learnable), Nc of them.
+    candidates: the outputs of the other obstacle queries (memory top-k + proposals + learnable), Nc.
     A live track whose score exceeds `track_keep_score` is seen (missed := 0), otherwise its
     missed count grows; it is dropped after `max_missed_frames` consecutive misses. Candidates
     above `track_birth_score` that are not within `birth_suppress_dist_m` of a live track (nor of
-    a stronger candidate) start new tracks in free slots, with a fresh id.
+    a stronger candidate) start new tracks in free slots, strongest first, with fresh ids.
 
-    Returns (state, track_slot_ids (B, I) long, candidate_ids (B, Nc) long), ids 0 = none.
+    Returns (state, track_slot_ids (B, I) long, candidate_ids (B, Nc) long, born_from (B, I) long: the
+    candidate each slot's track was born from this frame, -1 if none); ids 0 = none.
     """
     alive = state.inst_valid
     seen = alive & (tracks.scores > config.track_keep_score)
@@ -245,64 +259,58 @@ def update_instances(
     valid = still.clone()
     track_id = torch.where(still, state.inst_track_id, torch.zeros_like(state.inst_track_id))
     missed = torch.where(still, missed, torch.zeros_like(missed))
-    next_id = state.next_track_id.clone()
+    slot_ids = torch.where(still, state.inst_track_id, torch.zeros_like(state.inst_track_id))
     b_size, nc = candidates.scores.shape
-    cand_ids = torch.zeros(b_size, nc, dtype=torch.long, device=valid.device)
-    m = state.inst_queries.shape[2]
+    n_slots = valid.shape[1]
+    dev = valid.device
 
-    for b in range(b_size):
-        scores = candidates.scores[b].detach()
-        order = torch.nonzero(scores > config.track_birth_score).flatten()
-        if order.numel() == 0:
-            continue
-        order = order[torch.argsort(scores[order], descending=True)]
-        xy = candidates.boxes[b, order, :2].detach()
-        keep = torch.ones(order.numel(), dtype=torch.bool, device=valid.device)
-        r = config.birth_suppress_dist_m
-        if r > 0:
-            live_xy = tracks.boxes[b, still[b], :2].detach()
-            if live_xy.numel():
-                keep &= torch.cdist(xy, live_xy).min(dim=1).values >= r
-            dd = torch.cdist(xy, xy)
-            for j in range(order.numel()):  # greedy suppression among candidates
-                if keep[j]:
-                    later = torch.arange(order.numel(), device=xy.device) > j
-                    keep &= ~(later & (dd[j] < r))
-        born = order[keep]
-        free = torch.nonzero(~valid[b]).flatten()
-        n = min(born.numel(), free.numel())
-        if n == 0:
-            continue
-        born, slots = born[:n], free[:n]
-        ids = next_id[b] + torch.arange(n, device=valid.device)
-        next_id[b] += n
-        cand_ids[b, born] = ids
-        valid[b, slots] = True
-        track_id[b, slots] = ids
-        missed[b, slots] = 0
-        first = torch.zeros(m, dtype=torch.bool, device=valid.device)
-        first[0] = True
+    # Births, strongest candidate first: above the birth score, away from live tracks and stronger births.
+    scores = d(candidates.scores)
+    order = torch.argsort(scores, dim=1, descending=True, stable=True)  # (B, Nc)
+    xy = torch.gather(d(candidates.boxes[..., :2]), 1, order[..., None].expand(-1, -1, 2))
+    eligible = torch.gather(scores, 1, order) > config.track_birth_score
+    r = config.birth_suppress_dist_m
+    if r > 0:
+        near_live = (torch.cdist(xy, d(tracks.boxes[..., :2])) < r) & still[:, None, :]
+        eligible &= ~near_live.any(-1)
+    born = _greedy_keep(xy, eligible, r)  # (B, Nc) in score order
+    rank = born.long().cumsum(1) - 1
+    free = ~valid
+    free_slots = torch.argsort((~free).to(torch.int8), dim=1, stable=True)  # free slots first, in order
+    born &= rank < free.sum(1, keepdim=True)
+    bb, jj = torch.nonzero(born, as_tuple=True)
+    cand = order[bb, jj]
+    slot = free_slots[bb, rank[bb, jj]]
+    ids = state.next_track_id[bb] + rank[bb, jj]
+    next_id = state.next_track_id + born.sum(1)
+    cand_ids = torch.zeros(b_size, nc, dtype=torch.long, device=dev)
+    cand_ids[bb, cand] = ids
+    valid[bb, slot] = True
+    track_id[bb, slot] = ids
+    missed[bb, slot] = 0
+    born_from = torch.full((b_size, n_slots), -1, dtype=torch.long, device=dev)
+    born_from[bb, slot] = cand
+    for hist, new in (
+        (queries, candidates.queries),
+        (boxes, candidates.boxes),
+        (motion_q, candidates.motion_queries),
+        (motion_traj, candidates.motion_traj),
+    ):  # a fresh history: this frame first, nothing older
+        hist[bb, slot] = 0
+        hist[bb, slot, 0] = d(new[bb, cand]).to(hist.dtype)
+    first = torch.zeros(hist_valid.shape[2], dtype=torch.bool, device=dev)
+    first[0] = True
+    hist_valid[bb, slot] = first
+    motion_valid[bb, slot] = first
+    next_xy[bb, slot] = d(candidates.next_xy[bb, cand])
+    next_yaw[bb, slot] = d(candidates.next_yaw[bb, cand])
 
-        for hist, new in (
-            (queries, candidates.queries),
-            (boxes, candidates.boxes),
-            (motion_q, candidates.motion_queries),
-            (motion_traj, candidates.motion_traj),
-        ):  # a fresh history: this frame first, nothing older
-            hist[b, slots] = 0
-            hist[b, slots, 0] = d(new[b, born])
-        hist_valid[b, slots] = first
-        motion_valid[b, slots] = first
-        next_xy[b, slots] = d(candidates.next_xy[b, born])
-        next_yaw[b, slots] = d(candidates.next_yaw[b, born])
-
-    slot_ids = torch.where(alive & still, state.inst_track_id, torch.zeros_like(state.inst_track_id))
     new_state = state.replace(
         inst_valid=valid, inst_track_id=track_id, inst_missed=missed, inst_queries=queries, inst_boxes=boxes,
         inst_hist_valid=hist_valid, inst_motion_queries=motion_q, inst_motion_traj=motion_traj,
         inst_motion_valid=motion_valid, inst_next_xy=next_xy, inst_next_yaw=next_yaw, next_track_id=next_id,
     )
-    return new_state, slot_ids, cand_ids
+    return new_state, slot_ids, cand_ids, born_from
 
 
 class MemoryBank:

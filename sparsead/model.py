@@ -16,10 +16,14 @@ from torch import Tensor, nn
 from sparsead.association import associate_agents
 from sparsead.batch import ego_motion_from_history, model_inputs
 from sparsead.config import SparseADConfig
+from sparsead.layers import gather_rows
 from sparsead.memory import FrameInstances, MemoryState, empty_state, push_ego, push_scene, transform_state, update_instances
 from sparsead.motion_planner import MotionInputs, MotionPlanner, MotionPlannerOutput
 from sparsead.perception import DetectionOutput, MapOutput, MapPerception, ObstaclePerception, augment_track_queries
 from sparsead.tokens import GroundTruthTokenSource, TokenSource
+
+
+MIN_MOTION_INSTANCES = 8  # the motion planner always gets at least this many instances (even unconfident)
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,19 +51,16 @@ class SparseADOutput:
     agent_matched: Tensor  # (B, A) bool
     detections: DetectionOutput
     track_ids: Tensor  # (B, Nq) long track id per obstacle query after this frame (0: none)
+    track_born_from: Tensor  # (B, I) long obstacle query each track slot was born from this frame (-1: none)
     map: MapOutput
+    token_positions: Tensor  # (B, T, 2) where the sensor tokens are (what proposals are scored against)
+    token_padding: Tensor  # (B, T) bool
     state: MemoryState | None  # memory after this frame (None if not updated)
 
 
 def _slice_instances(frame: FrameInstances, sl: slice) -> FrameInstances:
     """The rows `sl` (along dim 1) of every field."""
     return FrameInstances(**{f.name: getattr(frame, f.name)[:, sl] for f in dataclasses.fields(frame)})
-
-
-def gather_rows(x: Tensor, index: Tensor) -> Tensor:
-    """x (B, N, ...) and index (B, K) long -> (B, K, ...)."""
-    view = index.shape + (1,) * (x.dim() - 2)
-    return torch.gather(x, 1, index.view(view).expand(index.shape + x.shape[2:]))
 
 
 class SparseAD(nn.Module):
@@ -107,7 +108,7 @@ class SparseAD(nn.Module):
         mp = self.map_perception(tokens, state)
 
         motion_index = self._select_motion_instances(det)
-        motion_in = self._motion_inputs(det, mp, state, motion_index)
+        motion_in = self._motion_inputs(det, mp, state, motion_index, obs)
         motion = self.motion_planner(motion_in)
 
         # chosen plan for the observation's command
@@ -136,8 +137,9 @@ class SparseAD(nn.Module):
         agent_ear = gather_rows(motion.ear_logits, safe) * mf[..., None, None]
 
         new_state, track_ids = None, torch.zeros_like(det.labels)
+        born_from = torch.full(state.inst_valid.shape, -1, dtype=torch.long, device=dev)
         if update_memory:
-            new_state, track_ids = self._update_memory(state, det, mp, motion, motion_index)
+            new_state, track_ids, born_from = self._update_memory(state, det, mp, motion, motion_index)
 
         return SparseADOutput(
             plan=plan, plan_mode=plan_mode, command=command, command_plans=cmd_plans,
@@ -146,19 +148,29 @@ class SparseAD(nn.Module):
             motion_index=motion_index, instance_trajs=motion.agent_trajs, instance_mode_logits=motion.agent_mode_logits,
             instance_ear_logits=motion.ear_logits, agent_trajs=agent_trajs, agent_mode_probs=agent_probs,
             agent_ear_logits=agent_ear, agent_instance=agent_inst, agent_matched=matched, detections=det,
-            track_ids=track_ids, map=mp, state=new_state,
+            track_ids=track_ids, track_born_from=born_from, map=mp, token_positions=tokens.positions,
+            token_padding=tokens.padding_mask, state=new_state,
         )
 
     # ------------------------------------------------------------------------------------------
     def _select_motion_instances(self, det: DetectionOutput) -> Tensor:
-        """(B, N) obstacle query indices entering the motion planner: all, or the top-k by score."""
+        """(B, N) obstacle query indices entering the motion planner: those scored above `motion_min_score`,
+        nearest first (so the nearest agent is never the one left out), then the rest by score. N is the
+        most confident ones any batch element has, at least `MIN_MOTION_INSTANCES`, at most
+        `motion_max_instances`: padding rows would cost the planner as much as real ones."""
+        cfg = self.config
         b, nq = det.scores.shape
-        k = self.config.motion_topk_instances
-        if k <= 0 or k >= nq:
-            return torch.arange(nq, device=det.scores.device)[None].expand(b, nq)
-        return det.scores.detach().topk(k, dim=1).indices
+        scores = det.scores.detach()
+        distance = det.boxes[..., 0:2].detach().norm(dim=-1)
+        confident = (scores > cfg.motion_min_score) & ~det.padding
+        most = int(confident.sum(1).max()) if b else 0
+        k = min(max(most, MIN_MOTION_INSTANCES), cfg.motion_max_instances, nq)
+        # Confident: key in (1, 2], nearer higher; others: key = score - 1 in [-1, 0).
+        key = torch.where(confident, 2.0 - distance / (distance.max() + 1.0), scores - 1.0)
+        return key.topk(k, dim=1).indices
 
-    def _motion_inputs(self, det: DetectionOutput, mp: MapOutput, state: MemoryState, index: Tensor) -> MotionInputs:
+    def _motion_inputs(self, det: DetectionOutput, mp: MapOutput, state: MemoryState, index: Tensor,
+                       obs: Mapping[str, Tensor]) -> MotionInputs:
         cfg = self.config
         b, nq, c = det.queries.shape
         s = det.track_slot_start
@@ -170,6 +182,7 @@ class SparseAD(nn.Module):
 
         live = state.inst_valid[:, :, None]
         hist_valid = per_query(state.inst_hist_valid & live)
+        ego_hist, ego_hist_valid = self._ego_history(obs)
         queries = det.queries
         map_q = mp.queries
         if cfg.detach_perception_for_motion:
@@ -178,7 +191,9 @@ class SparseAD(nn.Module):
             inst_queries=gather_rows(queries, index),
             inst_boxes=gather_rows(det.boxes, index),
             inst_scores=gather_rows(det.scores, index),
-            inst_pad=gather_rows(det.padding, index),
+            # Unconfident instances are predicted (and trained) but no row attends to them, so a plan does
+            # not depend on how many the batch carries.
+            inst_pad=gather_rows(det.padding | (det.scores.detach() <= cfg.motion_min_score), index),
             hist_boxes=per_query(state.inst_boxes),
             hist_valid=hist_valid,
             hist_queries=per_query(state.inst_queries),
@@ -188,16 +203,31 @@ class SparseAD(nn.Module):
             ego_mem_queries=state.ego_motion_queries,
             ego_mem_traj=state.ego_motion_traj,
             ego_mem_valid=state.ego_motion_valid,
+            ego_hist=ego_hist,
+            ego_hist_valid=ego_hist_valid,
             map_queries=map_q,
             map_points=mp.points,
             map_scores=mp.scores,
             map_pad=mp.padding,
         )
 
+    def _ego_history(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The ego's past poses P_e^m, newest first, in the current ego frame: (B, M, 3) x_m, y_m, yaw_rad
+        and valid (B, M) bool; all invalid with `ego_history_query` off (the zero-history ablation). The
+        observation's history is oldest first; its speed column is never read."""
+        m = self.config.memory_frames
+        hist = obs["ego_history"][:, :, :3].flip(1)[:, :m].float()
+        valid = (obs["ego_history_mask"].flip(1)[:, :m] > 0.5) & self.config.ego_history_query
+        if hist.shape[1] < m:  # a shorter history than the memory: pad the old end
+            pad = m - hist.shape[1]
+            hist = torch.cat([hist, hist.new_zeros(hist.shape[0], pad, 3)], 1)
+            valid = torch.cat([valid, valid.new_zeros(valid.shape[0], pad)], 1)
+        return hist * valid[..., None].to(hist.dtype), valid
+
     @torch.no_grad()
     def _update_memory(
         self, state: MemoryState, det: DetectionOutput, mp: MapOutput, motion: MotionPlannerOutput, index: Tensor
-    ) -> tuple[MemoryState, Tensor]:
+    ) -> tuple[MemoryState, Tensor, Tensor]:
         cfg = self.config
         b, nq, c = det.queries.shape
         t, dt = cfg.motion_steps, cfg.dt_s
@@ -230,12 +260,12 @@ class SparseAD(nn.Module):
         tracks = _slice_instances(frame, slice(s, None))
         cands = _slice_instances(frame, slice(0, s))
         cands = dataclasses.replace(cands, scores=cands.scores.masked_fill(det.padding[:, :s], 0.0))
-        st, slot_ids, cand_ids = update_instances(st, tracks, cands, cfg)
+        st, slot_ids, cand_ids, born_from = update_instances(st, tracks, cands, cfg)
 
         ego_best = motion.ego_mode_logits.argmax(-1)
         ego_traj = motion.ego_trajs[torch.arange(b, device=dev), ego_best]
         st = push_ego(st, motion.ego_query, ego_traj)
-        return st, torch.cat([cand_ids, slot_ids], 1)
+        return st, torch.cat([cand_ids, slot_ids], 1), born_from
 
     def _map_memory(self, mp: MapOutput) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Top-k map queries per prior class: queries, points, classes, scores, valid."""

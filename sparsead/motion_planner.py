@@ -2,7 +2,8 @@
 planning optimizer (command-conditioned plans, ego-agent relationship head, ego-status decoder).
 
 Motion query init (paper, appendix): Q_n = MHCA(MLP(history), track queries) + E_n for agents,
-Q_e = MLP(dummy history) + E_e for the ego (no ego history or status reaches the planner);
+Q_e = MLP(ego history) + E_e for the ego, the MLP shared: the ego's past poses P_e^m (x, y, yaw in the
+current ego frame), never its status (speed, acceleration);
 K modes from K-means anchors. N layers of mode self-attention, agent-memory (temporal PE),
 agent-map (curve PE) and agent-social (BEV PE) attention. The ego is one more row of the same
 tensor, so agents attend to the ego's motion queries and vice versa.
@@ -42,6 +43,8 @@ class MotionInputs:
     ego_mem_queries: Tensor  # (B, M, C) past ego motion queries Q_e^m
     ego_mem_traj: Tensor  # (B, M, T, 2)
     ego_mem_valid: Tensor  # (B, M) bool
+    ego_hist: Tensor  # (B, M, 3) the ego's past poses x_m, y_m, yaw_rad, newest first, current ego frame
+    ego_hist_valid: Tensor  # (B, M) bool (all False: the zero-history ablation)
     map_queries: Tensor  # (B, No, C) Q_o^c
     map_points: Tensor  # (B, No, S, 2) P_o^c
     map_scores: Tensor  # (B, No)
@@ -224,7 +227,9 @@ class MotionPlanner(nn.Module):
         h_pi = self.hist_attn(h_i.reshape(b * n, 1, c), None, keys, key_pos, key_pad).view(b, n, c)
         box_feat = self.box_embed(self._box_features(boxes))  # (B, N, C)
         q_agents = h_pi + self.motion_embed + box_feat
-        h_e = self.hist_mlp(inp.inst_queries.new_zeros(b, 1, m * 5))  # dummy ego history
+        ego_box = boxes.new_zeros(b, 1, 7)  # the ego at the origin of its own frame
+        ego_hist = torch.cat([inp.ego_hist[:, None], boxes.new_zeros(b, 1, m, 4)], -1)  # (B, 1, M, 7)
+        h_e = self.hist_mlp(self._history_features(ego_hist, inp.ego_hist_valid[:, None], ego_box))
         q_ego = h_e + self.ego_embed  # (B, 1, C)
         q = torch.cat([q_agents, q_ego], 1)  # (B, R, C), R = N + 1, the ego last
         rows = n + 1

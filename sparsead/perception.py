@@ -1,10 +1,11 @@
 """Sparse perception: one temporal decoder class, two instances (obstacles; map), and their heads.
 
-Obstacles: Query = Concat(top-K_d scene memory queries, learnable detection queries, track
-queries of the last frame); Memory = all scene-level obstacle memory; Tokens = sensor tokens.
-Map: Query = Concat(top-K_o map memory queries, learnable map queries with class priors);
-Memory = all scene-level map memory. Heads: detection & tracking (class, box, yaw, size,
-velocity); piecewise-Bezier map head (control points, S sampled points, class).
+Obstacles: Query = Concat(top-K_d scene memory queries, detection queries (proposed by the best-scored
+sensor tokens, and learnable ones), track queries of the last frame); Memory = all scene-level obstacle
+memory; Tokens = sensor tokens. Map: Query = Concat(top-K_o map memory queries, map queries (token
+proposals, and learnable ones with class priors)); Memory = all scene-level map memory.
+Heads: detection & tracking (class, box, yaw, size, velocity); piecewise-Bezier map head (control
+points, S sampled points, class).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from sparsead.config import NUM_AGENT_CLASSES, NUM_MAP_CLASSES, SparseADConfig
 from sparsead.geometry import piecewise_bezier_basis
 from sparsead.layers import (
     MLP,
+    gather_rows,
     AttentionBlock,
     BEVPositionalEncoding,
     CurvePositionalEncoding,
@@ -35,22 +37,26 @@ FOCAL_PRIOR_BIAS = -math.log((1 - 0.01) / 0.01)  # initial score 0.01
 
 @dataclass(frozen=True, eq=False)
 class DetectionOutput:
-    """Obstacle decoder + detection & tracking head. Nq = K_d + N_d + I queries."""
+    """Obstacle decoder + detection & tracking head. Nq = K_d + K_p + N_d + I queries, T sensor tokens,
+    L decoder layers."""
 
     queries: Tensor  # (B, Nq, C)
     padding: Tensor  # (B, Nq) bool: query slot unused (empty memory entry, dead track slot)
-    reference_xy: Tensor  # (B, Nq, 2) metres
+    reference_xy: Tensor  # (B, Nq, 2) metres, the last layer's reference
     class_logits: Tensor  # (B, Nq, NUM_AGENT_CLASSES)
     box_reg: Tensor  # (B, Nq, 8) x_m, y_m, sin yaw, cos yaw, log length, log width, vx, vy
     boxes: Tensor  # (B, Nq, 7) x_m, y_m, yaw_rad, length_m, width_m, vx_mps, vy_mps
     scores: Tensor  # (B, Nq) max class probability, 0 for padding
     labels: Tensor  # (B, Nq) long AgentClass
     track_slot_start: int  # queries [track_slot_start:] are the I track slots
+    layers: tuple[tuple[Tensor, Tensor], ...]  # (class_logits, box_reg) of every layer, the last included
+    proposal_logits: Tensor  # (B, T, NUM_AGENT_CLASSES) token proposal scores
+    proposal_index: Tensor  # (B, K_p) long, the tokens the proposal queries start from
 
 
 @dataclass(frozen=True, eq=False)
 class MapOutput:
-    """Map decoder + piecewise-Bezier head. No = K_o + N_o queries."""
+    """Map decoder + piecewise-Bezier head. No = K_o + K_p + N_o queries, T sensor tokens, L layers."""
 
     queries: Tensor  # (B, No, C)
     padding: Tensor  # (B, No) bool
@@ -61,6 +67,9 @@ class MapOutput:
     points: Tensor  # (B, No, S, 2) metres, sampled on the curve
     scores: Tensor  # (B, No)
     labels: Tensor  # (B, No) long MapElementType
+    layers: tuple[tuple[Tensor, Tensor], ...]  # (class_logits, points) of every layer, the last included
+    proposal_logits: Tensor  # (B, T, NUM_MAP_CLASSES) token proposal scores
+    proposal_index: Tensor  # (B, K_p) long
 
 
 class TemporalDecoderLayer(nn.Module):
@@ -84,26 +93,12 @@ class TemporalDecoderLayer(nn.Module):
 
 
 class TemporalDecoder(nn.Module):
-    """Q^c = Temporal_Decoder(Query, Tokens, Memory); the same structure for obstacles and map."""
+    """Q^c = Temporal_Decoder(Query, Tokens, Memory); the same structure for obstacles and map. The
+    callers run its layers one by one, refining their references between layers."""
 
     def __init__(self, dim: int, heads: int, ffn_dim: int, num_layers: int, dropout: float):
         super().__init__()
         self.layers = nn.ModuleList(TemporalDecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(num_layers))
-
-    def forward(
-        self,
-        query: Tensor,  # (B, Q, C)
-        query_pos: Tensor,  # (B, Q, C)
-        query_pad: Tensor,  # (B, Q) bool
-        tokens: SensorTokens,
-        memory: Tensor,  # (B, Mk, C)
-        memory_pos: Tensor,  # (B, Mk, C)
-        memory_pad: Tensor,  # (B, Mk) bool
-    ) -> Tensor:
-        x = query
-        for layer in self.layers:
-            x = layer(x, query_pos, query_pad, memory, memory_pos, memory_pad, tokens)
-        return x
 
 
 def _grid_points(n: int, lo: float = 0.1, hi: float = 0.9) -> Tensor:
@@ -119,14 +114,37 @@ def _memory_ages(m: int, k: int, device: torch.device) -> Tensor:
     return (torch.arange(m, device=device) + 1).repeat_interleave(k)
 
 
+def select_token_proposals(logits: Tensor, padding: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """The k best-scored tokens: logits (B, T, NC), padding (B, T) bool -> index (B, k) long and valid
+    (B, k) bool (False where fewer than k real tokens exist)."""
+    score = torch.sigmoid(logits.detach()).max(-1).values.masked_fill(padding, -1.0)
+    if score.shape[1] < k:  # fewer tokens than proposals: pad with padding tokens
+        score = torch.cat([score, score.new_full((score.shape[0], k - score.shape[1]), -2.0)], 1)
+    top = score.topk(k, dim=1)
+    index = top.indices.clamp_max(logits.shape[1] - 1)
+    return index, top.values > -0.5
+
+
+def _prior_bias(layer: nn.Linear) -> nn.Linear:
+    nn.init.constant_(layer.bias, FOCAL_PRIOR_BIAS)
+    return layer
+
+
 class ObstaclePerception(nn.Module):
-    """Obstacle temporal decoder + detection & tracking head."""
+    """Obstacle temporal decoder + detection & tracking head.
+
+    Queries: the top-K_d scene memory queries, K_p queries proposed by the sensor tokens that score best
+    as objects (two-stage DETR query selection: content from the token, reference at its position),
+    N_d learnable queries, and the I track slots. Every layer is decoded by the shared heads and its
+    centres become the next layer's references (iterative refinement; each layer is supervised)."""
 
     def __init__(self, config: SparseADConfig):
         super().__init__()
         self.config = config
         c, r = config.embed_dim, config.perception_range_m
         self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.det_decoder_layers, config.dropout)
+        self.proposal_head = _prior_bias(nn.Linear(c, NUM_AGENT_CLASSES))
+        self.proposal_proj = MLP(c, c, c, 2)
         self.query_embed = nn.Embedding(config.det_num_queries, c)
         # learnable reference points (logits of the normalised BEV position)
         self.reference_logits = nn.Parameter(inverse_sigmoid(torch.rand(config.det_num_queries, 2) * 0.9 + 0.05))
@@ -134,8 +152,7 @@ class ObstaclePerception(nn.Module):
         self.memory_mln = MotionAwareLayerNorm(c, config.memory_frames + 1)
         self.age_embed = nn.Embedding(config.memory_frames + 2, c)
         self.track_embed = nn.Parameter(torch.zeros(c))  # marks track queries
-        self.cls_head = nn.Linear(c, NUM_AGENT_CLASSES)
-        nn.init.constant_(self.cls_head.bias, FOCAL_PRIOR_BIAS)
+        self.cls_head = _prior_bias(nn.Linear(c, NUM_AGENT_CLASSES))
         self.reg_head = MLP(c, c, 8, 2)
         with torch.no_grad():
             last = self.reg_head.net[-1]
@@ -144,6 +161,13 @@ class ObstaclePerception(nn.Module):
             last.bias[3] = 1.0  # cos yaw
             last.bias[4] = math.log(4.5)
             last.bias[5] = math.log(1.9)
+
+    def _decode(self, x: Tensor, ref_xy: Tensor) -> tuple[Tensor, Tensor]:
+        """Queries (B, Q, C) at references (B, Q, 2) -> class logits (B, Q, NC), box regression (B, Q, 8)."""
+        r = self.config.perception_range_m
+        reg = self.reg_head(x)
+        centre = torch.sigmoid(inverse_sigmoid(normalize_xy(ref_xy, r)) + reg[..., 0:2]) * 2.0 * r - r
+        return self.cls_head(x), torch.cat([centre, reg[..., 2:]], -1)
 
     def forward(
         self, tokens: SensorTokens, state: MemoryState, track_valid: Tensor, track_queries: Tensor, track_xy: Tensor
@@ -163,45 +187,54 @@ class ObstaclePerception(nn.Module):
         mem_pos = self.pos_encoder(mem_xy) + self.age_embed(ages)[None]
         mem_pad = ~state.det_valid.reshape(b, m * kd)
 
-        # queries: top-K_d of the newest memory frame (stored sorted), learnable, track slots
-        prop_q = mem_q[:, :kd]
-        prop_xy = state.det_xy[:, 0]
-        prop_pad = ~state.det_valid[:, 0]
+        # queries: top-K_d of the newest memory frame (stored sorted), token proposals, learnable, track slots
+        prop_logits = self.proposal_head(tokens.tokens)
+        prop_index, prop_valid = select_token_proposals(prop_logits, tokens.padding_mask, cfg.det_token_proposals)
+        prop_q = self.proposal_proj(gather_rows(tokens.tokens, prop_index))
+        prop_xy = gather_rows(tokens.positions, prop_index)
         learn_q = self.query_embed.weight[None].expand(b, -1, -1)
         learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
         learn_pad = torch.zeros(b, cfg.det_num_queries, dtype=torch.bool, device=dev)
         trk_q = track_queries + self.track_embed
-        query = torch.cat([prop_q, learn_q, trk_q], 1)
-        ref_xy = torch.cat([prop_xy, learn_xy, track_xy], 1)
-        pad = torch.cat([prop_pad, learn_pad, ~track_valid], 1)
-        query_pos = self.pos_encoder(ref_xy)
+        x = torch.cat([mem_q[:, :kd], prop_q, learn_q, trk_q], 1)
+        ref_xy = torch.cat([state.det_xy[:, 0], prop_xy, learn_xy, track_xy], 1)
+        pad = torch.cat([~state.det_valid[:, 0], ~prop_valid, learn_pad, ~track_valid], 1)
 
-        out = self.decoder(query, query_pos, pad, tokens, mem_q, mem_pos, mem_pad)
-        logits = self.cls_head(out)
-        reg = self.reg_head(out)
-        centre = torch.sigmoid(inverse_sigmoid(normalize_xy(ref_xy, r)) + reg[..., 0:2]) * 2.0 * r - r
-        box_reg = torch.cat([centre, reg[..., 2:]], -1)
-        yaw = torch.atan2(reg[..., 2], reg[..., 3])
-        size = torch.exp(reg[..., 4:6].clamp(-3.0, 4.0))
-        boxes = torch.cat([centre, yaw[..., None], size, reg[..., 6:8]], -1)
-        prob = torch.sigmoid(logits)
-        scores, labels = prob.max(-1)
+        layers = []
+        for layer in self.decoder.layers:
+            x = layer(x, self.pos_encoder(ref_xy), pad, mem_q, mem_pos, mem_pad, tokens)
+            logits, box_reg = self._decode(x, ref_xy)
+            layers.append((logits, box_reg))
+            last_ref, ref_xy = ref_xy, box_reg[..., 0:2].detach()
+        yaw = torch.atan2(box_reg[..., 2], box_reg[..., 3])
+        size = torch.exp(box_reg[..., 4:6].clamp(-3.0, 4.0))
+        boxes = torch.cat([box_reg[..., 0:2], yaw[..., None], size, box_reg[..., 6:8]], -1)
+        scores, labels = torch.sigmoid(logits).max(-1)
         scores = scores.masked_fill(pad, 0.0)
         return DetectionOutput(
-            queries=out, padding=pad, reference_xy=ref_xy, class_logits=logits, box_reg=box_reg, boxes=boxes,
-            scores=scores, labels=labels, track_slot_start=kd + cfg.det_num_queries,
+            queries=x, padding=pad, reference_xy=last_ref, class_logits=logits, box_reg=box_reg, boxes=boxes,
+            scores=scores, labels=labels, track_slot_start=cfg.track_slot_start, layers=tuple(layers),
+            proposal_logits=prop_logits, proposal_index=prop_index,
         )
 
 
 class MapPerception(nn.Module):
-    """Map temporal decoder + piecewise-Bezier map head."""
+    """Map temporal decoder + piecewise-Bezier map head.
+
+    Queries: the top-K_o map memory queries, K_p queries proposed by the sensor tokens that score best as
+    the middle of a map element (their class, from the proposal head, picks the curve's pieces), and a
+    few learnable queries per class. Each layer refines the control points of the last (on the logit
+    scale, as deformable DETR refines boxes) and the next layer's queries are placed by the Curve PE of
+    the points sampled on them."""
 
     def __init__(self, config: SparseADConfig):
         super().__init__()
         self.config = config
         c, r = config.embed_dim, config.perception_range_m
         self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.map_decoder_layers, config.dropout)
-        n = config.map_num_queries
+        self.proposal_head = _prior_bias(nn.Linear(c, NUM_MAP_CLASSES))
+        self.proposal_proj = MLP(c, c, c, 2)
+        n = sum(config.map_queries_per_class)
         self.query_embed = nn.Embedding(n, c)
         self.class_embed = nn.Embedding(NUM_MAP_CLASSES, c)
         prior = torch.cat([torch.full((k,), i, dtype=torch.long) for i, k in enumerate(config.map_queries_per_class)])
@@ -214,8 +247,7 @@ class MapPerception(nn.Module):
         self.memory_mln = MotionAwareLayerNorm(c, config.memory_frames + 1)
         self.age_embed = nn.Embedding(config.memory_frames + 2, c)
         kc = config.max_control_points
-        self.cls_head = nn.Linear(c, NUM_MAP_CLASSES)
-        nn.init.constant_(self.cls_head.bias, FOCAL_PRIOR_BIAS)
+        self.cls_head = _prior_bias(nn.Linear(c, NUM_MAP_CLASSES))
         self.ctrl_head = MLP(c, c, kc * 2, 2)
         with torch.no_grad():
             self.ctrl_head.net[-1].weight.mul_(0.1)
@@ -230,12 +262,23 @@ class MapPerception(nn.Module):
         n_ctrl = torch.tensor([p * d + 1 for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)])
         self.register_buffer("ctrl_valid_table", torch.arange(kc)[None] < n_ctrl[:, None], persistent=False)
 
+    def sample_curves(self, control_points: Tensor, prior_class: Tensor, num_points: int) -> Tensor:
+        """Points (B, No, num_points, 2) evenly spaced in the curve parameter on each query's piecewise Bezier
+        curve (control points (B, No, Kc, 2), classes (B, No) long): denser than the S used downstream."""
+        cfg = self.config
+        basis = torch.stack([
+            piecewise_bezier_basis(p, d, num_points, cfg.max_control_points)
+            for p, d in zip(cfg.bezier_pieces_per_class, cfg.bezier_degree_per_class)
+        ]).to(control_points)
+        return torch.einsum("bnsk,bnkd->bnsd", basis[prior_class], control_points)
+
     def forward(self, tokens: SensorTokens, state: MemoryState) -> MapOutput:
         cfg = self.config
         b = state.batch_size
         m, ko = cfg.memory_frames, cfg.map_memory_topk
         dev = state.map_points.device
         r = cfg.perception_range_m
+        kc = cfg.max_control_points
 
         ages = _memory_ages(m, ko, dev)
         mem_q = self.memory_mln(state.map_queries.reshape(b, m * ko, -1), ages.expand(b, -1))
@@ -243,34 +286,40 @@ class MapPerception(nn.Module):
         mem_pos = self.curve_pe(mem_pts) + self.age_embed(ages)[None]
         mem_pad = ~state.map_valid.reshape(b, m * ko)
 
-        prop_q = mem_q[:, :ko]
-        prop_xy = state.map_points[:, 0].mean(dim=2)
-        prop_cls = state.map_classes[:, 0]
-        prop_pad = ~state.map_valid[:, 0]
-        n = cfg.map_num_queries
+        prop_logits = self.proposal_head(tokens.tokens)
+        prop_index, prop_valid = select_token_proposals(prop_logits, tokens.padding_mask, cfg.map_token_proposals)
+        prop_class = gather_rows(prop_logits.detach(), prop_index).argmax(-1)
+        prop_q = self.proposal_proj(gather_rows(tokens.tokens, prop_index))
+        prop_xy = gather_rows(tokens.positions, prop_index)
+        n = sum(cfg.map_queries_per_class)
         learn_cls = self.query_prior_class[None].expand(b, -1)
         learn_q = self.query_embed.weight[None].expand(b, -1, -1)
         learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
         learn_pad = torch.zeros(b, n, dtype=torch.bool, device=dev)
-        prior = torch.cat([prop_cls, learn_cls], 1)
-        query = torch.cat([prop_q, learn_q], 1) + self.class_embed(prior)
-        ref_xy = torch.cat([prop_xy, learn_xy], 1)
-        pad = torch.cat([prop_pad, learn_pad], 1)
-        query_pos = self.pos_encoder(ref_xy)
-
-        out = self.decoder(query, query_pos, pad, tokens, mem_q, mem_pos, mem_pad)
-        logits = self.cls_head(out)
-        kc = cfg.max_control_points
-        delta = self.ctrl_head(out).view(b, -1, kc, 2)
-        ctrl = torch.sigmoid(inverse_sigmoid(normalize_xy(ref_xy, r))[:, :, None] + delta) * 2.0 * r - r
+        prior = torch.cat([state.map_classes[:, 0], prop_class, learn_cls], 1)
+        x = torch.cat([mem_q[:, :ko], prop_q, learn_q], 1) + self.class_embed(prior)
+        ref_xy = torch.cat([state.map_points[:, 0].mean(dim=2), prop_xy, learn_xy], 1)
+        pad = torch.cat([~state.map_valid[:, 0], ~prop_valid, learn_pad], 1)
         basis = self.bezier_basis[prior]  # (B, No, S, Kc)
-        points = torch.einsum("bnsk,bnkd->bnsd", basis, ctrl)
-        prob = torch.sigmoid(logits)
-        scores, labels = prob.max(-1)
+
+        ctrl_logits = inverse_sigmoid(normalize_xy(ref_xy, r))[:, :, None].expand(-1, -1, kc, -1)
+        query_pos = self.pos_encoder(ref_xy)
+        layers = []
+        for layer in self.decoder.layers:
+            x = layer(x, query_pos, pad, mem_q, mem_pos, mem_pad, tokens)
+            ctrl_logits = ctrl_logits + self.ctrl_head(x).view(b, -1, kc, 2)
+            ctrl = torch.sigmoid(ctrl_logits) * 2.0 * r - r
+            points = torch.einsum("bnsk,bnkd->bnsd", basis, ctrl)
+            logits = self.cls_head(x)
+            layers.append((logits, points))
+            ctrl_logits = ctrl_logits.detach()
+            query_pos = self.curve_pe(points.detach())
+        scores, labels = torch.sigmoid(logits).max(-1)
         scores = scores.masked_fill(pad, 0.0)
         return MapOutput(
-            queries=out, padding=pad, class_logits=logits, prior_class=prior, control_points=ctrl,
+            queries=x, padding=pad, class_logits=logits, prior_class=prior, control_points=ctrl,
             control_valid=self.ctrl_valid_table[prior], points=points, scores=scores, labels=labels,
+            layers=tuple(layers), proposal_logits=prop_logits, proposal_index=prop_index,
         )
 
 
@@ -279,23 +328,21 @@ def augment_track_queries(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Training augmentation of track queries (paper: drop p=0.5, approximate negative p=0.2).
 
-    Drops live track queries at random; with probability p per batch element copies one live
-    track query into a free slot with its position jittered (an approximate negative sample).
+    Drops live track queries at random; with probability p per batch element copies its first live
+    track query into its last free slot with the position jittered (an approximate negative sample).
     valid (B, I) bool, queries (B, I, C), xy (B, I, 2) -> the same, augmented.
     """
     b, i = valid.shape
     dev = valid.device
     keep = torch.rand(b, i, generator=generator).to(dev) >= config.track_query_drop_prob
     new_valid = valid & keep
+    fp = (torch.rand(b, generator=generator) < config.track_query_false_positive_prob).to(dev)
+    jitter = (torch.randn(b, 2, generator=generator) * config.track_query_false_positive_jitter_m).to(dev)
+    src = valid.to(torch.int8).argmax(1)  # first live slot
+    dst = i - 1 - (~valid).flip(1).to(torch.int8).argmax(1)  # last free slot
+    rows = torch.nonzero(fp & valid.any(1) & (~valid).any(1)).flatten()
     queries, xy = queries.clone(), xy.clone()
-    fp = torch.rand(b, generator=generator) < config.track_query_false_positive_prob
-    jitter = torch.randn(b, 2, generator=generator) * config.track_query_false_positive_jitter_m
-    for bi in range(b):
-        live = torch.nonzero(valid[bi]).flatten()
-        free = torch.nonzero(~valid[bi]).flatten()
-        if bool(fp[bi]) and live.numel() and free.numel():
-            src, dst = live[0], free[-1]
-            queries[bi, dst] = queries[bi, src]
-            xy[bi, dst] = xy[bi, src] + jitter[bi].to(dev)
-            new_valid[bi, dst] = True
+    queries[rows, dst[rows]] = queries[rows, src[rows]]
+    xy[rows, dst[rows]] = xy[rows, src[rows]] + jitter[rows].to(xy.dtype)
+    new_valid[rows, dst[rows]] = True
     return new_valid, queries, xy

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from sparsead.config import NUM_AGENT_CLASSES, NUM_MAP_CLASSES, SparseADConfig
 from sparsead.geometry import resample_polyline
-from sparsead.losses import IGNORE, ear_labels
+from sparsead.losses import ear_labels
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +37,8 @@ class SparseADTargets:
     map_valid: Tensor  # (B, M) bool
     command: Tensor  # (B,) long
     ear_labels: Tensor  # (B, A, 2) long, IGNORE where unknown
+    track_gt: Tensor | None = None  # (B, I) long: the agent slot each track slot follows (-1: its object is
+    # gone, a negative); None: track slots are matched like the other queries (no identities known)
 
 
 def box_regression_targets(boxes: Tensor) -> Tensor:
@@ -54,6 +56,8 @@ def targets_from_observation(
     agent_futures: Tensor | None = None,  # (B, A, T, 2)
     ego_future_valid: Tensor | None = None,  # (B, P) bool
     agent_future_valid: Tensor | None = None,  # (B, A, T) bool
+    ear: Tensor | None = None,  # (B, A, 2) long EAR labels, precomputed (`ear_targets`); else computed here
+    track_gt: Tensor | None = None,  # (B, I) long, see `SparseADTargets.track_gt`
 ) -> SparseADTargets:
     agents = batch_obs["agents"].float()
     b, a, _ = agents.shape
@@ -71,16 +75,8 @@ def targets_from_observation(
     if ego_future_valid is None:
         ego_future_valid = torch.ones(b, ego_future.shape[1], dtype=torch.bool, device=dev)
     ego_future = ego_future.float()
-    labels = torch.full((b, a, 2), IGNORE, dtype=torch.long, device=dev)
-    for bi in range(b):
-        labels[bi] = ear_labels(
-            ego_future[bi], agent_futures[bi].float(), agent_future_valid[bi], ego_future_valid[bi].bool(),
-            dt_s=config.dt_s, lateral_thresh_m=config.ear_lateral_thresh_m,
-            lateral_min_m=config.ear_lateral_min_m,
-            longitudinal_thresh_m=config.ear_longitudinal_thresh_m, alongside_gate_m=config.ear_alongside_gate_m,
-            lane_half_width_m=config.ear_lane_half_width_m, speed_factor=config.ear_speed_factor,
-            accel_mps2=config.ear_accel_mps2,
-        )
+    labels = ear if ear is not None else ear_targets(ego_future, agent_futures, agent_future_valid,
+                                                     ego_future_valid, config)
     if "ego_status" in batch_obs:
         kin = batch_obs["ego_status"][:, :3].float()
         kin_valid = torch.ones(b, dtype=torch.bool, device=dev)
@@ -105,4 +101,33 @@ def targets_from_observation(
         map_valid=batch_obs["map_mask"] > 0.5,
         command=batch_obs["command"].argmax(-1),
         ear_labels=labels,
+        track_gt=track_gt,
+    )
+
+
+def ear_targets(ego_future: Tensor, agent_futures: Tensor, agent_future_valid: Tensor, ego_future_valid: Tensor,
+                config: SparseADConfig) -> Tensor:
+    """EAR labels (B, A, 2) of a batch with the config's thresholds: (B, P, 2), (B, A, T, 2), (B, A, T), (B, P)."""
+    return ear_labels(
+        ego_future.float(), agent_futures.float(), agent_future_valid.bool(), ego_future_valid.bool(),
+        dt_s=config.dt_s, lateral_thresh_m=config.ear_lateral_thresh_m, lateral_min_m=config.ear_lateral_min_m,
+        longitudinal_thresh_m=config.ear_longitudinal_thresh_m, alongside_gate_m=config.ear_alongside_gate_m,
+        lane_half_width_m=config.ear_lane_half_width_m, speed_factor=config.ear_speed_factor,
+        accel_mps2=config.ear_accel_mps2,
+    )
+
+
+def detection_targets(batch_obs: Mapping[str, Tensor], track_gt: Tensor | None = None) -> SparseADTargets:
+    """Only the detection fields filled (for matching without a loss); the others are empty."""
+    agents = batch_obs["agents"].float()
+    b, a, _ = agents.shape
+    empty = agents.new_zeros(b, 0)
+    boxes = agents[..., :7]
+    return SparseADTargets(
+        agent_boxes=boxes, agent_box_reg=box_regression_targets(boxes),
+        agent_classes=agents[..., 7].round().long().clamp(0, NUM_AGENT_CLASSES - 1),
+        agent_valid=batch_obs["agents_mask"] > 0.5, agent_futures=empty, agent_future_valid=empty.bool(),
+        ego_future=empty, ego_future_valid=empty.bool(), ego_kinematics=empty, ego_kinematics_valid=empty.bool(),
+        map_points=empty, map_polylines=empty, map_types=empty.long(), map_valid=empty.bool(),
+        command=empty.long(), ear_labels=empty.long(), track_gt=track_gt,
     )

@@ -33,6 +33,21 @@ class SensorTokens:
     tokens: Tensor  # (B, T, C) features
     pos_embed: Tensor  # (B, T, C) positional encoding
     padding_mask: Tensor  # (B, T) bool, True = padding (no token)
+    positions: Tensor  # (B, T, 2) BEV position of each token, ego frame, metres (0 for padding): where a
+    # query proposed from a token starts
+
+
+def compact_tokens(tokens: SensorTokens) -> SensorTokens:
+    """The real tokens first (in their order), and only as many slots as the fullest batch element
+    needs: the observation's fixed-size padding (most map slots on a highway) costs attention nothing."""
+    order = torch.argsort(tokens.padding_mask.to(torch.int8), dim=1, stable=True)
+    keep = max(int((~tokens.padding_mask).sum(1).max()), 1) if tokens.padding_mask.numel() else 1
+    index = order[:, :keep]
+
+    def take(x: Tensor) -> Tensor:
+        return torch.gather(x, 1, index.view(index.shape + (1,) * (x.dim() - 2)).expand(index.shape + x.shape[2:]))
+
+    return SensorTokens(take(tokens.tokens), take(tokens.pos_embed), take(tokens.padding_mask), take(tokens.positions))
 
 
 @runtime_checkable
@@ -77,15 +92,16 @@ class GroundTruthTokenSource(nn.Module):
         return torch.rand(shape, generator=self.generator).to(like.device, like.dtype)
 
     def forward(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens:
-        agent_tok, agent_pe, agent_pad = self._agent_tokens(batch_obs)
-        map_tok, map_pe, map_pad = self._map_tokens(batch_obs)
-        return SensorTokens(
+        agent_tok, agent_pe, agent_pad, agent_xy = self._agent_tokens(batch_obs)
+        map_tok, map_pe, map_pad, map_xy = self._map_tokens(batch_obs)
+        return compact_tokens(SensorTokens(
             tokens=torch.cat([agent_tok, map_tok], dim=1),
             pos_embed=torch.cat([agent_pe, map_pe], dim=1),
             padding_mask=torch.cat([agent_pad, map_pad], dim=1),
-        )
+            positions=torch.cat([agent_xy, map_xy], dim=1),
+        ))
 
-    def _agent_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+    def _agent_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         cfg = self.config
         agents = obs["agents"].float()  # (B, A, 8)
         valid = obs["agents_mask"] > 0.5  # (B, A)
@@ -135,10 +151,10 @@ class GroundTruthTokenSource(nn.Module):
         vmask = valid[..., None].float()
         feats = torch.nan_to_num(feats) * vmask  # padding carries no value, even garbage
         tok = self.agent_encoder(feats)
-        pe = self.pos_encoder(torch.nan_to_num(xy) * vmask)
-        return tok, pe, ~valid
+        xy = torch.nan_to_num(xy) * vmask
+        return tok, self.pos_encoder(xy), ~valid, xy
 
-    def _map_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+    def _map_tokens(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         cfg = self.config
         pts = obs["map_points"].float()  # (B, M, P, 2)
         b, m, p, _ = pts.shape
@@ -176,5 +192,5 @@ class GroundTruthTokenSource(nn.Module):
         vmask = valid[..., None].float()
         feats = torch.nan_to_num(feats) * vmask
         tok = self.map_encoder(feats)
-        pe = self.pos_encoder(torch.nan_to_num(pts.reshape(b, m * pk, 2)) * vmask)
-        return tok, pe, ~valid
+        xy = torch.nan_to_num(pts.reshape(b, m * pk, 2)) * vmask
+        return tok, self.pos_encoder(xy), ~valid, xy

@@ -1,4 +1,4 @@
-"""Imitation training on real collected episodes: streams, anchors, determinism, outputs, loading."""
+"""Imitation training on real collected episodes: clips, anchors, identities, determinism, outputs, loading."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from eval.policies import make_policy
 from sparsead.checkpoint import read_metadata
 from sparsead.dataset import load_episodes, write_manifest
 from sparsead.training.anchors_fit import agent_frame_futures, fit_anchors
-from sparsead.training.data import EpisodeStreams, FrameTable
+from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
+from sparsead.training.track_identity import next_identities, track_gt_index
 from sparsead.training.train import TrainConfig, cosine_lr, save_training_outputs, train
 
 
@@ -25,20 +26,57 @@ def data_root(tmp_path_factory):
 
 
 def tiny_config(root, seed: int = 0) -> TrainConfig:
-    return TrainConfig(model="tiny", data_root=str(root), sources=("expert",), seed=seed, streams=2, steps=6,
+    return TrainConfig(model="tiny", data_root=str(root), sources=("expert",), seed=seed, clips=2, steps=6,
                        warmup_steps=2, val_every_steps=3, log_every_steps=1, threads=1)
 
 
-def test_streams_walk_each_episode_in_order_and_flag_its_first_frame(data_root):
+def test_clips_are_consecutive_frames_of_one_episode_with_the_burn_in_clipped_at_its_start(data_root):
     table = FrameTable.from_episodes(load_episodes(data_root, ["train"]))
-    streams = EpisodeStreams(table, 2, seed=0)
-    first_rows, fresh = streams.next_rows()
-    assert fresh.all() and set(first_rows) <= set(table.starts)
-    second, fresh = streams.next_rows()
-    np.testing.assert_array_equal(second, first_rows + 1)
-    assert not fresh.any()
-    seen = [first_rows, second] + [streams.next_rows()[0] for _ in range(int(table.lengths.max()))]
-    assert np.isin(table.starts, np.concatenate(seen)).all()  # every episode starts within an epoch
+    episode = table.episode_of_row
+    sampler = ClipSampler(table, batch=64, burn_in=3, train_frames=2, seed=0)
+    clips = sampler.sample()
+    assert clips.rows.shape == (64, 5)
+    for rows, fresh, active in zip(clips.rows, clips.fresh, clips.active):
+        assert len(set(episode[rows])) == 1  # never across episodes
+        real = rows[active]
+        np.testing.assert_array_equal(np.diff(real), 1)  # consecutive
+        assert active[3:].all()  # the trained frames always belong to the clip
+        # the memory is cleared exactly where the clip begins, and only there if that is the episode start
+        assert fresh.sum() == (real[0] in set(table.starts)) and (not fresh.any() or fresh[np.argmax(active)])
+    starts = np.flatnonzero(np.isin(clips.rows[:, 3], table.starts))
+    assert len(starts) == 0 or not clips.active[starts, :3].any()  # nothing before an episode's first frame
+    again = ClipSampler(table, batch=64, burn_in=3, train_frames=2, seed=0).sample()
+    np.testing.assert_array_equal(again.rows, clips.rows)  # seeded
+
+
+def test_ear_labels_of_the_table_match_per_frame_labels(data_root):
+    from sparsead.config import get_config
+    from sparsead.targets import ear_targets
+
+    table = FrameTable.from_episodes(load_episodes(data_root, ["train"]))
+    config = get_config("tiny")
+    add_ear_labels(table, config)
+    rows = np.arange(0, table.num_frames, 7)
+    obs, labels = table.batch(rows)
+    valid = labels["agent_futures_valid"] & (obs["agents_mask"] > 0.5)[..., None]
+    for i in range(len(rows)):  # one frame at a time, the unbatched way
+        one = ear_targets(labels["plan_target_xy_m"][i:i + 1], labels["agent_futures_xy_m"][i:i + 1], valid[i:i + 1],
+                          labels["plan_target_valid"][i:i + 1], config)
+        assert torch.equal(one[0], labels["ear"][i])
+
+
+def test_track_identities_follow_the_agent_a_track_was_born_on():
+    # slot 0 follows agent id 7, slot 1 agent id 9 (gone this frame), slot 2 is free
+    identities = torch.tensor([[7, 9, -1]])
+    agent_ids = torch.tensor([[3.0, 7.0, 0.0]])
+    agents_valid = torch.tensor([[True, True, False]])
+    assert track_gt_index(identities, agent_ids, agents_valid).tolist() == [[1, -1, -1]]
+    # after the frame: slot 1 died, slot 2 was born from query 4, which was matched to agent slot 0 (id 3)
+    alive = torch.tensor([[True, False, True]])
+    born_from = torch.tensor([[-1, -1, 4]])
+    matches = [(np.array([4, 5]), np.array([0, 1]))]
+    after = next_identities(identities, alive, born_from, matches, agent_ids, num_queries=8)
+    assert after.tolist() == [[7, -1, 3]]
 
 
 def test_anchors_are_fitted_in_the_agent_frame_and_per_command(data_root):

@@ -1,9 +1,12 @@
-"""Training frames in memory, served as parallel episode streams.
+"""Training frames in memory, served as shuffled short clips.
 
-Each of the B streams walks through one episode frame by frame, so the memory bank sees
-consecutive frames as at inference time; a stream that reaches its episode's end takes the next
-episode of a seeded shuffle (its memory is cleared there). One training step = one frame of every
-stream. Episodes are concatenated into one array per key so a batch is a single fancy index.
+A training step takes B clips, each from a random place in a random episode: `burn_in` frames run
+without gradient to fill the memory bank (scene memory, tracks), then `train_frames` consecutive
+frames are trained, the memory carried between them and detached. Consecutive steps so see unrelated
+scenes (no correlated gradients from streaming the same episodes), while every trained frame sees a
+memory built as at inference. A clip near an episode's start has fewer burn-in frames: its memory
+starts empty at the episode's first frame, as at inference. Episodes are concatenated into one
+array per key so a batch is a single fancy index.
 """
 
 from __future__ import annotations
@@ -14,10 +17,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from sparsead.config import SparseADConfig
 from sparsead.dataset import EpisodeData
 
 LABEL_KEYS = ("plan_target_xy_m", "plan_target_valid", "agent_futures_xy_m", "agent_futures_valid",
               "ego_future_xy_m", "ego_future_valid")
+EAR_CHUNK_FRAMES = 2048  # EAR labels are computed this many frames at a time (bounded memory)
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,7 +30,7 @@ class FrameTable:
     """All frames of a set of episodes; episode e holds rows starts[e] .. starts[e] + lengths[e] - 1."""
 
     obs: dict[str, np.ndarray]  # key -> (N, ...) float32
-    labels: dict[str, np.ndarray]  # LABEL_KEYS -> (N, ...)
+    labels: dict[str, np.ndarray]  # LABEL_KEYS (and "ear" once `add_ear_labels` ran) -> (N, ...)
     starts: np.ndarray  # (E,) int64
     lengths: np.ndarray  # (E,) int64
     episode_keys: tuple[str, ...]
@@ -44,36 +49,68 @@ class FrameTable:
     def num_frames(self) -> int:
         return int(self.lengths.sum())
 
+    @property
+    def episode_of_row(self) -> np.ndarray:
+        """(N,) the episode of every row."""
+        return np.repeat(np.arange(len(self.lengths)), self.lengths)
+
     def batch(self, rows: np.ndarray) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         obs = {k: torch.from_numpy(v[rows]) for k, v in self.obs.items()}
         labels = {k: torch.from_numpy(np.ascontiguousarray(v[rows])) for k, v in self.labels.items()}
         return obs, labels
 
 
-class EpisodeStreams:
-    """B streams over the episodes of a `FrameTable`, in a seeded order, epoch after epoch."""
+def add_ear_labels(table: FrameTable, config: SparseADConfig) -> None:
+    """Compute every frame's ego-agent relationship labels once (they depend on the logged futures
+    only): `table.labels["ear"]` (N, A, 2) int64."""
+    from sparsead.targets import ear_targets
 
-    def __init__(self, table: FrameTable, streams: int, seed: int):
-        self.table = table
-        self.streams = streams
+    out = []
+    for lo in range(0, table.num_frames, EAR_CHUNK_FRAMES):
+        rows = np.arange(lo, min(lo + EAR_CHUNK_FRAMES, table.num_frames))
+        obs, labels = table.batch(rows)
+        agent_valid = labels["agent_futures_valid"] & (obs["agents_mask"] > 0.5)[..., None]
+        out.append(ear_targets(labels["plan_target_xy_m"], labels["agent_futures_xy_m"], agent_valid,
+                               labels["plan_target_valid"], config).numpy())
+    table.labels["ear"] = np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class Clips:
+    """One step's clips: rows (B, F) of the table, F = burn-in + trained frames; `fresh` (B, F): the frame
+    starts its episode (memory cleared before it); `active` (B, F): the frame belongs to the clip (a clip
+    near its episode's start has fewer burn-in frames; inactive steps are run and forgotten)."""
+
+    rows: np.ndarray
+    fresh: np.ndarray
+    active: np.ndarray
+
+
+class ClipSampler:
+    """Seeded clips of `burn_in` + `train_frames` frames; the trained frames are drawn uniformly over all
+    frames that have `train_frames - 1` more frames after them in their episode."""
+
+    def __init__(self, table: FrameTable, batch: int, burn_in: int, train_frames: int, seed: int):
+        if burn_in < 0 or train_frames < 1:
+            raise ValueError("need burn_in >= 0 and train_frames >= 1")
+        self.table, self.batch, self.burn_in, self.train_frames = table, batch, burn_in, train_frames
         self._rng = np.random.default_rng(seed)
-        self._queue: list[int] = []
-        self.epochs_started = 0
-        self._episode = np.array([self._next_episode() for _ in range(streams)], dtype=np.int64)
-        self._frame = np.zeros(streams, dtype=np.int64)
+        episode = table.episode_of_row
+        self._episode_start = table.starts[episode]
+        last_row = table.starts[episode] + table.lengths[episode] - 1
+        self._first_trained = np.flatnonzero(np.arange(table.num_frames) + train_frames - 1 <= last_row)
+        if not len(self._first_trained):
+            raise ValueError(f"no episode has {train_frames} frames to train on")
 
-    def _next_episode(self) -> int:
-        if not self._queue:
-            self._queue = self._rng.permutation(len(self.table.lengths)).tolist()
-            self.epochs_started += 1
-        return self._queue.pop()
-
-    def next_rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rows of this step's frames (B,) and which streams started a new episode (B,) bool."""
-        rows = self.table.starts[self._episode] + self._frame
-        fresh = self._frame == 0
-        self._frame += 1
-        for s in np.flatnonzero(self._frame >= self.table.lengths[self._episode]):
-            self._episode[s] = self._next_episode()
-            self._frame[s] = 0
-        return rows, fresh
+    def sample(self) -> Clips:
+        first = self._rng.choice(self._first_trained, self.batch)  # (B,) first trained row
+        offsets = np.arange(-self.burn_in, self.train_frames)  # (F,)
+        rows = first[:, None] + offsets[None]
+        start = self._episode_start[first][:, None]
+        active = rows >= start
+        rows = np.maximum(rows, start)  # inactive burn-in steps repeat the episode's first frame
+        fresh = rows == start
+        # Clear only before the clip's first active frame (later duplicates of an inactive start are not it).
+        first_active = np.argmax(active, axis=1)
+        fresh &= np.arange(len(offsets))[None] == first_active[:, None]
+        return Clips(rows, fresh, active)

@@ -1,11 +1,14 @@
 """`sparsead train`: imitation training of SparseAD on collected expert episodes.
 
-Schedule ("merged", the default): every loss from the start on streamed consecutive frames, so
-the two-level memory is trained with perception (the paper's stages 1 and 2 in one), then the
-last `planner_fraction` of the steps trains the motion planner with perception frozen (stage 3).
-The memory state is carried from frame to frame and detached between them (streaming training, as
-Sparse4D / StreamPETR); AdamW with linear warm-up and a cosine decay. Everything random is seeded
-from `TrainConfig.seed` and the thread count is fixed, so a rebuild gives the same numbers.
+Schedule ("merged", the default): every loss from the start, so the two-level memory is trained with
+perception (the paper's stages 1 and 2 in one), then the last `planner_fraction` of the steps trains
+the motion planner with perception frozen (stage 3). A step trains shuffled short clips
+(`sparsead.training.data.ClipSampler`): a no-gradient burn-in fills the memory bank, then a few
+consecutive frames are trained with the memory carried and detached between them (streaming
+training, as Sparse4D / StreamPETR, without streaming's correlated batches). Track slots follow the
+ground-truth agent they were born on (MOTR-style supervision, `track_identity`). AdamW with linear
+warm-up and a cosine decay. Everything random is seeded from `TrainConfig.seed` and the thread count
+is fixed, so a rebuild gives the same numbers.
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ from sparsead.dataset import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
 from sparsead.model import SparseAD
-from sparsead.targets import targets_from_observation
+from sparsead.targets import detection_targets, targets_from_observation
 from sparsead.training.anchors_fit import fit_anchors
-from sparsead.training.data import EpisodeStreams, FrameTable
+from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
+from sparsead.training.track_identity import empty_identities, next_identities, track_gt_index
 
 PERCEPTION_MODULES = ("obstacles", "map_perception")
 
@@ -42,7 +46,9 @@ class TrainConfig:
     data_root: str = "data/expert"
     sources: tuple[str, ...] = ("expert", "dart")
     seed: int = 0
-    streams: int = 16  # episodes trained side by side = batch size (frames per step)
+    clips: int = 24  # clips per step (batch size)
+    burn_in_frames: int = 3  # per clip, run without gradient to fill the memory
+    train_frames: int = 2  # per clip, trained (frames per step = clips x train_frames)
     steps: int = 3600
     lr: float = 1.5e-3
     weight_decay: float = 0.01
@@ -90,11 +96,46 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _targets(obs, labels, config):
+def _targets(obs, labels, config, track_gt=None):
     return targets_from_observation(
         obs, config, ego_future=labels["plan_target_xy_m"], agent_futures=labels["agent_futures_xy_m"],
         ego_future_valid=labels["plan_target_valid"], agent_future_valid=labels["agent_futures_valid"],
+        ear=labels.get("ear"), track_gt=track_gt,
     )
+
+
+def _clip_step(model: SparseAD, loss_fn: SparseADLoss, table: FrameTable, sampler: ClipSampler,
+               cfg: TrainConfig) -> dict:
+    """One optimiser step's forward and backward passes over a batch of clips; returns the mean terms of
+    the trained frames (gradients accumulated, not applied)."""
+    clips = sampler.sample()
+    model_cfg = model.config
+    b = clips.rows.shape[0]
+    state = model.initial_state(b)
+    identities = empty_identities(b, model_cfg.max_instances)
+    sums: dict[str, float] = {}
+    for k in range(clips.rows.shape[1]):
+        trained = k >= cfg.burn_in_frames
+        obs, labels = table.batch(clips.rows[:, k])
+        state = clear(state, torch.from_numpy(clips.fresh[:, k]))
+        agents_valid = obs["agents_mask"] > 0.5
+        track_gt = track_gt_index(identities, obs["agent_ids"], agents_valid)
+        if trained:
+            out = model(obs, state)
+            terms, matches = loss_fn.compute(out, _targets(obs, labels, model_cfg, track_gt))
+            (terms["total"] / cfg.train_frames).backward()
+            for name, value in terms.items():
+                sums[name] = sums.get(name, 0.0) + float(value.detach()) / cfg.train_frames
+        else:  # burn-in: the memory and the tracks' identities only
+            with torch.no_grad():
+                out = model(obs, state)
+                matches = loss_fn.detection_matches(out, detection_targets(obs, track_gt))
+        inactive = torch.from_numpy(~clips.active[:, k])
+        state = clear(detach_state(out.state), inactive)
+        identities = next_identities(identities, state.inst_valid, out.track_born_from, matches, obs["agent_ids"],
+                                     out.detections.padding.shape[1])
+        identities = torch.where(inactive[:, None], torch.full_like(identities, -1), identities)
+    return sums
 
 
 @torch.no_grad()
@@ -132,6 +173,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
     train_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["train"], cfg.sources))
     val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
     model_cfg = get_config(cfg.model, **cfg.model_overrides)
+    add_ear_labels(train_table, model_cfg)
     model = SparseAD(model_cfg)
     model.reseed(cfg.seed)
     anchors = fit_anchors(train_table, model_cfg.motion_modes, model_cfg.plan_modes, cfg.seed)
@@ -139,8 +181,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
     model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    streams = EpisodeStreams(train_table, cfg.streams, cfg.seed)
-    state = model.initial_state(cfg.streams)
+    sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed)
     history, validation = [], []
     model.train()
     last = cfg.steps if cfg.stop_after_steps is None else min(cfg.steps, cfg.stop_after_steps)
@@ -150,19 +191,14 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
                 getattr(model, name).requires_grad_(False)
         for group in opt.param_groups:
             group["lr"] = cosine_lr(step, cfg)
-        rows, fresh = streams.next_rows()
-        obs, labels = train_table.batch(rows)
-        state = clear(state, torch.from_numpy(fresh))
-        out = model(obs, state)
-        terms = loss_fn(out, _targets(obs, labels, model_cfg))
         opt.zero_grad(set_to_none=True)
-        terms["total"].backward()
+        terms = _clip_step(model, loss_fn, train_table, sampler, cfg)
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
         opt.step()
-        state = detach_state(out.state)
         if step % cfg.log_every_steps == 0 or step == last - 1:
-            row = {"step": step, "lr": opt.param_groups[0]["lr"], "epoch": streams.epochs_started,
-                   **{k: float(v.detach()) for k, v in terms.items()}}
+            frames_seen = (step + 1) * cfg.clips * cfg.train_frames
+            row = {"step": step, "lr": opt.param_groups[0]["lr"], "epoch": frames_seen / train_table.num_frames,
+                   **terms}
             history.append(row)
             if progress:
                 progress(step, row)

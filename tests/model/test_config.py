@@ -9,7 +9,8 @@ def test_named_configs():
     assert set(CONFIGS) == {"tiny", "small", "base"}
     base = get_config("base")
     assert base.embed_dim == 256
-    assert base.det_num_queries == 644 and base.det_memory_topk == 256
+    # the paper's 644 detection queries: token proposals + learnable
+    assert base.det_token_proposals + base.det_num_queries == 644 and base.det_memory_topk == 256
     assert base.memory_frames == 5 and base.max_missed_frames == 8
     assert base.motion_modes == 6
     assert get_config("small").name == "small"

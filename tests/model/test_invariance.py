@@ -5,6 +5,7 @@ import torch
 
 from envs.observation import ObservationConfig
 from sparsead.batch import MODEL_INPUT_KEYS, stack_observations
+from tests.model.conftest import build_model
 from tests.model.synth import random_observation
 
 ATOL = 1e-5
@@ -111,11 +112,22 @@ def test_no_ego_status(tiny_model, rng):
     assert torch.equal(a.ego_status, b.ego_status)
 
 
-def test_ego_speed_in_history_only_moves_memory(tiny_model, rng):
-    """On a first frame (empty memory) the ego history's speeds / positions change nothing."""
+def test_ego_history_speed_column_is_never_read(tiny_model, rng):
+    """The history's speed column (ego status) changes nothing; its past poses are the ego query's input."""
     obs = random_observation(rng)
     other = {k: v.copy() for k, v in obs.items()}
-    other["ego_history"][:, 0] *= 3.0
     other["ego_history"][:, 3] *= 3.0
     a, b = (_run(tiny_model, [o])[0] for o in (obs, other))
     assert torch.equal(a.plans, b.plans)
+
+
+def test_ego_query_reads_past_poses_unless_ablated(rng):
+    """On a first frame (empty memory) the past poses reach the plan through the ego query only; with
+    `ego_history_query=False` (the zero-history ablation) they change nothing."""
+    obs = random_observation(rng)
+    other = {k: v.copy() for k, v in obs.items()}
+    other["ego_history"][:-1, 0] *= 3.0  # all but the previous frame's pose: the memory transform is unmoved
+    for with_history in (True, False):
+        model = build_model("tiny", ego_history_query=with_history)
+        a, b = (_run(model, [o])[0] for o in (obs, other))
+        assert torch.equal(a.plans, b.plans) != with_history

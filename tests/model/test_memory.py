@@ -49,13 +49,15 @@ def _instances(n: int, score: float, x: float = 10.0) -> FrameInstances:
 
 def test_instance_dropped_after_8_missed_frames():
     i = CFG.max_instances
-    nc = CFG.det_memory_topk + CFG.det_num_queries
+    nc = CFG.track_slot_start
     state = empty_state(CFG, 1)
     # frame 0: two confident candidates are born as tracks
     cands = _instances(nc, 0.0)
     cands = FrameInstances(**{**cands.__dict__, "scores": torch.tensor([[0.9, 0.8] + [0.0] * (nc - 2)])})
-    state, slot_ids, cand_ids = update_instances(state, _instances(i, 0.0), cands, CFG)
+    state, slot_ids, cand_ids, born_from = update_instances(state, _instances(i, 0.0), cands, CFG)
     assert int(state.inst_valid.sum()) == 2
+    # each new track knows the candidate it was born from: the stronger one in the first free slot
+    assert born_from[0, :2].tolist() == [0, 1] and (born_from[0, 2:] == -1).all()
     ids = cand_ids[0, :2].tolist()
     assert ids == [1, 2] and len(set(ids)) == 2
     slot = torch.nonzero(state.inst_track_id[0] == 1).item()
@@ -65,7 +67,8 @@ def test_instance_dropped_after_8_missed_frames():
         scores[0, slot] = 0.9
         tracks = _instances(i, 0.0)
         tracks = FrameInstances(**{**tracks.__dict__, "scores": scores})
-        state, slot_ids, _ = update_instances(state, tracks, _instances(nc, 0.0), CFG)
+        state, slot_ids, _, born_from = update_instances(state, tracks, _instances(nc, 0.0), CFG)
+        assert (born_from == -1).all()
         alive_ids = sorted(state.inst_track_id[0, state.inst_valid[0]].tolist())
         if missed < 8:
             assert alive_ids == [1, 2], missed
@@ -80,18 +83,18 @@ def test_instance_dropped_after_8_missed_frames():
 
 def test_birth_suppressed_next_to_live_track():
     i = CFG.max_instances
-    nc = CFG.det_memory_topk + CFG.det_num_queries
+    nc = CFG.track_slot_start
     state = empty_state(CFG, 1)
     cands = _instances(nc, 0.0)
     cands = FrameInstances(**{**cands.__dict__, "scores": torch.tensor([[0.9] + [0.0] * (nc - 1)])})
-    state, _, _ = update_instances(state, _instances(i, 0.0), cands, CFG)
+    state, _, _, _ = update_instances(state, _instances(i, 0.0), cands, CFG)
     # next frame: the track is seen at x=10 and a duplicate candidate sits 0.5 m away
     tracks = _instances(i, 0.9)
     slot = torch.nonzero(state.inst_valid[0]).item()
     tracks.boxes[0, slot, 0] = 10.0
     dup = _instances(nc, 0.0, x=10.5)
     dup = FrameInstances(**{**dup.__dict__, "scores": torch.tensor([[0.95] + [0.0] * (nc - 1)])})
-    state, _, cand_ids = update_instances(state, tracks, dup, CFG)
+    state, _, cand_ids, _ = update_instances(state, tracks, dup, CFG)
     assert int(state.inst_valid.sum()) == 1 and int(cand_ids.sum()) == 0
 
 

@@ -11,7 +11,8 @@ def _check_shapes(model, out, b, a):
     k, t, p, kp = cfg.motion_modes, cfg.motion_steps, cfg.plan_steps, cfg.plan_modes
     nq = cfg.num_obstacle_queries
     no = cfg.map_memory_topk + cfg.map_num_queries
-    n = nq if cfg.motion_topk_instances <= 0 else min(cfg.motion_topk_instances, nq)
+    n = out.motion_index.shape[1]  # adaptive: the confident instances, within [8, motion_max_instances]
+    assert min(8, cfg.motion_max_instances) <= n <= cfg.motion_max_instances
     assert out.plan.shape == (b, p, 2)
     assert out.plans.shape == (b, 3, kp, p, 2)
     assert out.command_plans.shape == (b, kp, p, 2)

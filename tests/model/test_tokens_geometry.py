@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import torch
 
 from sparsead.anchors import default_agent_anchors, default_plan_anchors, kmeans_trajectories
@@ -25,12 +26,13 @@ def test_token_source_protocol_shapes_and_range(rng):
     t = src(stack_observations([obs]))
     assert isinstance(t, SensorTokens)
     cfg = src.config
-    n_map_tokens = obs["map_points"].shape[0] * len(range(0, obs["map_points"].shape[1], cfg.map_point_stride))
-    n = obs["agents"].shape[0] + cfg.noise_false_positive_slots + n_map_tokens
-    assert t.tokens.shape == (1, n, cfg.embed_dim) and t.pos_embed.shape == t.tokens.shape
-    assert t.padding_mask.shape == (1, n)
-    agent_valid = ~t.padding_mask[0, : obs["agents"].shape[0]]
-    assert agent_valid[:3].all() and not agent_valid[3:].any()
+    kept_points = len(range(0, obs["map_points"].shape[1], cfg.map_point_stride))
+    in_range = (np.abs(obs["map_points"][:3, ::cfg.map_point_stride]) <= cfg.token_range_m).all(-1).sum()
+    # compacted: the real tokens only (a batch of one has no padding), agents first in their order
+    n = 3 + int(in_range)
+    assert kept_points > 0 and t.tokens.shape == (1, n, cfg.embed_dim) and t.pos_embed.shape == t.tokens.shape
+    assert t.padding_mask.shape == (1, n) and not t.padding_mask.any()
+    torch.testing.assert_close(t.positions[0, :3], torch.as_tensor(obs["agents"][:3, :2]))
 
 
 def test_noise_is_seeded_and_off_in_eval(rng):
