@@ -5,8 +5,15 @@ Steering: pure pursuit of the planned path by the box centre, for a kinematic bi
 its centre with the axles `wheelbase / 2` either side (both backends' ego model), whose centre moves
 at a slip angle off its heading. Speed: a PI loop on the speed profile the waypoints imply, with the
 planned acceleration fed forward one actuator lag ahead; a plan that ends at rest is stopped by its
-end even if the ego lags its speed profile. Planned motion backwards is not executed: speeds are
-clamped at 0.
+end even if the ego lags its speed profile.
+
+Backwards: the ego never reverses; planned motion backwards is not executed. A waypoint that lies
+behind the previous one along the direction of travel (the ego's heading for the first waypoint, then
+the direction of the last segment driven) is held at the previous one, so the ego stands still for
+it (`forward_part`). A plan wholly behind the ego brakes it to a stop, where it stays, never turning
+round to chase the points; a plan that turns back halfway ends at rest where it turns. Displacements
+shorter than `min_direction_segment_m` have no direction and are kept as they are (plans at rest
+jitter by centimetres about the origin). Speeds are clamped at 0.
 """
 
 from __future__ import annotations
@@ -24,7 +31,8 @@ from envs.trajectory import PLAN_DT_S, PLAN_STEPS
 class ControllerConfig:
     lookahead_time_s: float = 0.5  # pure-pursuit lookahead = max(min_lookahead_m, speed * this)
     min_lookahead_m: float = 3.0
-    min_direction_segment_m: float = 0.05  # shorter plan segments (a plan coming to rest) give no direction
+    min_direction_segment_m: float = 0.05  # shorter plan segments (a plan coming to rest, centimetre
+    # jitter at rest) give no direction: neither a steering target nor a backwards motion
     max_steering_rad: float = 0.6
     speed_gain_per_s: float = 1.5  # P gain: m/s^2 per m/s of speed error
     speed_integral_gain_per_s2: float = 0.2  # I gain; the integral is held while the command saturates
@@ -52,7 +60,8 @@ class TrajectoryController:
 
     def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
         """Fix a new plan (ego frame at `ego`) in the world frame."""
-        local = np.concatenate([np.zeros((1, 2)), np.asarray(waypoints_ego_m, dtype=np.float64)])
+        forward = forward_part(np.asarray(waypoints_ego_m, dtype=np.float64), self.config.min_direction_segment_m)
+        local = np.concatenate([np.zeros((1, 2)), forward])
         self._path_xy = ego_to_world(local, ego.xy, ego.yaw_rad)
         self._path_s = polyline_arclength(self._path_xy)
         self._plan_time_s = time_s
@@ -147,3 +156,26 @@ class TrajectoryController:
         tan_beta = length * np.sin(alpha) / max(distance + length * np.cos(alpha), 1e-3)
         steer = np.arctan(2.0 * tan_beta)
         return float(np.clip(steer, -c.max_steering_rad, c.max_steering_rad))
+
+
+def forward_part(waypoints_ego_m: np.ndarray, min_segment_m: float) -> np.ndarray:
+    """The plan with its backwards motion taken out: (PLAN_STEPS, 2) ego-frame waypoints, metres.
+
+    Walking from the reference (first the ego: the origin, heading +x; then the last waypoint that set
+    a direction of travel), a waypoint whose displacement from the reference points backwards (at more
+    than 90 degrees from the direction of travel) is replaced by the reference: the ego holds still
+    instead of reversing. Displacements under `min_segment_m` have no direction: such a waypoint is
+    kept as it is and does not move the reference. A plan without backwards motion comes back
+    unchanged, value for value."""
+    out = np.array(waypoints_ego_m, dtype=np.float64)
+    reference, direction = np.zeros(2), np.array([1.0, 0.0])
+    for i, waypoint in enumerate(out):
+        step = waypoint - reference
+        length = float(np.hypot(step[0], step[1]))
+        if length < min_segment_m:
+            continue
+        if float(step @ direction) < 0.0:
+            out[i] = reference
+            continue
+        reference, direction = waypoint.copy(), step / length
+    return out

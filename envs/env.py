@@ -28,7 +28,7 @@ from envs.observation import ObservationConfig, encode_observation, observation_
 from envs.replay import LoggedAgents
 from envs.scene import AgentsSnapshot, SceneFrame
 from envs.scene_builder import HistoryBuffer, SceneBuilder
-from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionError, validate_waypoints
+from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionError, real_array, validate_waypoints
 from scenarios.spec import ScenarioSpec
 
 ACTION_MODES = ("trajectory", "control")
@@ -168,11 +168,15 @@ class ClosedLoopEnv(gym.Env):
     def _check_action(self, action) -> np.ndarray:
         if self.config.action_mode == "trajectory":
             return validate_waypoints(action)
-        a = np.asarray(action, dtype=np.float64)
+        a = real_array(action, "control action")
         if a.shape != (2,) or not np.isfinite(a).all():
-            raise InvalidActionError(f"control action must be 2 finite numbers (acceleration, steering), got {action!r}")
-        if not self.action_space.contains(a.astype(np.float32)):
-            raise InvalidActionError(f"control action {a.tolist()} outside {self.action_space}")
+            shown = a.tolist() if a.size <= 2 else f"an array of shape {a.shape}"
+            raise InvalidActionError(f"control action must be 2 finite numbers (acceleration, steering), got {shown}")
+        # Compared in float64: a cast to the space's float32 would overflow huge values to inf.
+        low, high = self.action_space.low.astype(np.float64), self.action_space.high.astype(np.float64)
+        if not np.all((low <= a) & (a <= high)):
+            raise InvalidActionError(f"control action {a.tolist()} outside [{low.tolist()}, {high.tolist()}] "
+                                     "(acceleration m/s^2, steering rad)")
         return a
 
     def _agents_now(self) -> AgentsSnapshot:

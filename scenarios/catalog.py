@@ -6,7 +6,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from scenarios.spec import SCENARIO_DIR, ScenarioError, ScenarioSpec, load_scenario, tomllib
+from scenarios.spec import (SCENARIO_DIR, ScenarioError, ScenarioSpec, checked_number, checked_string, load_scenario,
+                            read_toml, toml_key)
 
 SUITE_DIR = SCENARIO_DIR / "suites"
 
@@ -49,16 +50,13 @@ def load_suite(name_or_path: str | Path) -> Suite:
     if not path.exists():
         known = ", ".join(sorted(p.stem for p in SUITE_DIR.glob("*.toml")))
         raise KeyError(f"unknown suite {name_or_path!r}; known: {known}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(path, "<syntax>", str(err)) from None
+    data = read_toml(path)
     table = data.get("suite")
     if not isinstance(table, dict):
         raise ScenarioError(path, "suite", "missing [suite] table")
     for key in table:
         if key not in {"name", "description", "scenarios", "seeds"}:
-            raise ScenarioError(path, f"suite.{key}", "unknown field (known: description, name, scenarios, seeds)")
+            raise ScenarioError(path, f"suite.{toml_key(key)}", "unknown field (known: description, name, scenarios, seeds)")
     names = table.get("scenarios")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise ScenarioError(path, "suite.scenarios", "must be a non-empty list of scenario names")
@@ -75,10 +73,14 @@ def load_suite(name_or_path: str | Path) -> Suite:
             resolved.append(n)
     names = resolved
     seeds = table.get("seeds", [0])
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-        raise ScenarioError(path, "suite.seeds", "must be a non-empty list of integers >= 0")
-    return Suite(name=str(table.get("name", path.stem)), description=str(table.get("description", "")),
-                 scenarios=tuple(names), seeds=tuple(seeds))
+    if not isinstance(seeds, list) or not seeds:
+        raise ScenarioError(path, "suite.seeds", f"must be a non-empty list of seeds, got {seeds!r}")
+    seeds = [checked_number(s, path, "suite", f"suite.seeds[{i}]") for i, s in enumerate(seeds)]
+    name = checked_string(table.get("name", path.stem), path, "suite.name")
+    description = table.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(path, "suite.description", f"must be a string, got {description!r}")
+    return Suite(name=name, description=description, scenarios=tuple(names), seeds=tuple(seeds))
 
 
 def suite_names() -> list[str]:

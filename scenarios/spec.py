@@ -1,7 +1,14 @@
-"""Declarative scenario specs (TOML files), validated on load with errors naming file and field."""
+"""Declarative scenario specs (TOML files), validated on load with errors naming file and field.
+
+Every numeric field of a scenario file, the simulators' `[params]` included, has a finite range
+with its unit in `FIELD_RANGES` below; the validation reads its bounds from there and quotes them
+in the error.
+"""
 
 from __future__ import annotations
 
+import json
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +31,113 @@ class ScenarioError(ValueError):
         super().__init__(f"{source}: field '{field_name}': {problem}")
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def toml_key(key: str) -> str:
+    """A key as a field name shows it: bare when TOML allows, else quoted ("", "a b", "a.b")."""
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key)
+
+
+# ------------------------------------------------------------------------------------ ranges
+
+
+@dataclass(frozen=True)
+class FieldRange:
+    """The closed interval [low, high] a numeric field must lie in, with its unit."""
+
+    low: float
+    high: float
+    unit: str = ""  # "" for dimensionless fields
+    integer: bool = False  # an integer field takes no float (3.0) and no bool
+
+    def describe(self) -> str:
+        if self.integer:
+            kind, low, high = "an integer", str(int(self.low)), str(int(self.high))
+        else:
+            kind, low, high = "a number", f"{self.low:g}", f"{self.high:g}"
+        return f"{kind} in [{low}, {high}]" + (f" {self.unit}" if self.unit else "")
+
+
+# Section -> field path -> range. Sections: "scenario" (the [scenario] table, any simulator), "suite"
+# (suite files), one per simulator (its [params] table). "[]" stands for any list index.
+FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
+    "scenario": {
+        "scenario.duration_s": FieldRange(1.0, 600.0, "s"),  # and at least one plan period
+        "scenario.sim_hz": FieldRange(10.0, 100.0, "Hz"),
+        "scenario.plan_hz": FieldRange(0.5, 10.0, "Hz"),  # sim_hz / plan_hz must be whole
+    },
+    "suite": {
+        "suite.seeds[]": FieldRange(0, 2**31 - 1, integer=True),  # the range the env draws seeds from
+    },
+    "highway-env": {
+        "params.spawn_period_s": FieldRange(0.1, 60.0, "s"),
+        "params.speed_limit_mps": FieldRange(1.0, 50.0, "m/s"),
+        "params.route_ahead_m": FieldRange(10.0, 10_000.0, "m"),  # highway-v0's road is 10 km long
+        "params.config.lanes_count": FieldRange(1, 8, "lanes", integer=True),
+        "params.config.vehicles_count": FieldRange(0, 100, "vehicles", integer=True),
+        "params.config.vehicles_density": FieldRange(0.1, 5.0, "x highway-env's default density"),
+        "params.config.initial_lane_id": FieldRange(0, 7, "(lane index, below lanes_count)", integer=True),
+        "params.config.ego_spacing": FieldRange(0.5, 10.0, "x highway-env's default gap ahead of the ego"),
+        "params.config.initial_vehicle_count": FieldRange(0, 50, "vehicles", integer=True),
+        "params.config.spawn_probability": FieldRange(0.0, 1.0, "(probability per spawn period)"),
+    },
+    "sumo": {
+        "params.ego_depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
+        "params.ego_depart_pos_m": FieldRange(0.0, 10_000.0, "m"),
+        "params.ego_depart_speed_mps": FieldRange(0.0, 50.0, "m/s"),  # and at most ego_max_speed_mps
+        "params.ego_length_m": FieldRange(1.0, 20.0, "m"),
+        "params.ego_width_m": FieldRange(0.5, 4.0, "m"),
+        "params.ego_wheelbase_m": FieldRange(0.5, 15.0, "m"),  # and at most ego_length_m
+        "params.ego_max_speed_mps": FieldRange(1.0, 60.0, "m/s"),
+        "params.warmup_s": FieldRange(0.0, 600.0, "s"),
+        "params.ego_insert_timeout_s": FieldRange(1.0, 600.0, "s"),
+        "params.max_vehicles": FieldRange(1, 2000, "vehicles", integer=True),
+        "params.time_to_teleport_s": FieldRange(-1.0, 3600.0, "s (negative: never teleport)"),
+        "params.speed_dev": FieldRange(0.0, 1.0, "(fraction of the speed limit)"),
+        "params.flows[].vehicles_per_hour": FieldRange(1.0, 10_000.0, "vehicles/h"),
+        "params.flows[].depart_lane": FieldRange(0, 7, "(lane index)", integer=True),
+        "params.flows[].depart_speed": FieldRange(0.0, 50.0, "m/s"),
+        "params.flows[].begin_s": FieldRange(0.0, 36_000.0, "s"),
+        "params.flows[].end_s": FieldRange(0.0, 36_000.0, "s"),  # and after begin_s
+        "params.random_trips.period_s": FieldRange(0.1, 60.0, "s"),
+        "params.random_trips.fringe_factor": FieldRange(1.0, 100.0),
+        "params.random_trips.min_distance_m": FieldRange(0.0, 10_000.0, "m"),
+        "params.random_trips.end_s": FieldRange(0.0, 36_000.0, "s (0: warmup_s + duration_s)"),
+    },
+}
+
+_LIST_INDEX = re.compile(r"\[\d+\]")
+
+
+def field_range(section: str, field_name: str) -> FieldRange:
+    """The range of a field, e.g. ("sumo", "params.flows[3].begin_s")."""
+    return FIELD_RANGES[section][_LIST_INDEX.sub("[]", field_name)]
+
+
+def checked_number(value: Any, source: str | Path, section: str, field_name: str) -> float | int:
+    """`value` if it is a number inside its range in FIELD_RANGES (an int for integer fields, else a
+    float); `ScenarioError` naming the file, the field and the range otherwise."""
+    allowed = field_range(section, field_name)
+    types = (int,) if allowed.integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, types):
+        raise ScenarioError(source, field_name, f"must be {allowed.describe()}, got {value!r}")
+    if not allowed.low <= value <= allowed.high:  # NaN fails too; ints compare exactly, however large
+        raise ScenarioError(source, field_name, f"must be {allowed.describe()}, got {value!r}")
+    return int(value) if allowed.integer else float(value)
+
+
+def checked_string(value: Any, source: str | Path, field_name: str, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str) or not value:
+        raise ScenarioError(source, field_name, f"must be a non-empty string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise ScenarioError(source, field_name, f"must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+# -------------------------------------------------------------------------------------- spec
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
     """One scenario: a simulator family plus its parameters; the seed is chosen at run time."""
@@ -39,18 +153,22 @@ class ScenarioSpec:
     source: str = "<memory>"
 
     def __post_init__(self) -> None:
-        check = lambda ok, f, msg: None if ok else (_ for _ in ()).throw(ScenarioError(self.source, f, msg))
-        check(isinstance(self.name, str) and self.name, "scenario.name", "must be a non-empty string")
-        check(isinstance(self.family, str) and self.family, "scenario.family", "must be a non-empty string")
-        check(self.simulator in SIMULATORS, "scenario.simulator", f"must be one of {SIMULATORS}, got {self.simulator!r}")
+        src = self.source
+        checked_string(self.name, src, "scenario.name")
+        checked_string(self.family, src, "scenario.family")
+        checked_string(self.simulator, src, "scenario.simulator", SIMULATORS)
+        if not isinstance(self.description, str):
+            raise ScenarioError(src, "scenario.description", f"must be a string, got {self.description!r}")
         for name in ("duration_s", "sim_hz", "plan_hz"):
-            value = getattr(self, name)
-            check(isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0,
-                  f"scenario.{name}", f"must be a positive number, got {value!r}")
-        check(self.sim_hz >= 10.0, "scenario.sim_hz", f"must be >= 10 Hz, got {self.sim_hz}")
-        ratio = self.sim_hz / self.plan_hz
-        check(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1, "scenario.plan_hz",
-              f"sim_hz / plan_hz must be a whole number >= 1, got {self.sim_hz} / {self.plan_hz}")
+            checked_number(getattr(self, name), src, "scenario", f"scenario.{name}")
+        ratio = self.sim_hz / self.plan_hz  # both finite and positive by now
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ScenarioError(src, "scenario.plan_hz",
+                                f"sim_hz / plan_hz must be a whole number, got {self.sim_hz} / {self.plan_hz}")
+        plan_period_s = 1.0 / self.plan_hz
+        if self.duration_s < plan_period_s:  # an episode without a single plan would score a clean 1.0
+            raise ScenarioError(src, "scenario.duration_s", f"must be at least one plan period "
+                                f"(1 / plan_hz = {plan_period_s:g} s), got {self.duration_s}")
 
     @property
     def ticks_per_plan(self) -> int:
@@ -66,13 +184,14 @@ def parse_scenario(data: dict[str, Any], source: str | Path) -> ScenarioSpec:
     table = data["scenario"]
     unknown = set(table) - _SCENARIO_KEYS
     if unknown:
-        raise ScenarioError(source, f"scenario.{sorted(unknown)[0]}", f"unknown field (known: {sorted(_SCENARIO_KEYS)})")
+        raise ScenarioError(source, f"scenario.{toml_key(sorted(unknown)[0])}",
+                            f"unknown field (known: {sorted(_SCENARIO_KEYS)})")
     for required in ("name", "family", "simulator", "duration_s"):
         if required not in table:
             raise ScenarioError(source, f"scenario.{required}", "is required")
     extra = set(data) - {"scenario", "params"}
     if extra:
-        raise ScenarioError(source, sorted(extra)[0], "unknown table (known: scenario, params)")
+        raise ScenarioError(source, toml_key(sorted(extra)[0]), "unknown table (known: scenario, params)")
     params = data.get("params", {})
     if not isinstance(params, dict):
         raise ScenarioError(source, "params", "must be a table")
@@ -83,12 +202,16 @@ def parse_scenario(data: dict[str, Any], source: str | Path) -> ScenarioSpec:
     return spec
 
 
-def load_scenario(path: str | Path) -> ScenarioSpec:
-    path = Path(path)
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file's tables; `ScenarioError` naming the file when it cannot be read or parsed."""
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(path, "<syntax>", str(err)) from None
-    except OSError as err:
+    except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(path, "<file>", str(err)) from None
-    return parse_scenario(data, path)
+
+
+def load_scenario(path: str | Path) -> ScenarioSpec:
+    path = Path(path)
+    return parse_scenario(read_toml(path), path)

@@ -68,3 +68,57 @@ def test_suite_with_unknown_scenario(tmp_path):
     path = write(tmp_path, '[suite]\nscenarios = ["merge", "atlantis"]\nseeds = [0]\n', "bad.toml")
     with pytest.raises(ScenarioError, match=r"suite\.scenarios\[1\]"):
         load_suite(path)
+
+
+@pytest.mark.parametrize(
+    "old, new, field, allowed",
+    [
+        ("duration_s = 5.0", "duration_s = 5.0\nsim_hz = inf", "scenario.sim_hz", "[10, 100] Hz"),  # was an OverflowError
+        ("duration_s = 5.0", "duration_s = inf", "scenario.duration_s", "[1, 600] s"),  # never ended
+        ("duration_s = 5.0", "duration_s = nan", "scenario.duration_s", "[1, 600] s"),
+        ("duration_s = 5.0", "duration_s = 1.5\nplan_hz = 0.5", "scenario.duration_s", "one plan period (1 / plan_hz = 2 s)"),
+        ("duration_s = 5.0", "duration_s = 5.0\nplan_hz = 1e-300", "scenario.plan_hz", "[0.5, 10] Hz"),
+        ("duration_s = 5.0", "duration_s = 5.0\nsim_hz = 12.5\nplan_hz = 2.5", "scenario.sim_hz", "whole number of Hz"),
+        ("vehicles_count = 3", "vehicles_count = 10000", "params.config.vehicles_count", "an integer in [0, 100] vehicles"),
+        ("vehicles_count = 3", "vehicles_count = 3.0", "params.config.vehicles_count", "an integer in"),
+        ("vehicles_count = 3", "vehicles_count = true", "params.config.vehicles_count", "an integer in"),
+        ("vehicles_count = 3", "vehicles_density = nan", "params.config.vehicles_density", "[0.1, 5]"),
+        ("vehicles_count = 3", "lanes_count = 0", "params.config.lanes_count", "an integer in [1, 8] lanes"),
+        ("vehicles_count = 3", "lanes_count = 3, initial_lane_id = 3", "params.config.initial_lane_id", "below lanes_count (3)"),
+        ('layout = "highway"', 'layout = "highway"\nroute_ahead_m = 1e12', "params.route_ahead_m", "[10, 10000] m"),
+        ('layout = "highway"', 'layout = "highway"\nspeed_limit_mps = -inf', "params.speed_limit_mps", "[1, 50] m/s"),
+        ('duration_s = 5.0', 'duration_s = 5.0\ndescription = 3', "scenario.description", "must be a string"),
+    ],
+)
+def test_absurd_values_are_refused_with_their_range(tmp_path, old, new, field, allowed):
+    path = write(tmp_path, GOOD.replace(old, new))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    message = str(err.value)
+    assert err.value.field_name == field and err.value.source == str(path)
+    assert allowed in message and "\n" not in message
+
+
+def test_intersection_destination_is_one_of_its_exits(tmp_path):
+    text = GOOD.replace('layout = "highway"', 'layout = "intersection"').replace(
+        "vehicles_count = 3", 'destination = "o9"')
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, text))
+    assert err.value.field_name == "params.config.destination"
+
+
+@pytest.mark.parametrize("seeds, field", [("[0, -1]", "suite.seeds[1]"), ("[2e9]", "suite.seeds[0]"),
+                                          ("[99999999999]", "suite.seeds[0]"), ("[true]", "suite.seeds[0]")])
+def test_suite_seeds_are_integers_in_range(tmp_path, seeds, field):
+    path = write(tmp_path, f'[suite]\nscenarios = ["merge"]\nseeds = {seeds}\n', "bad.toml")
+    with pytest.raises(ScenarioError) as err:
+        load_suite(path)
+    assert err.value.field_name == field and str(path) in str(err.value)
+
+
+def test_undecodable_file_names_the_file(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(GOOD.replace('"t"', '"caf\xe9"').encode("latin-1"))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert err.value.field_name == "<file>" and str(path) in str(err.value)

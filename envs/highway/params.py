@@ -1,23 +1,31 @@
-"""The `[params]` table of a highway-env scenario, checked field by field."""
+"""The `[params]` table of a highway-env scenario, checked field by field.
+
+Numeric fields lie in the ranges of `scenarios.spec.FIELD_RANGES["highway-env"]` (units there).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
 
-from scenarios.spec import ScenarioError, ScenarioSpec
+from scenarios.spec import ScenarioError, ScenarioSpec, checked_number, checked_string, toml_key
 
 LAYOUTS = ("highway", "merge", "roundabout", "intersection")
+SECTION = "highway-env"  # of FIELD_RANGES
+INTERSECTION_DESTINATIONS = ("o0", "o1", "o2", "o3")  # highway-env's intersection exits
+HIGHWAY_ENV_DEFAULT_LANES_COUNT = 4  # highway-v0's default_config()["lanes_count"]
 
-# highway-env config keys a scenario may set, per layout, with their expected types.
-_NUMBER = (int, float)
-ALLOWED_CONFIG: dict[str, dict[str, tuple[type, ...]]] = {
-    "highway": {"lanes_count": (int,), "vehicles_count": (int,), "vehicles_density": _NUMBER,
-                "initial_lane_id": (int,), "ego_spacing": _NUMBER},
+# highway-env config keys a scenario may set, per layout: numeric ones take their range from
+# FIELD_RANGES, the others are strings from a fixed set.
+ALLOWED_CONFIG: dict[str, dict[str, tuple[str, ...] | None]] = {
+    "highway": {"lanes_count": None, "vehicles_count": None, "vehicles_density": None, "initial_lane_id": None,
+                "ego_spacing": None},
     "merge": {},
     "roundabout": {},
-    "intersection": {"initial_vehicle_count": (int,), "spawn_probability": _NUMBER, "destination": (str,)},
+    "intersection": {"initial_vehicle_count": None, "spawn_probability": None,
+                     "destination": INTERSECTION_DESTINATIONS},
 }
+_KNOWN = ("layout", "config", "spawn_period_s", "speed_limit_mps", "route_ahead_m")
 
 
 @dataclass(frozen=True)
@@ -31,37 +39,33 @@ class HighwayParams:
 
     @staticmethod
     def from_spec(spec: ScenarioSpec) -> "HighwayParams":
-        p = dict(spec.params)
-        known = {"layout", "config", "spawn_period_s", "speed_limit_mps", "route_ahead_m"}
+        src, p = spec.source, dict(spec.params)
         for key in p:
-            if key not in known:
-                raise ScenarioError(spec.source, f"params.{key}", f"unknown field (known: {sorted(known)})")
-        layout = p.get("layout")
-        if layout not in LAYOUTS:
-            raise ScenarioError(spec.source, "params.layout", f"must be one of {LAYOUTS}, got {layout!r}")
-        config = p.get("config", {})
-        if not isinstance(config, dict):
-            raise ScenarioError(spec.source, "params.config", "must be a table")
-        allowed = ALLOWED_CONFIG[layout]
-        for key, value in config.items():
-            if key not in allowed:
-                raise ScenarioError(spec.source, f"params.config.{key}",
-                                    f"not settable for layout {layout!r} (settable: {sorted(allowed)})")
-            types = allowed[key]
-            if isinstance(value, bool) or not isinstance(value, types):
-                raise ScenarioError(spec.source, f"params.config.{key}",
-                                    f"must be {' or '.join(t.__name__ for t in types)}, got {value!r}")
-            if isinstance(value, (int, float)) and value < 0:
-                raise ScenarioError(spec.source, f"params.config.{key}", f"must be >= 0, got {value!r}")
-        period = p.get("spawn_period_s", 1.0)
-        if isinstance(period, bool) or not isinstance(period, _NUMBER) or period <= 0:
-            raise ScenarioError(spec.source, "params.spawn_period_s", f"must be a positive number, got {period!r}")
-        limit = p.get("speed_limit_mps")
-        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, _NUMBER) or limit <= 0):
-            raise ScenarioError(spec.source, "params.speed_limit_mps", f"must be a positive number, got {limit!r}")
-        ahead = p.get("route_ahead_m")
-        if ahead is not None and (isinstance(ahead, bool) or not isinstance(ahead, _NUMBER) or ahead <= 0):
-            raise ScenarioError(spec.source, "params.route_ahead_m", f"must be a positive number, got {ahead!r}")
-        return HighwayParams(layout=layout, config=dict(config), spawn_period_s=float(period),
-                             speed_limit_mps=None if limit is None else float(limit),
-                             route_ahead_m=None if ahead is None else float(ahead))
+            if key not in _KNOWN:
+                raise ScenarioError(src, f"params.{toml_key(key)}", f"unknown field (known: {sorted(_KNOWN)})")
+        if spec.sim_hz != int(spec.sim_hz):  # highway-env's simulation_frequency is an integer
+            raise ScenarioError(src, "scenario.sim_hz", f"must be a whole number of Hz for highway-env, got {spec.sim_hz}")
+        layout = checked_string(p.get("layout"), src, "params.layout", LAYOUTS)
+        config = _config(p.get("config", {}), layout, src)
+        number = lambda key: None if p.get(key) is None else checked_number(p[key], src, SECTION, f"params.{key}")
+        period = number("spawn_period_s")
+        return HighwayParams(layout=layout, config=config, spawn_period_s=1.0 if period is None else period,
+                             speed_limit_mps=number("speed_limit_mps"), route_ahead_m=number("route_ahead_m"))
+
+
+def _config(config: Any, layout: str, src: str) -> dict[str, Any]:
+    if not isinstance(config, dict):
+        raise ScenarioError(src, "params.config", f"must be a table, got {config!r}")
+    allowed = ALLOWED_CONFIG[layout]
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"params.config.{toml_key(key)}"
+        if key not in allowed:
+            raise ScenarioError(src, name, f"not settable for layout {layout!r} (settable: {sorted(allowed)})")
+        choices = allowed[key]
+        out[key] = checked_string(value, src, name, choices) if choices else checked_number(value, src, SECTION, name)
+    lanes = out.get("lanes_count", HIGHWAY_ENV_DEFAULT_LANES_COUNT)
+    if out.get("initial_lane_id", 0) >= lanes:
+        raise ScenarioError(src, "params.config.initial_lane_id",
+                            f"must be below lanes_count ({lanes}), got {out['initial_lane_id']}")
+    return out

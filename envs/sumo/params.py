@@ -26,6 +26,11 @@ or, instead of (or beside) flows, seeded random trips between fringe edges:
     period_s = 1.0
     fringe_factor = 5.0
 
+Numeric fields lie in the ranges of `scenarios.spec.FIELD_RANGES["sumo"]` (units there). Edge ids
+(`ego_route`, flow routes and ends) are checked at load against the network's source files
+(`source_network`: they exist, each edge of a route follows the one before, lane indices exist);
+what only the built network tells (lane lengths, lane-level connections) is checked by the backend.
+
 Flows depart as a Poisson process (`period="exp(rate)"`) drawn from SUMO's `--seed`, random trips
 come from `randomTrips.py --seed`; the episode seed drives both, so the same seed gives the same
 traffic.
@@ -34,17 +39,20 @@ traffic.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from scenarios.spec import ScenarioError, ScenarioSpec
+from scenarios.spec import ScenarioError, ScenarioSpec, checked_number, checked_string, toml_key
 
 NETWORKS_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "sumo" / "networks"
 
 VEHICLE_CLASSES = ("passenger", "truck", "bus", "delivery", "motorcycle", "bicycle")
 DEPART_LANE_WORDS = ("best", "random", "free", "allowed", "first")
 DEPART_SPEED_WORDS = ("max", "desired", "random", "speedLimit", "avg", "last")
+SECTION = "sumo"  # of FIELD_RANGES
 
 
 def available_networks() -> list[str]:
@@ -107,6 +115,128 @@ class SumoParams:
         return NETWORKS_DIR / self.network
 
 
+# ------------------------------------------------------------------------------ network sources
+
+
+@dataclass(frozen=True)
+class SourceEdge:
+    """A normal edge as its network source declares it."""
+
+    from_node: str
+    to_node: str
+    lanes: int | None  # None when the source leaves it to netconvert's types or defaults
+
+
+@dataclass(frozen=True)
+class SourceNetwork:
+    """A network as its source files declare it, read without netconvert."""
+
+    edges: dict[str, SourceEdge]
+    successors: dict[str, frozenset[str]]  # edge id -> the edges a vehicle may drive onto from its end
+
+    def reachable(self, from_edge: str, to_edge: str) -> bool:
+        """Whether some chain of successors leads from `from_edge` to `to_edge` (depth-first)."""
+        seen, frontier = {from_edge}, [from_edge]
+        while frontier:
+            edge = frontier.pop()
+            if edge == to_edge:
+                return True
+            for nxt in self.successors[edge] - seen:
+                seen.add(nxt)
+                frontier.append(nxt)
+        return False
+
+
+_GRID_DEFAULT_NUMBER = 5  # netgenerate's --grid.number
+_NETGENERATE_DEFAULT_LANES = 1  # netgenerate's --default.lanenumber
+_GRID_MAX_LETTERS = 26  # x indices A..Z; beyond, netgenerate's ids are not modelled here
+_EDGES_LISTED = 12  # an unknown edge's error lists this many of the network's edges
+
+
+@functools.lru_cache(maxsize=None)
+def source_network(network: str) -> SourceNetwork | None:
+    """The edges of a network under NETWORKS_DIR and how they connect, from its source files: plain
+    XML (`*.edg.xml` edges, `*.con.xml` connections) or `netgenerate --grid` options (edges `A0B0`,
+    fringe `left1A1`, ...). Edges meeting at a node connect unless the connection files list an
+    edge's successors, or it is a turnaround that the build removes. None for a source not read
+    (another netgenerate network, extra netconvert options): its edges are checked once built."""
+    from envs.sumo.netbuild import _NETCONVERT_OPTIONS, _read_args  # the build's own options and reading
+
+    source_dir = NETWORKS_DIR / network
+    if (source_dir / "netconvert.args").exists():
+        return None
+    if (source_dir / "netgenerate.args").exists():
+        options = _options(_read_args(source_dir / "netgenerate.args"))
+        edges = _grid_edges(options)
+        return None if edges is None else _connect(edges, {}, _is_true(options.get("no-turnarounds", "false")))
+    edges: dict[str, SourceEdge] = {}
+    for path in sorted(source_dir.glob("*.edg.xml")):
+        for edge in ElementTree.parse(path).getroot().iter("edge"):
+            lanes = edge.get("numLanes")
+            edges[edge.get("id")] = SourceEdge(edge.get("from", ""), edge.get("to", ""), None if lanes is None else int(lanes))
+    explicit: dict[str, set[str]] = {}
+    for path in sorted(source_dir.glob("*.con.xml")):
+        for connection in ElementTree.parse(path).getroot().iter("connection"):
+            explicit.setdefault(connection.get("from"), set()).add(connection.get("to"))
+    return _connect(edges, explicit, _is_true(_options(_NETCONVERT_OPTIONS).get("no-turnarounds", "false")))
+
+
+def _is_true(value: str) -> bool:
+    return value.lower() in ("true", "1", "yes", "on")
+
+
+def _options(args: list[str]) -> dict[str, str]:
+    """SUMO tool options ("--key value", "--key=value", a bare "--flag") as key -> value."""
+    options: dict[str, str] = {}
+    for i, arg in enumerate(args):
+        if arg.startswith("-"):
+            key, _, value = arg.lstrip("-").partition("=")
+            nxt = args[i + 1] if i + 1 < len(args) and not args[i + 1].startswith("-") else "true"
+            options[key] = value or nxt
+    return options
+
+
+def _grid_edges(options: dict[str, str]) -> dict[str, SourceEdge] | None:
+    """The edges `netgenerate --grid` names with alphanumerical ids, or None for another network."""
+    if not _is_true(options.get("grid", options.get("g", "false"))):
+        return None
+    if not _is_true(options.get("grid.alphanumerical-ids", "true")):
+        return None
+    number = int(options.get("grid.number", _GRID_DEFAULT_NUMBER))
+    nx, ny = int(options.get("grid.x-number", number)), int(options.get("grid.y-number", number))
+    if nx > _GRID_MAX_LETTERS:
+        return None
+    lanes = int(options.get("default.lanenumber", options.get("L", _NETGENERATE_DEFAULT_LANES)))
+    node = lambda x, y: f"{chr(ord('A') + x)}{y}"
+    pairs = []
+    for x in range(nx):
+        for y in range(ny):
+            if x + 1 < nx:
+                pairs += [(node(x, y), node(x + 1, y)), (node(x + 1, y), node(x, y))]
+            if y + 1 < ny:
+                pairs += [(node(x, y), node(x, y + 1)), (node(x, y + 1), node(x, y))]
+    if float(options.get("grid.attach-length", 0.0)) > 0.0:
+        fringe = ([(f"left{y}", node(0, y)) for y in range(ny)] + [(f"right{y}", node(nx - 1, y)) for y in range(ny)]
+                  + [(f"bottom{x}", node(x, 0)) for x in range(nx)] + [(f"top{x}", node(x, ny - 1)) for x in range(nx)])
+        pairs += fringe + [(b, a) for a, b in fringe]
+    return {a + b: SourceEdge(a, b, lanes) for a, b in pairs}
+
+
+def _connect(edges: dict[str, SourceEdge], explicit: dict[str, set[str]], no_turnarounds: bool) -> SourceNetwork:
+    leaving: dict[str, list[str]] = {}
+    for edge_id, edge in edges.items():
+        leaving.setdefault(edge.from_node, []).append(edge_id)
+    successors = {}
+    for edge_id, edge in edges.items():
+        if edge_id in explicit:  # netconvert computes no other connections for an edge that has some
+            successors[edge_id] = frozenset(explicit[edge_id])
+            continue
+        successors[edge_id] = frozenset(
+            nxt for nxt in leaving.get(edge.to_node, ())
+            if not (no_turnarounds and edges[nxt].to_node == edge.from_node))
+    return SourceNetwork(edges, successors)
+
+
 # ----------------------------------------------------------------------------------------- parsing
 
 
@@ -117,24 +247,9 @@ class _Checker:
     def fail(self, field_name: str, problem: str) -> None:
         raise ScenarioError(self.source, field_name, problem)
 
-    def number(self, value: Any, name: str, *, minimum: float | None = None, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(name, f"must be a number, got {value!r}")
-        value = float(value)
-        if value != value or value in (float("inf"), float("-inf")):
-            self.fail(name, f"must be finite, got {value!r}")
-        if positive and value <= 0:
-            self.fail(name, f"must be > 0, got {value!r}")
-        if minimum is not None and value < minimum:
-            self.fail(name, f"must be >= {minimum}, got {value!r}")
-        return value
-
-    def integer(self, value: Any, name: str, *, minimum: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(name, f"must be an integer, got {value!r}")
-        if minimum is not None and value < minimum:
-            self.fail(name, f"must be >= {minimum}, got {value!r}")
-        return int(value)
+    def number(self, value: Any, name: str) -> float | int:
+        """A number inside its FIELD_RANGES range (an int for integer fields)."""
+        return checked_number(value, self.source, SECTION, name)
 
     def boolean(self, value: Any, name: str) -> bool:
         if not isinstance(value, bool):
@@ -142,11 +257,7 @@ class _Checker:
         return value
 
     def string(self, value: Any, name: str, *, choices: tuple[str, ...] | None = None) -> str:
-        if not isinstance(value, str) or not value:
-            self.fail(name, f"must be a non-empty string, got {value!r}")
-        if choices is not None and value not in choices:
-            self.fail(name, f"must be one of {list(choices)}, got {value!r}")
-        return value
+        return checked_string(value, self.source, name, choices)
 
     def edges(self, value: Any, name: str) -> tuple[str, ...]:
         if not isinstance(value, list) or not value:
@@ -156,13 +267,18 @@ class _Checker:
                 self.fail(f"{name}[{i}]", f"must be a normal edge id (a non-empty string not starting with ':'), got {edge!r}")
         return tuple(value)
 
+    def edge(self, value: Any, name: str) -> str:
+        if not isinstance(value, str):
+            self.fail(name, f"must be an edge id, got {value!r}")
+        return self.edges([value], name)[0]
+
     def table(self, value: Any, name: str, cls: type, required: tuple[str, ...], convert: dict) -> dict:
         if not isinstance(value, dict):
             self.fail(name, f"must be a table, got {value!r}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(value) - known)
         if unknown:
-            self.fail(f"{name}.{unknown[0]}" if name else unknown[0], f"unknown field (known: {sorted(known)})")
+            self.fail(f"{name}.{toml_key(unknown[0])}", f"unknown field (known: {sorted(known)})")
         for field_name in required:
             if field_name not in value:
                 self.fail(f"{name}.{field_name}", "is required")
@@ -176,30 +292,25 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
     def depart_lane(v: Any, name: str) -> str | int:
         if isinstance(v, str):
             return c.string(v, name, choices=DEPART_LANE_WORDS)
-        return c.integer(v, name, minimum=0)
+        return c.number(v, name)
 
     def depart_speed(v: Any, name: str) -> str | float:
         if isinstance(v, str):
             return c.string(v, name, choices=DEPART_SPEED_WORDS)
-        return c.number(v, name, minimum=0.0)
+        return c.number(v, name)
 
     flow_convert = {
-        "vehicles_per_hour": lambda v, n: c.number(v, n, positive=True),
+        "vehicles_per_hour": c.number,
         "route": c.edges,
-        "from_edge": lambda v, n: c.edges([v], n)[0] if isinstance(v, str) else c.fail(n, f"must be an edge id, got {v!r}"),
-        "to_edge": lambda v, n: c.edges([v], n)[0] if isinstance(v, str) else c.fail(n, f"must be an edge id, got {v!r}"),
+        "from_edge": c.edge,
+        "to_edge": c.edge,
         "vehicle_class": lambda v, n: c.string(v, n, choices=VEHICLE_CLASSES),
         "depart_lane": depart_lane,
         "depart_speed": depart_speed,
-        "begin_s": lambda v, n: c.number(v, n, minimum=0.0),
-        "end_s": lambda v, n: c.number(v, n, positive=True),
+        "begin_s": c.number,
+        "end_s": c.number,
     }
-    trips_convert = {
-        "period_s": lambda v, n: c.number(v, n, positive=True),
-        "fringe_factor": lambda v, n: c.number(v, n, minimum=1.0),
-        "min_distance_m": lambda v, n: c.number(v, n, minimum=0.0),
-        "end_s": lambda v, n: c.number(v, n, minimum=0.0),
-    }
+    trips_convert = {"period_s": c.number, "fringe_factor": c.number, "min_distance_m": c.number, "end_s": c.number}
 
     def flows(v: Any, name: str) -> tuple[FlowParams, ...]:
         if not isinstance(v, list):
@@ -227,18 +338,9 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
     top_convert = {
         "network": lambda v, n: c.string(v, n, choices=tuple(networks)),
         "ego_route": c.edges,
-        "ego_depart_lane": lambda v, n: c.integer(v, n, minimum=0),
-        "ego_depart_pos_m": lambda v, n: c.number(v, n, minimum=0.0),
-        "ego_depart_speed_mps": lambda v, n: c.number(v, n, minimum=0.0),
-        "ego_length_m": lambda v, n: c.number(v, n, positive=True),
-        "ego_width_m": lambda v, n: c.number(v, n, positive=True),
-        "ego_wheelbase_m": lambda v, n: c.number(v, n, positive=True),
-        "ego_max_speed_mps": lambda v, n: c.number(v, n, positive=True),
-        "warmup_s": lambda v, n: c.number(v, n, minimum=0.0),
-        "ego_insert_timeout_s": lambda v, n: c.number(v, n, positive=True),
-        "max_vehicles": lambda v, n: c.integer(v, n, minimum=1),
-        "time_to_teleport_s": lambda v, n: c.number(v, n),
-        "speed_dev": lambda v, n: c.number(v, n, minimum=0.0),
+        **{name: c.number for name in ("ego_depart_lane", "ego_depart_pos_m", "ego_depart_speed_mps", "ego_length_m",
+                                       "ego_width_m", "ego_wheelbase_m", "ego_max_speed_mps", "warmup_s",
+                                       "ego_insert_timeout_s", "max_vehicles", "time_to_teleport_s", "speed_dev")},
         "randomize_signal_offsets": c.boolean,
         "flows": flows,
         "random_trips": random_trips,
@@ -249,4 +351,47 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
     out = SumoParams(**kw)
     if out.ego_wheelbase_m > out.ego_length_m:
         c.fail(f"{p}.ego_wheelbase_m", f"must not exceed ego_length_m ({out.ego_length_m}), got {out.ego_wheelbase_m}")
+    if out.ego_depart_speed_mps > out.ego_max_speed_mps:
+        c.fail(f"{p}.ego_depart_speed_mps",
+               f"must not exceed ego_max_speed_mps ({out.ego_max_speed_mps}), got {out.ego_depart_speed_mps}")
+    network = source_network(out.network)
+    if network is not None:
+        _check_edges(c, out, network)
     return out
+
+
+def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
+    """Edge ids against the network source: they exist, routes follow its connections, lane indices exist."""
+    network = params.network
+
+    def known(edge: str, name: str) -> None:
+        if edge not in net.edges:
+            listed = sorted(net.edges)[:_EDGES_LISTED]
+            more = ", ..." if len(net.edges) > _EDGES_LISTED else ""
+            c.fail(name, f"edge '{edge}' is not in network '{network}' (edges: {', '.join(listed)}{more})")
+
+    def route(ids: tuple[str, ...], name: str) -> None:
+        for i, edge in enumerate(ids):
+            known(edge, f"{name}[{i}]")
+        for i, (a, b) in enumerate(zip(ids[:-1], ids[1:])):
+            if b not in net.successors[a]:
+                c.fail(f"{name}[{i + 1}]", f"edge '{b}' does not follow '{a}' in network '{network}' "
+                       f"(what follows '{a}': {sorted(net.successors[a]) or 'nothing'})")
+
+    def lane(index: Any, edge: str, name: str) -> None:
+        count = net.edges[edge].lanes
+        if isinstance(index, int) and count is not None and index >= count:
+            c.fail(name, f"edge '{edge}' has {count} lane(s), got lane index {index}")
+
+    route(params.ego_route, "params.ego_route")
+    lane(params.ego_depart_lane, params.ego_route[0], "params.ego_depart_lane")
+    for i, flow in enumerate(params.flows):
+        name = f"params.flows[{i}]"
+        if flow.route:
+            route(flow.route, f"{name}.route")
+        else:
+            known(flow.from_edge, f"{name}.from_edge")
+            known(flow.to_edge, f"{name}.to_edge")
+            if not net.reachable(flow.from_edge, flow.to_edge):
+                c.fail(f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}' in network '{network}'")
+        lane(flow.depart_lane, flow.route[0] if flow.route else flow.from_edge, f"{name}.depart_lane")

@@ -60,6 +60,39 @@ def test_malformed_params_name_the_field(change, field):
     assert field in str(info.value)
 
 
+FLOW = {"route": ["main_in", "merge", "main_out"], "vehicles_per_hour": 1000.0}
+
+
+@pytest.mark.parametrize(
+    "change,field,allowed",
+    [
+        ({"ego_depart_speed_mps": float("inf")}, "params.ego_depart_speed_mps", "[0, 50] m/s"),
+        ({"ego_depart_pos_m": float("nan")}, "params.ego_depart_pos_m", "[0, 10000] m"),
+        ({"warmup_s": 1e9}, "params.warmup_s", "[0, 600] s"),
+        ({"max_vehicles": 10**9}, "params.max_vehicles", "an integer in [1, 2000] vehicles"),
+        ({"max_vehicles": 150.0}, "params.max_vehicles", "an integer in"),
+        ({"ego_depart_lane": True}, "params.ego_depart_lane", "an integer in"),
+        ({"time_to_teleport_s": -1e300}, "params.time_to_teleport_s", "[-1, 3600] s"),
+        ({"speed_dev": 3.0}, "params.speed_dev", "[0, 1]"),
+        ({"ego_length_m": 0.0}, "params.ego_length_m", "[1, 20] m"),
+        ({"ego_depart_speed_mps": 45.0, "ego_max_speed_mps": 30.0}, "params.ego_depart_speed_mps", "ego_max_speed_mps"),
+        ({"flows": [{**FLOW, "vehicles_per_hour": float("inf")}]}, "params.flows[0].vehicles_per_hour", "vehicles/h"),
+        ({"flows": [{**FLOW, "vehicles_per_hour": 1e7}]}, "params.flows[0].vehicles_per_hour", "[1, 10000] vehicles/h"),
+        ({"flows": [FLOW, {**FLOW, "depart_speed": 1e6}]}, "params.flows[1].depart_speed", "[0, 50] m/s"),
+        ({"flows": [{**FLOW, "depart_lane": 2**70}]}, "params.flows[0].depart_lane", "an integer in [0, 7]"),
+        ({"flows": [{**FLOW, "begin_s": -1.0}]}, "params.flows[0].begin_s", "[0, 36000] s"),
+        ({"flows": [{**FLOW, "end_s": float("inf")}]}, "params.flows[0].end_s", "[0, 36000] s"),
+        ({"random_trips": {"period_s": 1e-9}}, "params.random_trips.period_s", "[0.1, 60] s"),
+        ({"random_trips": {"period_s": 1.0, "fringe_factor": float("nan")}}, "params.random_trips.fringe_factor", "[1, 100]"),
+    ],
+)
+def test_numbers_outside_their_stated_range_name_field_and_range(change, field, allowed):
+    with pytest.raises(ScenarioError) as info:
+        SumoParams.from_spec(spec_with({**GOOD, **change}))
+    assert info.value.field_name == field and info.value.source == "t.toml"
+    assert allowed in str(info.value) and "\n" not in str(info.value)
+
+
 def test_missing_required_field():
     with pytest.raises(ScenarioError) as info:
         SumoParams.from_spec(spec_with({"network": "highway_merge"}))
@@ -74,20 +107,63 @@ def test_parse_scenario_validates_sumo_params():
     assert info.value.field_name == "params.ego_depart_lane"
 
 
-def test_network_dependent_checks_at_construction():
+@pytest.mark.parametrize(
+    "change,field",
+    [
+        ({"ego_route": ["ramp", "main_out"]}, "params.ego_route[1]"),  # ramp ends at the merge, main_out starts later
+        ({"ego_route": ["nowhere"]}, "params.ego_route[0]"),
+        ({"ego_depart_lane": 3}, "params.ego_depart_lane"),  # the ramp has one lane
+        ({"flows": [{"from_edge": "main_out", "to_edge": "ramp", "vehicles_per_hour": 5.0}]}, "params.flows[0].to_edge"),
+        ({"flows": [{"from_edge": "nope", "to_edge": "ramp", "vehicles_per_hour": 5.0}]}, "params.flows[0].from_edge"),
+        ({"flows": [{"route": ["main_in", "nope"], "vehicles_per_hour": 5.0}]}, "params.flows[0].route[1]"),
+        ({"flows": [{"route": ["main_in"], "vehicles_per_hour": 5.0, "depart_lane": 3}]}, "params.flows[0].depart_lane"),
+        ({"network": "urban_grid", "ego_route": ["left1A1", "A1B1", "C1right1"]}, "params.ego_route[2]"),
+        ({"network": "urban_grid", "ego_route": ["left1A1", "A1B1"], "ego_depart_lane": 2}, "params.ego_depart_lane"),
+        ({"network": "roundabout", "ego_route": ["S_in", "ring_E_N"]}, "params.ego_route[1]"),  # S_in ends at R_S
+        ({"network": "roundabout", "ego_route": ["S_in", "S_out"]}, "params.ego_route[1]"),  # a U-turn: none are built
+        ({"network": "intersection4", "ego_route": ["W_in", "W_out"]}, "params.ego_route[1]"),  # not in cross.con.xml
+        ({"network": "roundabout", "ego_route": ["S_in", "ring_S_E"],
+          "flows": [{"from_edge": "N_in", "to_edge": "W_in", "vehicles_per_hour": 5.0}]},
+         "params.flows[0].to_edge"),  # only by turning round at W's dead end
+    ],
+)
+def test_route_edges_are_checked_at_load_against_the_network_source(change, field, tmp_path, monkeypatch):
+    monkeypatch.setenv("SPARSEAD_CACHE_DIR", str(tmp_path / "cache"))
+    params = {**GOOD, "flows": [], **change}
+    with pytest.raises(ScenarioError) as info:
+        SumoParams.from_spec(spec_with(params))
+    assert info.value.field_name == field and info.value.source == "t.toml"
+    assert not (tmp_path / "cache").exists()  # read from the sources: nothing was built
+
+
+def test_source_networks_match_the_built_networks():
+    """The edges and connections read from each source (netgenerate's grid naming, connection files and
+    the build's removal of turnarounds included) are those netconvert builds."""
+    import sumolib
+
+    from envs.sumo.netbuild import build_network
+    from envs.sumo.params import available_networks, source_network
+
+    for network in available_networks():
+        net = sumolib.net.readNet(str(build_network(network).net_file))
+        declared = source_network(network)
+        assert set(declared.edges) == {e.getID() for e in net.getEdges()}, network
+        for edge in net.getEdges():
+            source = declared.edges[edge.getID()]
+            assert (source.from_node, source.to_node) == (edge.getFromNode().getID(), edge.getToNode().getID())
+            assert source.lanes in (None, edge.getLaneNumber()), edge.getID()
+            assert declared.successors[edge.getID()] == {e.getID() for e in edge.getOutgoing()}, edge.getID()
+
+
+def test_lane_level_problems_are_checked_once_the_network_is_built():
+    """What the sources do not tell (the lanes' lengths after the junctions are cut) is the backend's."""
     from envs.sumo.backend import SumoBackend
 
-    for change, field in [
-        ({"ego_route": ["ramp", "main_out"]}, "params.ego_route"),
-        ({"ego_route": ["nowhere"]}, "params.ego_route"),
-        ({"ego_depart_lane": 3}, "params.ego_depart_lane"),
-        ({"ego_depart_pos_m": 5000.0}, "params.ego_depart_pos_m"),
-        ({"flows": [{"from_edge": "main_out", "to_edge": "ramp", "vehicles_per_hour": 5.0}]}, "params.flows[0].to_edge"),
-        ({"flows": [{"route": ["main_in", "nope"], "vehicles_per_hour": 5.0}]}, "params.flows[0].route"),
-    ]:
-        with pytest.raises(ScenarioError) as info:
-            SumoBackend(spec_with({**GOOD, **change}))
-        assert info.value.field_name == field, change
+    params = {**GOOD, "flows": [], "ego_depart_pos_m": 5000.0}
+    SumoParams.from_spec(spec_with(params))  # fine at load
+    with pytest.raises(ScenarioError) as info:
+        SumoBackend(spec_with(params))
+    assert info.value.field_name == "params.ego_depart_pos_m"
 
 
 def test_shipped_specs_load():
