@@ -4,54 +4,126 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 from pathlib import Path
 
 from scenarios.spec import ScenarioError
 
+MAX_SEEDS = 100_000  # seeds in one --seeds argument (eval.runner bounds whole plans)
+
+
+class UsageError(Exception):
+    """A bad argument, found before anything runs (the message is one line naming it)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argparse parser whose errors are one line on stderr (`--help` still shows the usage)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
+
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """'1-5' -> 1..5; '1,4,9' -> those; parts may mix: '0-2,7'."""
-    seeds: list[int] = []
+    """'1-5' -> 1..5; '1,4,9' -> those; parts may mix: '0-2,7'. Bounded: at most `MAX_SEEDS` seeds,
+    each in 0..`eval.runner.MAX_SEED`, counted before any range is built; any other string is an
+    `argparse.ArgumentTypeError` (argparse names the argument)."""
+    from eval.runner import MAX_SEED
+
+    ranges = []
+    for part in text.split(","):
+        match = re.fullmatch(r"\s*([0-9]+)\s*(?:-\s*([0-9]+)\s*)?", part, re.ASCII)
+        if match is None:
+            raise argparse.ArgumentTypeError(f"expected e.g. '1-5' or '1,4,9' (seeds >= 0), got {text!r}")
+        for digits in filter(None, match.groups()):
+            if len(digits.lstrip("0")) > len(str(MAX_SEED)) or int(digits) > MAX_SEED:  # short before int()
+                shown = digits if len(digits) <= 20 else f"{digits[:20]}..."
+                raise argparse.ArgumentTypeError(f"seed {shown} is above the largest seed, {MAX_SEED}")
+        lo = int(match.group(1))
+        hi = lo if match.group(2) is None else int(match.group(2))
+        if hi < lo:
+            raise argparse.ArgumentTypeError(f"range {part.strip()!r} ends before it starts")
+        ranges.append((lo, hi))
+    if sum(hi - lo + 1 for lo, hi in ranges) > MAX_SEEDS:
+        raise argparse.ArgumentTypeError(f"{text!r} names more than {MAX_SEEDS:,} seeds")
+    return tuple(dict.fromkeys(s for lo, hi in ranges for s in range(lo, hi + 1)))
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
     try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                if hi < lo:
-                    raise ValueError
-                seeds.extend(range(lo, hi + 1))
-            else:
-                seeds.append(int(part))
+        value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds: expected e.g. '1-5' or '1,4,9', got {text!r}") from None
-    if any(s < 0 for s in seeds):
-        raise argparse.ArgumentTypeError("--seeds: seeds must be >= 0")
-    return tuple(dict.fromkeys(seeds))
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
 
 
-def _policies_arg(text: str, console) -> tuple[str, ...] | None:
+def _policies_arg(text: str, flag: str = "--policy") -> tuple[str, ...]:
     from eval.policies import POLICIES
 
     policies = tuple(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
+    if not policies:
+        raise UsageError(f"{flag}: no policy named in {text!r}; known: {', '.join(POLICIES)}")
     for p in policies:
         if p not in POLICIES:
-            console.print(f"[red]unknown policy {p!r}; known: {', '.join(POLICIES)}[/red]")
-            return None
+            raise UsageError(f"{flag}: unknown policy {p!r}; known: {', '.join(POLICIES)}")
     return policies
 
 
-def parse_policy_options(items: list[str] | None) -> dict[str, tuple]:
-    """['sparsead:checkpoint=a.safetensors', ...] -> {'sparsead': (('checkpoint', 'a.safetensors'),)}."""
-    out: dict[str, dict] = {}
-    for item in items or []:
-        policy, sep, rest = item.partition(":")
-        key, eq, value = rest.partition("=")
-        if not (sep and eq and policy and key):
-            raise argparse.ArgumentTypeError(f"--policy-option: expected POLICY:KEY=VALUE, got {item!r}")
-        out.setdefault(policy, {})[key] = value
-    return {p: tuple(sorted(kv.items())) for p, kv in out.items()}
+def _agents_arg(text: str) -> tuple[str, ...]:
+    from eval.runner import AGENTS_MODES
+
+    agents = tuple(dict.fromkeys(a.strip() for a in text.split(",") if a.strip()))
+    if not agents:
+        raise UsageError(f"--agents: no agents mode named in {text!r}; known: {', '.join(AGENTS_MODES)}")
+    for a in agents:
+        if a not in AGENTS_MODES:
+            raise UsageError(f"--agents: unknown agents mode {a!r}; known: {', '.join(AGENTS_MODES)}")
+    return agents
+
+
+def parse_policy_options(items: list[str] | None, policies: tuple[str, ...] | None = None) -> dict[str, tuple]:
+    """['sparsead:checkpoint=a.safetensors', ...] -> {'sparsead': (('checkpoint', Path('a.safetensors')),)}:
+    values parsed against the policy's options (`eval.policies.resolve_policy_options`); with
+    `policies`, a policy outside them (and the expert) is an error, not ignored."""
+    from eval.policies import PolicyOptionError, parse_policy_option, resolve_policy_options
+
+    given: dict[str, dict] = {}
+    try:
+        for item in items or []:
+            policy, key, value = parse_policy_option(item)
+            if policies is not None and policy not in (*policies, "expert"):
+                raise PolicyOptionError(f"{item!r}: policy {policy!r} is not in this run "
+                                        f"(policies: {', '.join(dict.fromkeys((*policies, 'expert')))})")
+            given.setdefault(policy, {})[key] = value
+        return {p: resolve_policy_options(p, kv) for p, kv in given.items()}
+    except PolicyOptionError as err:
+        raise UsageError(f"--policy-option {err}") from None
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_writable(*paths: Path) -> None:
+    """Every path is a directory we can write in, or can be created: checked before anything runs."""
+    for path in paths:
+        if path.exists() and not path.is_dir():
+            raise UsageError(f"{path}: exists and is not a directory")
+        target = _nearest_existing(path)
+        if not target.is_dir():
+            raise UsageError(f"{path}: cannot be created, {target} is not a directory")
+        if not os.access(target, os.W_OK | os.X_OK):
+            raise UsageError(f"{path}: not writable ({target} is read-only for this user)")
+        for inside in (path / "episodes", path / "episodes" / "damaged"):
+            if inside.is_dir() and not os.access(inside, os.W_OK | os.X_OK):
+                raise UsageError(f"{inside}: not writable for this user")
 
 
 def _executor(args: argparse.Namespace):
@@ -66,16 +138,55 @@ def _executor(args: argparse.Namespace):
     return LocalExecutor(workers), workers
 
 
+def _prepare_run_dir(plan, out: Path, args: argparse.Namespace) -> dict[str, dict]:
+    """Everything checked before the run directory is touched (writable, same policy options, or
+    --fresh); returns the resolved options of the plan's policies."""
+    from eval.runner import plan_policy_options
+    from eval.store import OptionsConflictError, episode_file_count, options_conflict, reset_run_dir
+
+    check_writable(out, *[Path(p) for p in (plan.expert_logs_dir if plan.needs_expert_logs else None,
+                                             plan.record_dir) if p])
+    options = plan_policy_options(plan)
+    if args.fresh:
+        if out.exists():
+            print(f"--fresh: removing the {episode_file_count(out)} episode files, summary.json and the recorded "
+                  f"policy options of {out}", file=sys.stderr)
+            reset_run_dir(out)
+        return options
+    try:
+        conflict = options_conflict(out, options)
+    except OptionsConflictError as err:
+        conflict = str(err)
+    if conflict:
+        raise UsageError(conflict)
+    return options
+
+
+def _report_waiting(work, keep_failed: bool, console) -> None:
+    """Say which episodes are not scored yet, and why (their expert reference is missing or failed)."""
+    pairs = sorted({(t.scenario, t.seed) for t in work.waiting})
+    why = [f"{s} seed {seed}: {work.reference_problems.get((s, seed), 'missing')}" for s, seed in pairs]
+    shown = "; ".join(why[:3]) + (f"; and {len(why) - 3} more" if len(why) > 3 else "")
+    retry = ("rerun without --keep-failed to retry the failed references" if keep_failed
+             else "a rerun retries them and then runs these")
+    console.print(f"{len(work.waiting)} episodes not scored yet, left out of the summary: the expert reference of "
+                  f"{len(pairs)} (scenario, seed) pairs is missing or failed ({shown}); {retry}",
+                  markup=False, highlight=False, soft_wrap=True)
+
+
 def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str) -> tuple[list[dict], dict]:
     """Run the plan's missing episodes with a progress bar; returns (records of the plan, summary)."""
     from tqdm import tqdm
 
     from eval.metrics.closed_loop import METRIC_CHOICES
-    from eval.runner import count_missing, ensure_expert_logs, plan_keys, run
+    from eval.metrics.perception import PERCEPTION_CHOICES
+    from eval.open_loop import OPEN_LOOP_CHOICES
+    from eval.runner import ensure_expert_logs, plan_keys, run, work_list
     from eval.store import ResultsStore
     from eval.summary import write_summary
 
-    store = ResultsStore(out)
+    policy_options = _prepare_run_dir(plan, out, args)
+    store = ResultsStore(out)  # damaged episode files are moved aside and named on stderr as they are found
     executor, workers = _executor(args)
     start = time.perf_counter()
     if plan.needs_expert_logs:
@@ -88,10 +199,14 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
             bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)
             ensure_expert_logs(plan, executor, lambda r: bar.update(1))
             bar.close()
-    missing, total = count_missing(plan, store), len(plan_keys(plan))
+    before = work_list(plan, store, args.keep_failed)
+    total = len(before.done) + len(before.to_run) + len(before.waiting)
+    missing = total - len(before.done)
+    retried = f" (of them {before.retried_failures} failed, run again)" if before.retried_failures else ""
     console.print(f"suite [bold]{suite_name}[/bold]: {len(plan.scenarios)} scenarios x {len(plan.seeds)} seeds; "
                   f"policies {', '.join(plan.policies)} (+ expert reference); agents {', '.join(plan.agents)}; "
-                  f"{total - missing} of {total} episodes already in {out}; {args.executor} executor, {workers} workers")
+                  f"plan: {total} episodes, {total - missing} already in {out}, {missing} to run{retried}; "
+                  f"{args.executor} executor, {workers} workers")
     bar = tqdm(total=missing, unit="episode", dynamic_ncols=True, disable=missing == 0)
 
     def on_record(record: dict) -> None:
@@ -100,14 +215,20 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
             bar.write(f"episode failed: {record['policy']} {record['scenario']} seed {record['seed']} "
                       f"({record['agents']}): {record['error']}")
 
-    run(plan, store, executor, on_record=on_record)
+    run(plan, store, executor, on_record=on_record, keep_failed=args.keep_failed)
     bar.close()
-    keys = plan_keys(plan)
-    records = [r for r in store.records() if (r["policy"], r["scenario"], r["seed"], r["agents"]) in keys]
+    after = work_list(plan, store, args.keep_failed)
+    if after.waiting:
+        _report_waiting(after, args.keep_failed, console)
+    keys = plan_keys(plan) - after.waiting_keys  # an episode without its reference is not scored yet
+    records = [r for key, r in after.stored.items() if key in keys]
     summary = write_summary(out / "summary.json", records, {
         "suite": suite_name, "seeds": list(plan.seeds), "policies": list(plan.policies), "agents": list(plan.agents),
-        "metric_choices": METRIC_CHOICES, "wall_time_s": time.perf_counter() - start,
+        "metric_choices": METRIC_CHOICES, "open_loop_choices": OPEN_LOOP_CHOICES,
+        "perception_choices": PERCEPTION_CHOICES, "wall_time_s": time.perf_counter() - start,
         "expert_logs": plan.expert_logs_dir,
+        "policy_options": policy_options,
+        "not_scored_yet": [dict(zip(("policy", "scenario", "seed", "agents"), t.key)) for t in after.waiting],
     })
     return records, summary
 
@@ -121,13 +242,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     console = Console()
     suite = load_suite(args.suite)
-    policies = _policies_arg(args.policy, console)
-    if policies is None:
-        return 2
+    policies = _policies_arg(args.policy, "--policy")
     out = Path(args.out or Path("runs") / f"{suite.name}")
-    agents = tuple(a.strip() for a in args.agents.split(",") if a.strip())
+    agents = _agents_arg(args.agents)
     plan = RunPlan(scenarios=suite.scenarios, seeds=args.seeds or suite.seeds, policies=policies, agents=agents,
-                   policy_options=parse_policy_options(args.policy_option),
+                   policy_options=parse_policy_options(args.policy_option, policies),
                    expert_logs_dir=args.expert_logs or str(out / "expert_logs"),
                    record_dir=str(out / "recordings") if args.record else None)
     records, summary = _execute(plan, out, args, console, suite.name)
@@ -149,22 +268,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     from rich.console import Console
 
-    from eval.compare import ground_truth_audit, print_audit, print_correlations, print_open_loop_table
+    from eval.compare import compare_summary, ground_truth_audit, print_audit, print_correlations, print_open_loop_table
     from eval.correlation import correlation_table
     from eval.report import write_report
     from eval.runner import AGENTS_MODES, RunPlan
+    from eval.store import atomic_write_text
     from eval.summary import print_table
     from scenarios.catalog import load_suite
 
     console = Console()
     suite = load_suite(args.suite)
-    policies = _policies_arg(args.policies, console)
-    if policies is None:
-        return 2
+    policies = _policies_arg(args.policies, "--policies")
     out = Path(args.out or Path("runs") / f"compare-{suite.name}")
     seeds = args.seeds or suite.seeds
     plan = RunPlan(scenarios=suite.scenarios, seeds=seeds, policies=policies, agents=AGENTS_MODES,
-                   policy_options=parse_policy_options(args.policy_option),
+                   policy_options=parse_policy_options(args.policy_option, policies),
                    expert_logs_dir=args.expert_logs or str(out / "expert_logs"))
     records, summary = _execute(plan, out, args, console, suite.name)
     shown = list(policies) + [p for p in ("expert",) if p not in policies]
@@ -175,8 +293,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print_correlations(correlations, console)
     audit = ground_truth_audit(plan.expert_logs_dir, set(plan.scenarios), set(seeds))
     print_audit(audit, console)
-    (out / "compare.json").write_text(json.dumps({"correlations": correlations, "audit": audit}, indent=1,
-                                                 default=str, allow_nan=True))
+    atomic_write_text(out / "compare.json", json.dumps({"correlations": correlations, "audit": audit,
+                                                        **compare_summary(records)}, indent=1,
+                                                       default=str, allow_nan=True))
     meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
     report = write_report(out, records, correlations, audit, meta)
     console.print(f"comparison: {out / 'compare.json'}  report: {report}")
@@ -195,13 +314,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     console = Console()
     run_dir = Path(args.run_dir)
     if not (run_dir / "episodes").is_dir():
-        console.print(f"[red]{run_dir}: not a run directory (no episodes/ folder)[/red]")
-        return 2
+        raise UsageError(f"{run_dir}: not a run directory (no episodes/ folder)")
     meta = {}
     if (run_dir / "summary.json").exists():
-        summary = json.loads((run_dir / "summary.json").read_text())
-        meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
-    records = ResultsStore(run_dir).records()
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text())
+            meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
+        except (ValueError, AttributeError) as err:  # e.g. cut short by an older version's in-place write
+            print(f"warning: {run_dir / 'summary.json'} is unreadable ({type(err).__name__}: {err}); "
+                  f"reporting the episodes without it (a rerun of the run writes it again)", file=sys.stderr)
+    waiting = {tuple(e[k] for k in ("policy", "scenario", "seed", "agents")) for e in meta.get("not_scored_yet", [])}
+    records = [r for r in ResultsStore(run_dir).records()
+               if (r["policy"], r["scenario"], r["seed"], r["agents"]) not in waiting]
     logs = Path(meta.get("expert_logs") or run_dir / "expert_logs")
     audit = ground_truth_audit(logs) if (logs / "episodes").is_dir() else []
     path = write_report(run_dir, records, None, audit, meta)
@@ -244,8 +368,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
     policies = Table(title="Policies")
     policies.add_column("policy")
     policies.add_column("description")
-    for name, (_, description, _privileged) in POLICIES.items():
-        policies.add_row(name, description)
+    for name, entry in POLICIES.items():
+        policies.add_row(name, entry.description)
     console.print(policies)
     return 0
 
@@ -256,9 +380,10 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     from envs.perturbation import ControlNoise
     from eval.collect import collect_episode, failed_collect_record, plan_collection
-    from eval.runner import LocalExecutor
+    from eval.policies import PolicyOptionError, resolve_policy_options
+    from eval.runner import MAX_EPISODES_PER_PLAN, LocalExecutor
     from scenarios.catalog import get_scenario, load_suite
-    from sparsead.dataset import write_manifest
+    from sparsead.dataset import SOURCES, SPLITS, write_manifest
 
     console = Console()
     suite = load_suite(args.suite)
@@ -268,18 +393,34 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     for split, seeds in splits.items():
         for s in seeds:
             if s in seen and seen[s] != split:
-                console.print(f"[red]seed {s} is in both the {seen[s]} and the {split} split; splits are by seed[/red]")
-                return 2
+                raise UsageError(f"seed {s} is in both the {seen[s]} and the {split} split; splits are by seed")
             seen[s] = split
-    simulator_of = {s: get_scenario(s).simulator for s in suite.scenarios}
     sources = tuple(dict.fromkeys(x.strip() for x in args.sources.split(",") if x.strip()))
+    if not sources or any(x not in SOURCES for x in sources):
+        raise UsageError(f"--sources: expected some of {', '.join(SOURCES)}, got {args.sources!r}")
+    perturbed_splits = tuple(x.strip() for x in args.perturbed_splits.split(",") if x.strip())
+    if any(x not in SPLITS for x in perturbed_splits):
+        raise UsageError(f"--perturbed-splits: expected some of {', '.join(SPLITS)}, got {args.perturbed_splits!r}")
+    driver = _policies_arg(args.driver, "--driver")
+    if len(driver) != 1:
+        raise UsageError(f"--driver: expected one policy, got {args.driver!r}")
+    try:
+        driver_options = resolve_policy_options(driver[0], {"checkpoint": args.driver_checkpoint}) \
+            if args.driver_checkpoint else ()
+    except PolicyOptionError as err:
+        raise UsageError(f"--driver-checkpoint: {err}") from None
+    size = sum(len(seeds) * (len(sources) if split in perturbed_splits else 1) for split, seeds in splits.items())
+    if size * len(suite.scenarios) > MAX_EPISODES_PER_PLAN:
+        raise UsageError(f"the collection has up to {size * len(suite.scenarios):,} episodes, more than the "
+                         f"{MAX_EPISODES_PER_PLAN:,} one run may hold; collect fewer seeds")
+    check_writable(out)
+    simulator_of = {s: get_scenario(s).simulator for s in suite.scenarios}
     noise = ControlNoise(args.noise_accel, args.noise_steer, args.noise_tau)
     tasks = []
     for split, seeds in splits.items():
-        split_sources = sources if split in args.perturbed_splits.split(",") else ("expert",)
-        driver_options = (("checkpoint", args.driver_checkpoint),) if args.driver_checkpoint else ()
+        split_sources = sources if split in perturbed_splits else ("expert",)
         expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
-        tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, args.driver,
+        tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, driver[0],
                                  driver_options, simulator_of=simulator_of, expert_options=expert_options)
     missing = [t for t in tasks if not t.path.exists()]
     console.print(f"collect [bold]{suite.name}[/bold] into {out}: {len(tasks)} episodes "
@@ -351,15 +492,29 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_resume_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fresh", action="store_true",
+                        help="start the run directory over: remove its episodes, summary.json and recorded policy "
+                             "options first (expert logs and recordings stay)")
+    parser.add_argument("--keep-failed", action="store_true",
+                        help="keep failed episode records on resume instead of running those episodes again")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sparsead", description="Closed-loop evaluation of driving planners.")
+    from eval.runner import MAX_EPISODES_PER_PLAN, MAX_SEED
+
+    parser = OneLineParser(prog="sparsead", description="Closed-loop evaluation of driving planners.")
     sub = parser.add_subparsers(dest="command", required=True)
     run_p = sub.add_parser("run", help="run a suite closed loop and summarise it")
     run_p.add_argument("--suite", default="smoke", help="suite name (see `sparsead list`) or a suite .toml")
     run_p.add_argument("--policy", default="expert", help="policy name, or several comma-separated")
-    run_p.add_argument("--seeds", type=parse_seeds, default=None, help="e.g. 1-5 or 1,4,9 (default: the suite's)")
-    run_p.add_argument("--out", default=None, help="run directory (default runs/<suite>); rerun to resume")
-    run_p.add_argument("--workers", type=int, default=None, help="parallel episodes (default: number of cores)")
+    run_p.add_argument("--seeds", type=parse_seeds, default=None,
+                       help=f"e.g. 1-5 or 1,4,9 (default: the suite's); at most {MAX_SEEDS:,} seeds, each at "
+                            f"most {MAX_SEED}, and a plan holds at most {MAX_EPISODES_PER_PLAN:,} episodes")
+    run_p.add_argument("--out", default=None,
+                       help="run directory (default runs/<suite>); rerun to resume (refused if the policy options, "
+                            "checkpoint content included, differ from those it was run with)")
+    run_p.add_argument("--workers", type=positive_int, default=None, help="parallel episodes (default: number of cores)")
     run_p.add_argument("--executor", choices=("local", "ray"), default="local")
     run_p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     run_p.add_argument("--agents", default="reactive",
@@ -367,7 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
     run_p.add_argument("--record", action="store_true", help="write a rerun .rrd per closed-loop episode")
     run_p.add_argument("--policy-option", action="append", metavar="POLICY:KEY=VALUE",
-                       help="an option for a policy's constructor, e.g. sparsead:checkpoint=my.safetensors")
+                       help="an option for a policy's constructor, e.g. sparsead:checkpoint=my.safetensors or "
+                            "sparsead:untrained=true; parsed against its signature (bool, int, float, path, choice)")
+    _add_resume_flags(run_p)
     run_p.set_defaults(func=_cmd_run)
     cmp_p = sub.add_parser("compare", help="open loop vs closed loop (reactive, non-reactive) on the same scenarios")
     cmp_p.add_argument("--suite", default="smoke")
@@ -375,9 +532,11 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_p.add_argument("--seeds", type=parse_seeds, default=None)
     cmp_p.add_argument("--out", default=None, help="run directory (default runs/compare-<suite>); rerun to resume")
     cmp_p.add_argument("--expert-logs", default=None, help="expert logs folder (default RUN_DIR/expert_logs)")
-    cmp_p.add_argument("--policy-option", action="append", metavar="POLICY:KEY=VALUE")
-    cmp_p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the intervals")
-    cmp_p.add_argument("--workers", type=int, default=None)
+    cmp_p.add_argument("--policy-option", action="append", metavar="POLICY:KEY=VALUE",
+                       help="an option for a policy's constructor (as for `run`)")
+    cmp_p.add_argument("--bootstrap", type=positive_int, default=2000, help="bootstrap resamples for the intervals")
+    cmp_p.add_argument("--workers", type=positive_int, default=None)
+    _add_resume_flags(cmp_p)
     cmp_p.add_argument("--executor", choices=("local", "ray"), default="local")
     cmp_p.add_argument("--address", default=None)
     cmp_p.set_defaults(func=_cmd_compare)
@@ -404,7 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--noise-steer", type=float, default=0.02, help="DART steering noise std, rad")
     col.add_argument("--noise-tau", type=float, default=1.0, help="DART noise correlation time, s")
     col.add_argument("--out", default="data/expert", help="dataset root; rerun to resume")
-    col.add_argument("--workers", type=int, default=None)
+    col.add_argument("--workers", type=positive_int, default=None)
     col.set_defaults(func=_cmd_collect)
     tr = sub.add_parser("train", help="train SparseAD (or the ego-status MLP) on collected expert data")
     tr.add_argument("--model", choices=("sparsead", "ego-mlp"), default="sparsead")
@@ -428,11 +587,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from eval.policies import PolicyOptionError
+    from eval.runner import PlanError
+    from eval.store import OptionsConflictError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ScenarioError as err:
-        print(f"error: {err}", file=sys.stderr)
+    except (ScenarioError, UsageError, PlanError, PolicyOptionError, OptionsConflictError) as err:
+        print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     except KeyError as err:
         print(f"error: {err.args[0]}", file=sys.stderr)

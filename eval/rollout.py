@@ -28,9 +28,11 @@ def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_opti
     start = time.perf_counter()
     steps, act_time, plans = 0, 0.0, []
     try:
+        obs, info = env.reset(seed=seed, options=reset_options)
+        # Attached after the reset: an env reused from an earlier episode may have lost the simulator
+        # (libsumo is one per process) to another env since, and its reset takes it back.
         if getattr(policy, "privileged", False):
             policy.attach(env)
-        obs, info = env.reset(seed=seed, options=reset_options)
         policy.reset(seed)
         while True:
             t0 = time.perf_counter()

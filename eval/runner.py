@@ -5,7 +5,12 @@ kept in the store like any other episode). Agents modes: `reactive` (the simulat
 default), `non-reactive` (the traffic replays the expert's logged run) and `open-loop` (the policy
 plans along the expert's log and is scored against its future). The last two read expert logs
 (`sparsead.dataset` shards), which are collected once per (scenario, seed) before they are needed.
-Executors: local worker processes (default) or Ray.
+Executors: local worker processes (default) or Ray; neither loses a task when a worker dies.
+
+No closed-loop episode is scored against a missing reference: while the expert's reactive episode
+of its (scenario, seed) is missing or failed, an episode waits (`WorkList.waiting`) and is neither
+run nor stored; a resume runs it once the reference is there. On resume, failed episodes are run
+again (unless `keep_failed`), and an episode stored against another reference is redone.
 """
 
 from __future__ import annotations
@@ -14,12 +19,13 @@ import math
 import multiprocessing
 import os
 import time
+from collections import Counter, deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
-from eval.store import ResultsStore
+from eval.store import ResultsStore, episode_key
 
 REFERENCE_POLICY = "expert"
 REACTIVE = "reactive"
@@ -140,10 +146,20 @@ def _init_worker() -> None:
     os.environ["MKL_NUM_THREADS"] = "1"
 
 
-class LocalExecutor:
-    """Worker processes on this machine; a worker that dies fails only the episode it ran."""
+def _call(fn: Callable, task, on_failure: Callable) -> dict:
+    try:
+        return fn(task)
+    except Exception as err:  # a task function that raises fails its task, not the run
+        return on_failure(task, f"{type(err).__name__}: {err}")
 
-    MAX_ATTEMPTS = 2  # an episode in flight when a worker died is retried once
+
+class LocalExecutor:
+    """Worker processes on this machine. No task is ever lost: every task ends in exactly one
+    `on_done` call. When a worker dies, the pool breaks and every task then in flight is run again,
+    alone, so that a death is charged to the task that caused it; a task whose worker dies while it
+    runs alone `MAX_DEATHS` times is recorded failed (`on_failure`)."""
+
+    MAX_DEATHS = 2  # a task whose worker died while it ran alone is retried once
 
     def __init__(self, workers: int):
         self.workers = max(1, workers)
@@ -151,35 +167,66 @@ class LocalExecutor:
     def map(self, tasks: list, on_done: Callable[[dict], None], fn: Callable = run_episode,
             on_failure: Callable = failed_record) -> None:
         """Run `fn(task)` for every task (each has a `key`); `on_failure(task, message)` makes the
-        record of a task whose worker died twice."""
+        record of a task that could not run."""
         if self.workers == 1:
             for task in tasks:
-                on_done(fn(task))
+                on_done(_call(fn, task, on_failure))
             return
-        pending = list(tasks)
-        attempts = {t.key: 0 for t in tasks}
+        pending = deque(tasks)
+        deaths: Counter = Counter()
+        suspects: set = set()  # keys of tasks in flight when a worker died: they run alone
         context = multiprocessing.get_context("spawn")  # fresh interpreters: libsumo and torch threads stay sane
         while pending:
             pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context, initializer=_init_worker)
-            in_flight = {}
+            in_flight: dict = {}
             try:
                 while pending or in_flight:
-                    while pending and len(in_flight) < self.workers:
-                        task = pending.pop(0)
-                        attempts[task.key] += 1
-                        in_flight[pool.submit(fn, task)] = task
+                    while pending and self._may_submit(pending[0], in_flight, suspects):
+                        future = pool.submit(fn, pending[0])  # a broken pool raises here: the task stays pending
+                        in_flight[future] = pending.popleft()
                     done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
                     for future in done:
-                        task = in_flight.pop(future)
-                        on_done(future.result())
+                        record = self._result(future, in_flight[future], on_failure)  # raises BrokenProcessPool
+                        del in_flight[future]  # only now: a task is in flight until its record is out
+                        on_done(record)
             except BrokenProcessPool:
-                for task in in_flight.values():
-                    if attempts[task.key] >= self.MAX_ATTEMPTS:
-                        on_done(on_failure(task, "worker process died during the episode"))
-                    else:
-                        pending.insert(0, task)
+                self._after_worker_death(in_flight, pending, deaths, suspects, on_done, on_failure)
             finally:
                 pool.shutdown(wait=False, cancel_futures=True)
+
+    def _may_submit(self, task, in_flight: dict, suspects: set) -> bool:
+        if any(t.key in suspects for t in in_flight.values()):
+            return False
+        if task.key in suspects:
+            return not in_flight
+        return len(in_flight) < self.workers
+
+    @staticmethod
+    def _result(future, task, on_failure: Callable) -> dict:
+        try:
+            return future.result()
+        except BrokenProcessPool:
+            raise
+        except Exception as err:  # the task function raised, or its record did not come back
+            return on_failure(task, f"{type(err).__name__}: {err}")
+
+    def _after_worker_death(self, in_flight: dict, pending: deque, deaths: Counter, suspects: set,
+                            on_done: Callable, on_failure: Callable) -> None:
+        unfinished = []
+        for future, task in in_flight.items():
+            if future.done() and not future.cancelled() and future.exception() is None:
+                on_done(future.result())  # it finished before the pool broke
+            else:
+                unfinished.append(task)
+        alone = len(unfinished) == 1
+        for task in reversed(unfinished):  # back at the head of the queue, in their order
+            if alone:
+                deaths[task.key] += 1
+            if deaths[task.key] >= self.MAX_DEATHS:
+                on_done(on_failure(task, f"worker process died during the episode ({deaths[task.key]} times)"))
+            else:
+                suspects.add(task.key)
+                pending.appendleft(task)
 
 
 class RayExecutor:
@@ -206,17 +253,29 @@ class RayExecutor:
                 for ref in done:
                     task = refs.pop(ref)
                     try:
-                        on_done(ray.get(ref))
+                        record = ray.get(ref)
                     except Exception as err:  # the task's worker died
-                        on_done(on_failure(task, f"ray task failed: {type(err).__name__}: {err}"))
+                        record = on_failure(task, f"ray task failed: {type(err).__name__}: {err}")
+                    on_done(record)
         finally:
             if started_here:
                 ray.shutdown()
 
 
 # ----------------------------------------------------------------------------------------------
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a C int
+MAX_EPISODES_PER_PLAN = 100_000  # 100 times the default comparison: more is a typo, not a plan
+
+
+class PlanError(ValueError):
+    """A plan that cannot run as given (the message says which field and why)."""
+
+
 @dataclass
 class RunPlan:
+    """What to run. `policy_options` values may be text (parsed against the policy's signature,
+    `eval.policies.resolve_policy_options`) or typed; they are stored typed."""
+
     scenarios: tuple[str, ...]
     seeds: tuple[int, ...]
     policies: tuple[str, ...]
@@ -226,15 +285,45 @@ class RunPlan:
     record_dir: str | None = None  # rerun recordings of closed-loop episodes
 
     def __post_init__(self) -> None:
+        from eval.policies import POLICIES, resolve_policy_options
+
         bad = [a for a in self.agents if a not in AGENTS_MODES]
         if bad:
-            raise ValueError(f"unknown agents mode(s) {bad}; known: {AGENTS_MODES}")
+            raise PlanError(f"unknown agents mode(s) {bad}; known: {', '.join(AGENTS_MODES)}")
+        if not self.agents:
+            raise PlanError(f"no agents mode; known: {', '.join(AGENTS_MODES)}")
         if self.needs_expert_logs and not self.expert_logs_dir:
-            raise ValueError("agents modes non-reactive / open-loop need expert_logs_dir")
+            raise PlanError("agents modes non-reactive / open-loop need expert_logs_dir")
+        if not self.policies:
+            raise PlanError(f"no policy to run; known: {', '.join(POLICIES)}")
+        unknown = [p for p in self.policies if p not in POLICIES]
+        if unknown:
+            raise PlanError(f"unknown policy {unknown[0]!r}; known: {', '.join(POLICIES)}")
+        if not self.scenarios:
+            raise PlanError("no scenario to run")
+        if not self.seeds:
+            raise PlanError("no seed to run")
+        bad_seeds = [s for s in self.seeds if not (isinstance(s, int) and 0 <= s <= MAX_SEED)]
+        if bad_seeds:
+            raise PlanError(f"seeds must be integers in 0..{MAX_SEED}, got {bad_seeds[0]!r}")
+        in_run = set(self.policies) | {REFERENCE_POLICY}
+        strangers = sorted(set(self.policy_options) - in_run)
+        if strangers:
+            raise PlanError(f"options given for {strangers[0]!r}, which is not in this run "
+                            f"(policies: {', '.join(sorted(in_run))})")
+        self.policy_options = {p: resolve_policy_options(p, dict(kv)) for p, kv in self.policy_options.items()}
+        size = plan_size(self)
+        if size > MAX_EPISODES_PER_PLAN:
+            raise PlanError(f"the plan has {size:,} episodes ({len(self.scenarios)} scenarios x {len(self.seeds)} "
+                            f"seeds x policies and agents modes), more than the {MAX_EPISODES_PER_PLAN:,} one run "
+                            f"may hold; run fewer seeds")
 
     @property
     def needs_expert_logs(self) -> bool:
         return any(a != REACTIVE for a in self.agents)
+
+    def options_of(self, policy: str) -> tuple:
+        return self.policy_options.get(policy, ())
 
 
 def expert_log_path(logs_dir: str, scenario: str, seed: int) -> str:
@@ -258,7 +347,34 @@ def applicable(policy: str, scenario: str, agents: str) -> bool:
 def _is_privileged(policy: str) -> bool:
     from eval.policies import POLICIES
 
-    return POLICIES[policy][2] if policy in POLICIES else False
+    return POLICIES[policy].privileged if policy in POLICIES else False
+
+
+def is_reference(task: EpisodeTask) -> bool:
+    return task.policy == REFERENCE_POLICY and task.agents == REACTIVE
+
+
+def needs_reference(task: EpisodeTask) -> bool:
+    """Closed-loop episodes are scored against the expert's reactive progress; open loop is not."""
+    return task.agents != OPEN_LOOP and not is_reference(task)
+
+
+def plan_size(plan: RunPlan) -> int:
+    """How many episodes the plan has, the expert references included (nothing materialised)."""
+    per_seed = len(plan.scenarios)  # the references
+    for agents in plan.agents:
+        for policy in plan.policies:
+            if policy == REFERENCE_POLICY and agents == REACTIVE:
+                continue
+            per_seed += sum(applicable(policy, s, agents) for s in plan.scenarios)
+    return per_seed * len(plan.seeds)
+
+
+def plan_policy_options(plan: RunPlan) -> dict[str, dict]:
+    """The resolved options of every policy the plan runs, the expert reference included."""
+    from eval.policies import describe_policy_options
+
+    return {p: describe_policy_options(p, plan.options_of(p)) for p in dict.fromkeys((REFERENCE_POLICY, *plan.policies))}
 
 
 def ensure_expert_logs(plan: RunPlan, executor, on_done: Callable[[dict], None] | None = None) -> list[dict]:
@@ -284,9 +400,70 @@ def ensure_expert_logs(plan: RunPlan, executor, on_done: Callable[[dict], None] 
     return done
 
 
+def reference_tasks(plan: RunPlan) -> list[EpisodeTask]:
+    """The expert's reactive episode of every (scenario, seed): the progress references."""
+    return [EpisodeTask(s, seed, REFERENCE_POLICY, plan.options_of(REFERENCE_POLICY), record_dir=plan.record_dir)
+            for s in plan.scenarios for seed in plan.seeds]
+
+
+@dataclass(frozen=True)
+class WorkList:
+    """Where a plan stands against a store."""
+
+    done: tuple[tuple, ...]  # keys whose stored records stand
+    to_run: tuple[EpisodeTask, ...]  # missing, failed (unless kept), or stored against another reference
+    waiting: tuple[EpisodeTask, ...]  # closed loop, their expert reference missing or failed: not scored yet
+    reference_problems: dict  # (scenario, seed) -> why it has no reference ('failed: ...' or 'not run yet')
+    retried_failures: int = 0  # failed records in to_run
+    stored: dict = field(default_factory=dict)  # key -> record of everything in the store, in key order
+
+    @property
+    def waiting_keys(self) -> set[tuple]:
+        return {t.key for t in self.waiting}
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def work_list(plan: RunPlan, store: ResultsStore, keep_failed: bool = False) -> WorkList:
+    """Sort every episode of the plan into done, to run and waiting (for its expert reference)."""
+    stored = {episode_key(r): r for r in store.records()}
+    progress, problems = {}, {}
+    for task in reference_tasks(plan):
+        record = stored.get(task.key)
+        where = (task.scenario, task.seed)
+        if record is not None and record["status"] == "ok" and _finite(record.get("ego_progress_m")):
+            progress[where] = float(record["ego_progress_m"])
+        else:
+            problems[where] = f"failed: {record['error']}" if record is not None else "not run yet"
+    done, to_run, waiting, retried = [], [], [], 0
+    for task in reference_tasks(plan) + plan_tasks(plan, progress):
+        if needs_reference(task) and task.expert_progress_m is None:
+            waiting.append(task)
+            continue
+        record = stored.get(task.key)
+        if record is None:
+            to_run.append(task)
+        elif record["status"] != "ok":
+            if keep_failed:
+                done.append(task.key)
+            else:
+                to_run.append(task)
+                retried += 1
+        elif needs_reference(task) and record.get("expert_progress_m") != task.expert_progress_m:
+            to_run.append(task)  # scored against a missing (NaN) or another reference: score it again
+        else:
+            done.append(task.key)
+    return WorkList(tuple(done), tuple(to_run), tuple(waiting), problems, retried, stored)
+
+
 def run(plan: RunPlan, store: ResultsStore, executor, progress: Callable[[int], Iterable] | None = None,
-        on_record: Callable[[dict], None] | None = None) -> list[dict]:
-    """Run every missing episode of `plan` into `store`; returns the records written now."""
+        on_record: Callable[[dict], None] | None = None, keep_failed: bool = False) -> list[dict]:
+    """Run the plan's episodes that `store` lacks (failed ones again unless `keep_failed`), the expert
+    references first; returns the records written now. Episodes whose reference is missing or failed
+    wait (`work_list(...).waiting`). Refuses (`OptionsConflictError`) a store made with other options."""
+    store.claim_policy_options(plan_policy_options(plan))
     written: list[dict] = []
 
     def keep(record: dict) -> None:
@@ -295,16 +472,12 @@ def run(plan: RunPlan, store: ResultsStore, executor, progress: Callable[[int], 
         if on_record:
             on_record(record)
 
-    references = [EpisodeTask(s, seed, REFERENCE_POLICY, plan.policy_options.get(REFERENCE_POLICY, ()),
-                              record_dir=plan.record_dir) for s in plan.scenarios for seed in plan.seeds]
-    missing_refs = [t for t in references if not store.has(t.key)]
-    if missing_refs:
-        executor.map(missing_refs, keep)
-    expert_progress = {(r["scenario"], r["seed"]): r.get("ego_progress_m")
-                       for r in store.records(f"policy = '{REFERENCE_POLICY}' AND status = 'ok' AND agents = '{REACTIVE}'")}
+    references = [t for t in work_list(plan, store, keep_failed).to_run if is_reference(t)]
+    if references:
+        executor.map(references, keep)
     if plan.needs_expert_logs:
         ensure_expert_logs(plan, executor)
-    tasks = [t for t in plan_tasks(plan, expert_progress) if not store.has(t.key)]
+    tasks = [t for t in work_list(plan, store, keep_failed).to_run if not is_reference(t)]
     if tasks:
         executor.map(tasks, keep)
     return written
@@ -323,7 +496,7 @@ def plan_tasks(plan: RunPlan, expert_progress: dict | None = None) -> list[Episo
                     continue
                 for seed in plan.seeds:
                     log = expert_log_path(plan.expert_logs_dir, scenario, seed) if agents != REACTIVE else None
-                    tasks.append(EpisodeTask(scenario, seed, policy, plan.policy_options.get(policy, ()), agents,
+                    tasks.append(EpisodeTask(scenario, seed, policy, plan.options_of(policy), agents,
                                              expert_progress.get((scenario, seed)), log,
                                              plan.record_dir if agents != OPEN_LOOP else None))
     return tasks
@@ -336,5 +509,5 @@ def plan_keys(plan: RunPlan) -> set[tuple]:
 
 
 def count_missing(plan: RunPlan, store: ResultsStore) -> int:
-    return sum(not store.has(k) for k in plan_keys(plan))
-
+    work = work_list(plan, store)
+    return len(work.to_run) + len(work.waiting)

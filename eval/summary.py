@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.store import atomic_write_text
+
 # Closed-loop metric columns averaged in summaries (names as in METRICS.md / eval.metrics).
 MEAN_METRICS = (
     "episode_score", "no_at_fault_collision", "drivable_area_compliance", "driving_direction_compliance",
@@ -59,8 +61,9 @@ def summarize(records: list[dict]) -> dict:
 
 
 def write_summary(path: Path, records: list[dict], meta: dict) -> dict:
+    """Write the summary whole or not at all: a kill mid-write leaves the previous one in place."""
     summary = {**meta, **summarize(records), "episodes": records}
-    path.write_text(json.dumps(summary, indent=1, default=_json_default, allow_nan=True))
+    atomic_write_text(path, json.dumps(summary, indent=1, default=_json_default, allow_nan=True))
     return summary
 
 

@@ -4,10 +4,11 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 
 import pytest
 
-from eval.runner import EpisodeTask, LocalExecutor, RunPlan, run, run_episode
+from eval.runner import EpisodeTask, LocalExecutor, RunPlan, failed_record, run, run_episode
 from eval.store import ResultsStore
 
 VOLATILE = {"wall_time_s", "act_time_s", "worker_pid"}
@@ -47,10 +48,15 @@ def test_failed_episode_is_recorded_and_the_run_goes_on(tmp_path):
     by_scenario = {}
     for r in records:
         by_scenario.setdefault(r["scenario"], []).append(r)
-    assert all(r["status"] == "failed" for r in by_scenario[str(broken)])
+    assert [(r["policy"], r["status"]) for r in by_scenario[str(broken)]] == [("expert", "failed")]
     assert "nowhere" in by_scenario[str(broken)][0]["error"]
     assert all(r["status"] == "ok" for r in by_scenario["merge"])
-    assert len(store.records()) == 4  # expert reference + policy, for each scenario
+    assert len(store.records()) == 3  # expert reference + policy on merge; the broken one's reference
+    # The policy's episode on the broken scenario has no reference to be scored against: it waits.
+    from eval.runner import work_list
+
+    waiting = work_list(plan, store).waiting
+    assert [t.key for t in waiting] == [("constant-velocity", str(broken), 0, "reactive")]
 
 
 def test_progress_uses_the_expert_reference(tmp_path):
@@ -104,3 +110,117 @@ def test_ray_executor_gives_the_same_records(tmp_path):
     local = [run_episode(t) for t in tasks]
     got.sort(key=lambda r: r["seed"])
     assert len(got) == 2 and all(_same(a, b) for a, b in zip(local, got))
+
+
+# ------------------------------------------------------------------ worker deaths lose no task
+@dataclass(frozen=True)
+class CountTask:
+    """A trivial task for the executor; `die` names what kills its worker process."""
+
+    index: int
+    marker: str  # a file: a task that dies 'once' dies only while the file is absent
+    die: str = ""  # '', 'once' or 'always'
+
+    @property
+    def key(self) -> tuple:
+        return ("count", self.index)
+
+
+def count_task(task: CountTask) -> dict:
+    if task.die == "always" or (task.die == "once" and not os.path.exists(task.marker)):
+        open(task.marker, "w").close()
+        os._exit(1)  # the worker process dies mid-task, as a segfaulting simulator would
+    return {"index": task.index, "status": "ok", "pid": os.getpid()}
+
+
+def count_failed(task: CountTask, message: str) -> dict:
+    return {"index": task.index, "status": "failed", "error": message}
+
+
+def _map_counting(tasks) -> list[dict]:
+    records = []
+    LocalExecutor(2).map(tasks, records.append, fn=count_task, on_failure=count_failed)
+    return sorted(records, key=lambda r: r["index"])
+
+
+def test_a_worker_dying_once_loses_no_task(tmp_path):
+    marker = str(tmp_path / "died")
+    records = _map_counting([CountTask(i, marker, "once" if i == 2 else "") for i in range(6)])
+    assert os.path.exists(marker)  # task 2 did kill its worker
+    assert [r["index"] for r in records] == list(range(6))  # every task exactly once
+    assert all(r["status"] == "ok" for r in records)  # task 2 was run again and went through
+
+
+def test_a_task_that_always_kills_its_worker_is_recorded_failed_and_only_it(tmp_path):
+    marker = str(tmp_path / "died")
+    records = _map_counting([CountTask(i, marker, "always" if i == 2 else "") for i in range(6)])
+    assert [r["index"] for r in records] == list(range(6))
+    assert [r["index"] for r in records if r["status"] == "failed"] == [2]  # not the tasks beside it
+    assert "worker process died" in records[2]["error"]
+
+
+# ------------------------------------------------------------------ the expert reference
+ONE_MERGE = RunPlan(scenarios=("merge",), seeds=(1,), policies=("brake",))
+EXPERT_KEY, BRAKE_KEY = ("expert", "merge", 1, "reactive"), ("brake", "merge", 1, "reactive")
+
+
+def _ran_once(path) -> ResultsStore:
+    store = ResultsStore(path)
+    run(ONE_MERGE, store, LocalExecutor(1))
+    return store
+
+
+def _lose_the_reference(store: ResultsStore) -> None:
+    """What a worker dying during the expert's episode leaves: a failed reference, no brake episode."""
+    store.write(failed_record(EpisodeTask("merge", 1, "expert"), "worker process died during the episode"))
+    store._path(BRAKE_KEY).unlink()
+
+
+def test_a_failed_reference_is_run_again_before_its_episodes_are_scored(tmp_path):
+    store = _ran_once(tmp_path)
+    _lose_the_reference(store)
+    run(ONE_MERGE, store, LocalExecutor(1))
+    expert, brake = (store.records(f"policy = '{p}'")[0] for p in ("expert", "brake"))
+    assert expert["status"] == "ok"
+    assert brake["expert_progress_m"] == expert["ego_progress_m"]
+    assert brake["progress"] < 0.5
+
+
+def test_episodes_wait_while_their_reference_is_failed_and_run_once_it_is_there(tmp_path):
+    from eval.runner import work_list
+
+    store = _ran_once(tmp_path)
+    _lose_the_reference(store)
+    assert run(ONE_MERGE, store, LocalExecutor(1), keep_failed=True) == []  # nothing scored against no reference
+    assert not store.has(BRAKE_KEY)
+    work = work_list(ONE_MERGE, store, keep_failed=True)
+    assert [t.key for t in work.waiting] == [BRAKE_KEY]
+    assert work.reference_problems[("merge", 1)].startswith("failed: worker process died")
+    written = run(ONE_MERGE, store, LocalExecutor(1))  # a resume retries the reference, then scores the episode
+    assert [(r["policy"], r["status"]) for r in written] == [("expert", "ok"), ("brake", "ok")]
+    assert written[1]["expert_progress_m"] == written[0]["ego_progress_m"]
+    assert work_list(ONE_MERGE, store).waiting == ()
+
+
+def test_an_episode_stored_without_its_reference_is_scored_again_on_resume(tmp_path):
+    store = _ran_once(tmp_path)
+    # The episode as it was stored when the expert's episode was lost: no reference, progress 1.0.
+    unreferenced = run_episode(EpisodeTask("merge", 1, "brake"))
+    assert math.isnan(unreferenced["expert_progress_m"]) and unreferenced["progress"] == 1.0
+    store.write(unreferenced)
+    run(ONE_MERGE, store, LocalExecutor(1))
+    expert, brake = (store.records(f"policy = '{p}'")[0] for p in ("expert", "brake"))
+    assert brake["expert_progress_m"] == expert["ego_progress_m"] and brake["progress"] < 0.5
+
+
+def test_the_expert_runs_on_a_sumo_env_reused_after_another_sumo_scenario():
+    # A worker keeps one env per scenario, and libsumo is one simulation per process: in between,
+    # another scenario's env took the simulator over (as in any worker given tasks of two SUMO scenarios).
+    first = run_episode(EpisodeTask("sumo-merge-light", 0, "expert"))
+    other = run_episode(EpisodeTask("sumo-roundabout-light", 0, "constant-velocity"))
+    again = run_episode(EpisodeTask("sumo-merge-light", 1, "expert"))
+    assert [r["status"] for r in (first, other, again)] == ["ok", "ok", "ok"], again["error"]
+    from eval import runner
+
+    runner._ENVS.clear()
+    assert _same(again, run_episode(EpisodeTask("sumo-merge-light", 1, "expert")))  # as on a fresh env

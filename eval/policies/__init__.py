@@ -1,14 +1,31 @@
 """Policies by name. Each entry builds a fresh policy; options go to its constructor.
 
-`POLICIES[name] = (factory, description, privileged)`; privileged policies read the simulator's
+`POLICIES[name]` is a `PolicyEntry` (factory, description, privileged, forwards_to); it still
+unpacks as the old `(factory, description, privileged)`. Privileged policies read the simulator's
 ground truth (`attach(env)`) and so cannot be evaluated open loop from a log.
+
+Options: the factory's keyword parameters, and those of the constructors its `**options` reach
+(`forwards_to`), with their type hints. Text values (`--policy-option sparsead:untrained=false`)
+are parsed against those hints (`parse_policy_option`, `resolve_policy_options`); a key or value
+that does not fit is a `PolicyOptionError` naming both. `describe_policy_options` gives the
+resolved options of a run (defaults filled in, checkpoint files by content hash, the default
+checkpoint included): a result's identity.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
-from pathlib import Path
-from typing import Callable
+import enum
+import hashlib
+import importlib
+import inspect
+import math
+import re
+import types
+import typing
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from pathlib import Path, PurePath
+from typing import Annotated, Any, Callable, Literal, Mapping, Union
 
 from envs.policy import Policy
 
@@ -16,6 +33,11 @@ CHECKPOINT_DIR = Path(__file__).resolve().parents[2] / "sparsead" / "checkpoints
 SPARSEAD_CHECKPOINT = CHECKPOINT_DIR / "sparsead_small.safetensors"
 EGO_MLP_CHECKPOINT = CHECKPOINT_DIR / "ego_mlp.safetensors"
 REBUILD_HINT = "rebuild the shipped checkpoints with `bash bench/rebuild_checkpoints.sh`"
+
+# An option naming a checkpoint file: it must exist, and runs are told apart by its content hash.
+CHECKPOINT_FILE = "checkpoint file"
+CheckpointFile = Annotated[Path, CHECKPOINT_FILE]
+SparseADConfigName = Literal["tiny", "small", "base"]  # sparsead.config.CONFIGS (kept in step by a test)
 
 # Degraded perception for the open-vs-closed comparison: token noise on at evaluation, much stronger
 # than in training, and one agent in four dropped each frame.
@@ -42,24 +64,27 @@ def _brake(**options) -> Policy:
     return BrakePolicy(**options)
 
 
-def _checkpoint_path(checkpoint: str | None, default: Path) -> Path:
+def _checkpoint_path(checkpoint: str | Path | None, default: Path) -> Path:
     path = Path(checkpoint) if checkpoint else default
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} not found; {REBUILD_HINT}")
     return path
 
 
-def _sparsead(checkpoint: str | None = None, untrained: bool = False, config: str = "small", seed: int = 0,
-              **options) -> Policy:
-    """The shipped `small` checkpoint by default; `untrained=True` for a random model of `config`."""
+def _sparsead(checkpoint: CheckpointFile = SPARSEAD_CHECKPOINT, untrained: bool = False,
+              config: SparseADConfigName = "small", seed: int = 0,
+              expected_config: SparseADConfigName | None = None, **options) -> Policy:
+    """The shipped `small` checkpoint by default; `untrained=True` for a random model of `config`
+    (from `seed`); `expected_config` refuses a checkpoint of another config."""
     from sparsead.policy import SparseADPolicy
 
     if untrained:
         return SparseADPolicy.untrained(config, seed=seed, **options)
-    return SparseADPolicy.from_checkpoint(_checkpoint_path(checkpoint, SPARSEAD_CHECKPOINT), **options)
+    return SparseADPolicy.from_checkpoint(_checkpoint_path(checkpoint, SPARSEAD_CHECKPOINT),
+                                          expected_config=expected_config, **options)
 
 
-def _sparsead_degraded(checkpoint: str | None = None, **options) -> Policy:
+def _sparsead_degraded(checkpoint: CheckpointFile = SPARSEAD_CHECKPOINT, **options) -> Policy:
     """The shipped SparseAD with `DEGRADED_TOKEN_NOISE` on its ground-truth tokens."""
     policy = _sparsead(checkpoint, **options)
     source = policy.model.token_source
@@ -68,23 +93,272 @@ def _sparsead_degraded(checkpoint: str | None = None, **options) -> Policy:
     return policy
 
 
-def _ego_mlp(checkpoint: str | None = None, **options) -> Policy:
+def _ego_mlp(checkpoint: CheckpointFile = EGO_MLP_CHECKPOINT, **options) -> Policy:
     from sparsead.ego_mlp import EgoMLPPolicy
 
     return EgoMLPPolicy.from_checkpoint(_checkpoint_path(checkpoint, EGO_MLP_CHECKPOINT), **options)
 
 
-POLICIES: dict[str, tuple[Callable[..., Policy], str, bool]] = {
-    "expert": (_expert, "privileged route-following IDM with gap acceptance (SUMO: SUMO's driver)", True),
-    "constant-velocity": (_constant_velocity, "straight ahead at the current speed", False),
-    "brake": (_brake, "brake to a stop and stay", False),
-    "sparsead": (_sparsead, "SparseAD (PyTorch), the shipped `small` checkpoint", False),
-    "sparsead-degraded": (_sparsead_degraded, "shipped SparseAD with noisy, lossy perception tokens", False),
-    "ego-mlp": (_ego_mlp, "MLP on ego status, ego history and command only (AD-MLP foil)", False),
+# ---------------------------------------------------------------------------------- options
+class PolicyOptionError(ValueError):
+    """An option a policy does not have, or a value that does not parse (the message names both)."""
+
+
+_TRUE, _FALSE, _NONE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}, {"none", "null"}
+
+
+def _members(hint: Any) -> tuple | None:
+    return typing.get_args(hint) if typing.get_origin(hint) in (Union, types.UnionType) else None
+
+
+def settable(hint: Any) -> bool:
+    """Whether a value of this type can be given as text."""
+    if typing.get_origin(hint) is Annotated:
+        return settable(typing.get_args(hint)[0])
+    members = _members(hint)
+    if members is not None:
+        return any(settable(m) for m in members if m is not type(None))
+    if typing.get_origin(hint) is Literal:
+        return True
+    return isinstance(hint, type) and (hint in (bool, int, float, str) or issubclass(hint, (PurePath, enum.Enum)))
+
+
+def parse_value(text: str, hint: Any) -> Any:
+    """`text` as a value of type `hint`; ValueError says what was expected."""
+    if typing.get_origin(hint) is Annotated:
+        return parse_value(text, typing.get_args(hint)[0])
+    members = _members(hint)
+    if members is not None:
+        if type(None) in members and text.strip().lower() in _NONE:
+            return None
+        expected = []
+        for member in (m for m in members if m is not type(None) and settable(m)):
+            try:
+                return parse_value(text, member)
+            except ValueError as err:
+                expected.append(str(err).removeprefix("expected "))
+        raise ValueError("expected " + " or ".join(expected + (["none"] if type(None) in members else [])))
+    if typing.get_origin(hint) is Literal:
+        for choice in typing.get_args(hint):
+            if str(choice) == text.strip():
+                return choice
+        raise ValueError(f"expected one of {', '.join(map(str, typing.get_args(hint)))}")
+    if hint is bool:
+        word = text.strip().lower()
+        if word in _TRUE | _FALSE:
+            return word in _TRUE
+        raise ValueError("expected true or false")
+    if hint is int:
+        if re.fullmatch(r"[+-]?[0-9]{1,18}", text.strip()):
+            return int(text)
+        raise ValueError("expected an integer")
+    if hint is float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError("expected a number") from None
+        if not math.isfinite(value):
+            raise ValueError("expected a finite number")
+        return value
+    if hint is str:
+        return text
+    if isinstance(hint, type) and issubclass(hint, PurePath):
+        if not text.strip():
+            raise ValueError("expected a path")
+        return hint(text)
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        for member in hint:
+            if text.strip() in (member.name, str(member.value)):
+                return member
+        raise ValueError(f"expected one of {', '.join(m.name for m in hint)}")
+    raise ValueError(f"a {hint} cannot be given as text")
+
+
+def _is_checkpoint(hint: Any) -> bool:
+    if typing.get_origin(hint) is Annotated:
+        return CHECKPOINT_FILE in typing.get_args(hint)[1:]
+    members = _members(hint)
+    return members is not None and any(_is_checkpoint(m) for m in members)
+
+
+@dataclass(frozen=True)
+class PolicyOption:
+    name: str
+    hint: Any  # the parameter's type hint
+    default: Any
+
+    @property
+    def is_checkpoint(self) -> bool:
+        return _is_checkpoint(self.hint)
+
+    def parse(self, text: str) -> Any:
+        return parse_value(text, self.hint)
+
+
+def _target(spec: str) -> Callable:
+    """'module:Name[.attr]' -> that object; a class stands for its `__init__`."""
+    module, _, qualname = spec.partition(":")
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj.__init__ if isinstance(obj, type) else obj
+
+
+def _options_of(func: Callable) -> dict[str, PolicyOption]:
+    """Keyword parameters with defaults and a settable type (others are the factory's to supply)."""
+    if func is object.__init__:
+        return {}
+    try:
+        hints = typing.get_type_hints(func, include_extras=True)
+    except Exception:  # an unresolvable annotation: fall back on the defaults' types
+        hints = {}
+    out = {}
+    for name, param in inspect.signature(func).parameters.items():
+        if name in ("self", "cls") or param.default is inspect.Parameter.empty:
+            continue
+        if param.kind not in (param.POSITIONAL_OR_KEYWORD, param.KEYWORD_ONLY):
+            continue
+        hint = hints.get(name, type(param.default) if param.default is not None else str)
+        if settable(hint):
+            out[name] = PolicyOption(name, hint, param.default)
+    return out
+
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    factory: Callable[..., Policy]
+    description: str
+    privileged: bool
+    forwards_to: tuple[str, ...] = ()  # 'module:Name' constructors the factory's **options reach
+
+    def __iter__(self):  # the old (factory, description, privileged) tuple
+        return iter((self.factory, self.description, self.privileged))
+
+    def __getitem__(self, index: int):
+        return tuple(self)[index]
+
+    def own_options(self) -> dict[str, PolicyOption]:
+        return _options_of(self.factory)
+
+    def options(self) -> dict[str, PolicyOption]:
+        """Every option, the forwarded ones included (imports the constructors' modules)."""
+        return _all_options(self)
+
+    def option(self, key: str) -> PolicyOption:
+        own = self.own_options()
+        if key in own:
+            return own[key]
+        every = self.options()
+        if key not in every:
+            known = ", ".join(every) or "none"
+            raise PolicyOptionError(f"unknown option {key!r}; its options: {known}")
+        return every[key]
+
+
+@lru_cache(maxsize=None)
+def _all_options(entry: PolicyEntry) -> dict[str, PolicyOption]:
+    out = dict(entry.own_options())
+    for spec in entry.forwards_to:
+        for name, option in _options_of(_target(spec)).items():
+            out.setdefault(name, option)
+    return out
+
+
+POLICIES: dict[str, PolicyEntry] = {
+    "expert": PolicyEntry(_expert, "privileged route-following IDM with gap acceptance (SUMO: SUMO's driver)", True,
+                          ("eval.policies.expert:ExpertPolicy",)),
+    "constant-velocity": PolicyEntry(_constant_velocity, "straight ahead at the current speed", False,
+                                     ("eval.policies.baselines:ConstantVelocityPolicy",)),
+    "brake": PolicyEntry(_brake, "brake to a stop and stay", False, ("eval.policies.baselines:BrakePolicy",)),
+    "sparsead": PolicyEntry(_sparsead, "SparseAD (PyTorch), the shipped `small` checkpoint", False,
+                            ("sparsead.policy:SparseADPolicy",)),
+    "sparsead-degraded": PolicyEntry(_sparsead_degraded, "shipped SparseAD with noisy, lossy perception tokens",
+                                     False, ("eval.policies:_sparsead", "sparsead.policy:SparseADPolicy")),
+    "ego-mlp": PolicyEntry(_ego_mlp, "MLP on ego status, ego history and command only (AD-MLP foil)", False,
+                           ("sparsead.ego_mlp:EgoMLPPolicy",)),
 }
 
 
-def make_policy(name: str, **options) -> Policy:
+def policy_entry(name: str) -> PolicyEntry:
     if name not in POLICIES:
         raise KeyError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
-    return POLICIES[name][0](**options)
+    return POLICIES[name]
+
+
+def make_policy(name: str, **options) -> Policy:
+    return policy_entry(name).factory(**options)
+
+
+def resolve_policy_options(name: str, given: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """`given` ({key: text or value}) checked against policy `name`'s options, text parsed; sorted
+    (key, value) pairs, hashable. A checkpoint given must exist."""
+    entry = POLICIES.get(name)
+    if entry is None:
+        raise PolicyOptionError(f"{name}: unknown policy; known: {', '.join(POLICIES)}")
+    out = {}
+    for key, value in given.items():
+        try:
+            option = entry.option(key)
+            if isinstance(value, str):
+                value = option.parse(value)
+            if option.is_checkpoint and value is not None and not Path(value).is_file():
+                raise ValueError(f"no such file {str(value)!r}")
+        except ValueError as err:  # PolicyOptionError included
+            shown = f"{key}={value}" if isinstance(value, str) else key
+            raise PolicyOptionError(f"{name}:{shown}: {err}") from None
+        out[key] = value
+    return tuple(sorted(out.items()))
+
+
+def parse_policy_option(item: str) -> tuple[str, str, str]:
+    """'POLICY:KEY=VALUE' -> (policy, key, value text)."""
+    policy, sep, rest = item.partition(":")
+    key, eq, value = rest.partition("=")
+    if not (sep and eq and policy.strip() and key.strip()):
+        raise PolicyOptionError(f"{item!r}: expected POLICY:KEY=VALUE")
+    return policy.strip(), key.strip(), value
+
+
+@lru_cache(maxsize=32)
+def _sha256(path: Path, mtime_ns: int, size: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str | None:
+    """The content hash of a file (None when there is none)."""
+    path = Path(path).resolve()
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return _sha256(path, st.st_mtime_ns, st.st_size)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, PurePath):
+        return str(value)
+    if isinstance(value, enum.Enum):
+        return value.name
+    return value
+
+
+def describe_policy_options(name: str, options: tuple[tuple[str, Any], ...] | Mapping[str, Any] = ()) -> dict:
+    """The resolved options of a policy as run: the factory's own options with their defaults, the
+    other options given unless at their default (so giving a default changes nothing), checkpoint
+    files as {'path', 'sha256'} (the default one too). JSON-ready."""
+    entry = policy_entry(name)
+    own = entry.own_options()
+    given = {k: v for k, v in dict(options).items() if k in own or v != entry.option(k).default}
+    out = {}
+    for key in sorted(set(own) | set(given)):
+        option = entry.option(key)
+        value = given.get(key, option.default)
+        if option.is_checkpoint and value is not None:
+            path = Path(value).resolve()
+            value = {"path": str(path), "sha256": file_sha256(path)}
+        out[key] = _jsonable(value)
+    return out
