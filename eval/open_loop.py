@@ -14,6 +14,7 @@ API::
     episode = load_episode("data/expert/episodes/merge__seed0__expert.npz")
     evaluate_open_loop(episode, policy)      # flat dict, the columns of METRIC_COLUMNS
     ground_truth_audit(episode)              # the logged expert's own collision rates (AUDIT_COLUMNS)
+    audit_sums(episode)                      # the same as HorizonSums per convention, to pool episodes
     open_loop_record(episode, "cv", policy)  # record for the results store; never raises
 
 Choices (every one named here; `OPEN_LOOP_CHOICES` holds them for summaries):
@@ -45,7 +46,23 @@ Choices (every one named here; `OPEN_LOOP_CHOICES` holds them for summaries):
   prediction whose id is not among the observed agents has no centre, is never matched and counts
   as a false positive. Frames where the policy returns no predictions at all are left out of the
   motion metrics (an empty `AgentPredictions` is a frame with no predictions, and counts). Sums
-  over the episode's frames (`aggregate_motion`); NaN when the policy never predicts.
+  over the episode's frames (`motion_totals`); NaN when the policy never predicts.
+- Conventions: every plan and motion metric is reported twice, ours (METRICS.md, the column
+  names above) and the published code's (`eval.metrics.open_loop.PUBLISHED` / `MOTION_PUBLISHED`,
+  ST-P3 / UniAD / VAD / SparseDrive / ViP3D as we understand them), whose columns carry the
+  suffix ``__published`` (``l2_avg__running_mean__published``, ``epa__published``, ...).
+- Pooling: ``open_loop_accum`` (a JSON string) holds the episode's per-waypoint sums and counts of
+  every plan metric and the motion totals, in both conventions, so that `eval.compare` can pool
+  episodes exactly (the reduction ``pooled_over_frames``) as well as average their rates
+  (``mean_of_episode_rates``), see `REDUCTION_CHOICES`.
+- Perception (`eval.metrics.perception`): on frames where the policy returns
+  ``extras["perception"]`` (boxes, box_scores, box_labels, track_ids, map_polylines, map_scores,
+  map_labels, every decoded query unthresholded), against the observation's agents
+  (``agents[:, :7]``, class ``agents[:, 7]``, ids ``agent_ids``, ``agents_mask``) and map elements
+  (``map_points``, ``map_types``, ``map_mask``). The PERCEPTION_COLUMNS hold the episode's own
+  values, ``perception_accum`` its accumulation (pooled per policy by `eval.compare`);
+  ``perception_frames`` counts the frames scored. Without ``extras["perception"]`` (baselines)
+  every perception column is NaN and ``perception_accum`` is "".
 - Privileged policies (the expert) are refused: they read the simulator, which a log replay has not.
 - Only clean expert episodes (source "expert") are replayed: in DART / DAgger shards the logged
   future is not the expert's driving. The frame spacing must be 0.5 s (plan_hz 2).
@@ -54,6 +71,7 @@ Choices (every one named here; `OPEN_LOOP_CHOICES` holds them for summaries):
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -62,16 +80,32 @@ import numpy as np
 from envs.scene import AgentClass
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, validate_waypoints
 from eval.metrics.open_loop import (
+    CONVENTION_CHOICES,
+    MOTION_CONVENTION_CHOICES,
     MOTION_MATCHING,
-    aggregate_motion,
-    l2_errors,
+    MOTION_OURS,
+    MOTION_PUBLISHED,
+    OURS,
+    PUBLISHED,
+    HorizonSums,
+    PlanningConvention,
+    l2_sums,
     motion_frame_metrics,
-    occupancy_collisions,
+    motion_from_totals,
+    motion_totals,
+    occupancy_collision_sums,
     sparse_collision_flags,
-    sparse_collisions,
-    summarise_horizon,
 )
 from eval.metrics.open_loop.common import PER_STEP, RUNNING_MEAN
+from eval.metrics.open_loop.conventions import gt_masked, sample_valid
+from eval.metrics.perception import (
+    PERCEPTION_COLUMNS,
+    PerceptionAccumulation,
+    detection_frame,
+    map_frame,
+    perception_metrics,
+    tracking_frame,
+)
 
 OPEN_LOOP_AGENTS = "open-loop"  # the `agents` field of an open-loop record (closed loop: reactive / replay)
 CONVENTIONS = (PER_STEP, RUNNING_MEAN)
@@ -82,27 +116,60 @@ REPLAYABLE_SOURCES = ("expert",)
 _PLAN_METRICS = ("l2", "obj_col", "obj_box_col", "sparse_col", "sparse_col_unmasked")
 _AUDIT_METRICS = ("obj_col", "obj_box_col", "sparse_col")
 MOTION_COLUMNS = ("min_ade_m", "min_fde_m", "miss_rate", "epa")
+PUBLISHED_SUFFIX = "__published"  # column suffix of the published code's convention
+PLAN_CONVENTIONS = {"": OURS, PUBLISHED_SUFFIX: PUBLISHED}  # column suffix -> planning convention
+MOTION_CONVENTIONS_BY_SUFFIX = {"": MOTION_OURS, PUBLISHED_SUFFIX: MOTION_PUBLISHED}
 
 
-def _columns(metrics, prefix: str = "") -> tuple[str, ...]:
-    return tuple(f"{prefix}{m}_{h}__{c}" for c in CONVENTIONS for m in metrics for h in HORIZONS)
+def _columns(metrics, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
+    return tuple(f"{prefix}{m}_{h}__{c}{suffix}" for c in CONVENTIONS for m in metrics for h in HORIZONS)
 
 
 PLAN_COLUMNS = _columns(_PLAN_METRICS)
-METRIC_COLUMNS = PLAN_COLUMNS + MOTION_COLUMNS + ("frames", "act_time_s", "motion_matching")
-AUDIT_COLUMNS = _columns(_AUDIT_METRICS, "gt_") + ("frames", "simulator")
+PUBLISHED_PLAN_COLUMNS = _columns(_PLAN_METRICS, suffix=PUBLISHED_SUFFIX)
+PUBLISHED_MOTION_COLUMNS = tuple(f"{c}{PUBLISHED_SUFFIX}" for c in MOTION_COLUMNS)
+ACCUM_COLUMNS = ("open_loop_accum", "perception_accum")  # strings: what pools exactly across episodes
+METRIC_COLUMNS = (PLAN_COLUMNS + PUBLISHED_PLAN_COLUMNS + MOTION_COLUMNS + PUBLISHED_MOTION_COLUMNS
+                  + PERCEPTION_COLUMNS + ("perception_frames", "frames", "act_time_s", "motion_matching")
+                  + ACCUM_COLUMNS)
+AUDIT_COLUMNS = _columns(_AUDIT_METRICS, "gt_") + _columns(_AUDIT_METRICS, "gt_", PUBLISHED_SUFFIX) + (
+    "frames", "simulator")
 RECORD_BASE = ("policy", "scenario", "seed", "agents", "family", "simulator", "status", "error")
+ACCUM_VERSION = 1  # of the open_loop_accum JSON
+
+POOLED = "pooled_over_frames"
+EPISODE_MEAN = "mean_of_episode_rates"
+REDUCTIONS = (POOLED, EPISODE_MEAN)
+REDUCTION_CHOICES = {
+    "alternatives": {
+        POOLED: "all frames of all episodes as one batch: per waypoint the summed numerators over the summed "
+                "counts, then per_step / running_mean (the protocol's reduction over a dataset; motion: summed "
+                "totals; perception: pooled matches); exact from each record's open_loop_accum",
+        EPISODE_MEAN: "the mean over episodes of each episode's own rate (every episode weighs the same)",
+    },
+    "used": POOLED,
+    "where": "policies' open-loop rates (compare tables, compare.json, report) and the ground-truth audit alike; "
+             "compare.json holds both reductions; the correlations pair per-episode values",
+}
 
 OPEN_LOOP_CHOICES = {
-    "batch": "the episode's frames; per waypoint the mean over valid frames, then per_step / running_mean",
-    "occupancy_ego": "fixed nuScenes box 4.084 x 1.85 m, 0.5 m ahead, unrotated",
-    "occupancy_classes": "vehicle, pedestrian, cyclist (static obstacles not rasterised)",
-    "sparse_ego": "the ego's real box from ego_status[3:5], heading from the plan",
-    "sparse_classes": "every logged agent, static obstacles included",
-    "masks": "obj_col / obj_box_col / sparse_col GT-masked, sparse_col_unmasked and the gt_ audit unmasked",
-    "motion_matching": MOTION_MATCHING,
-    "motion_current_xy": "the observed centre of the predicted agent's id",
-    "motion_frames": "frames where the policy returns predictions",
+    "harness": {
+        "batch": "the episode's frames; per waypoint the mean over valid frames, then per_step / running_mean",
+        "occupancy_ego": "fixed nuScenes box 4.084 x 1.85 m, 0.5 m ahead, unrotated; its cells: centre in the box",
+        "occupancy_classes": "vehicle, pedestrian, cyclist (static obstacles not rasterised)",
+        "sparse_ego": "the ego's real box from ego_status[3:5], heading from the plan (both conventions; "
+                      "SparseDrive's code uses 4.084 x 1.85 m)",
+        "sparse_classes": "every logged agent, static obstacles included",
+        "masks": "obj_col / obj_box_col / sparse_col GT-masked, sparse_col_unmasked and the gt_ audit unmasked",
+        "motion_matching": MOTION_MATCHING,
+        "motion_current_xy": "the observed centre of the predicted agent's id",
+        "motion_frames": "frames where the policy returns predictions",
+        "waypoints": "non-finite waypoints are refused with a ValueError naming the argument (plans, gt_plans)",
+    },
+    "columns": {"ours": "metric_<h>__per_step / __running_mean, min_ade_m, ... (METRICS.md)",
+                "published": f"the same name + {PUBLISHED_SUFFIX!r}: every published-code convention below at once"},
+    "conventions": {**CONVENTION_CHOICES, **MOTION_CONVENTION_CHOICES},
+    "reduction": REDUCTION_CHOICES,
 }
 
 
@@ -171,47 +238,64 @@ class _Targets:
         self.ego_size = np.asarray(episode.obs["ego_status"], dtype=np.float64)[:, 3:5]  # (F, 2) length, width
 
 
-def _sparse(plans: np.ndarray, t: _Targets) -> dict:
-    """Sparse collision rates with the ego's real size (`sparse_collisions`' dict)."""
-    sizes = np.unique(t.ego_size, axis=0)
-    if len(sizes) == 1:
-        length, width = sizes[0]
-        return sparse_collisions(plans, t.gt, t.boxes, t.valid, t.gt_valid, float(length), float(width))
-    # The API takes one ego size per call: flag the frames of each size, then reduce as the API does.
+def _sparse_sums(plans: np.ndarray, t: _Targets, convention: PlanningConvention = OURS) -> dict[str, HorizonSums]:
+    """Sparse collision sums with the ego's real size (`sparse_collision_sums`' keys)."""
     col = np.zeros(t.gt_valid.shape, dtype=bool)
     gt_col = np.zeros(t.gt_valid.shape, dtype=bool)
-    for length, width in sizes:
+    # The API takes one ego size per call: flag the frames of each size, then reduce as the API does.
+    for length, width in np.unique(t.ego_size, axis=0):
         rows = np.flatnonzero((t.ego_size == (length, width)).all(axis=1))
-        col[rows] = sparse_collision_flags(plans[rows], t.boxes[rows], t.valid[rows], float(length), float(width))
-        gt_col[rows] = sparse_collision_flags(t.gt[rows], t.boxes[rows], t.valid[rows], float(length), float(width))
+        col[rows] = sparse_collision_flags(plans[rows], t.boxes[rows], t.valid[rows], float(length), float(width),
+                                           convention)
+        gt_col[rows] = sparse_collision_flags(t.gt[rows], t.boxes[rows], t.valid[rows], float(length),
+                                              float(width), convention)
+    valid = sample_valid(t.gt_valid, convention)
     return {
-        "unmasked": summarise_horizon(col, t.gt_valid, "col"),
-        "gt_masked": summarise_horizon(col, t.gt_valid & ~gt_col, "col"),
-        "gt": summarise_horizon(gt_col, t.gt_valid, "col"),
+        "unmasked": HorizonSums.of(col, valid),
+        "gt_masked": HorizonSums.of(*gt_masked(col, gt_col, valid, convention)),
+        "gt": HorizonSums.of(gt_col, valid),
     }
 
 
-def _flatten(out: dict, name: str, summary: dict, inner: str) -> None:
-    """{"per_step": {f"{inner}_1s": v, ...}, ...} -> out[f"{name}_1s__per_step"] = v, ..."""
+def _sparse(plans: np.ndarray, t: _Targets, convention: PlanningConvention = OURS) -> dict:
+    """Sparse collision rates with the ego's real size (`sparse_collisions`' dict)."""
+    return {k: v.summary("col") for k, v in _sparse_sums(plans, t, convention).items()}
+
+
+def _flatten(out: dict, name: str, summary: dict, inner: str, suffix: str = "") -> None:
+    """{"per_step": {f"{inner}_1s": v, ...}, ...} -> out[f"{name}_1s__per_step{suffix}"] = v, ..."""
     for conv in CONVENTIONS:
         for h in HORIZONS:
-            out[f"{name}_{h}__{conv}"] = float(summary[conv][f"{inner}_{h}"])
+            out[f"{name}_{h}__{conv}{suffix}"] = float(summary[conv][f"{inner}_{h}"])
+
+
+def plan_sums(plans: np.ndarray, targets: _Targets, convention: PlanningConvention = OURS) -> dict[str, HorizonSums]:
+    """(F, 6, 2) plans of one episode -> {plan metric: HorizonSums} under `convention`."""
+    occ = occupancy_collision_sums(plans, targets.gt, targets.occ_boxes, targets.occ_valid, targets.gt_valid,
+                                   convention=convention)
+    sparse = _sparse_sums(plans, targets, convention)
+    return {"l2": l2_sums(plans, targets.gt, targets.gt_valid, convention), "obj_col": occ["obj_col"],
+            "obj_box_col": occ["obj_box_col"], "sparse_col": sparse["gt_masked"],
+            "sparse_col_unmasked": sparse["unmasked"]}
+
+
+def plan_columns(sums: dict[str, HorizonSums], suffix: str = "") -> dict:
+    """{plan metric: HorizonSums} -> the plan columns with `suffix`."""
+    out: dict = {}
+    for name, hs in sums.items():
+        _flatten(out, name, hs.summary(name), name, suffix)
+    return out
 
 
 def score_plans(plans: np.ndarray, targets: _Targets) -> dict:
-    """(F, 6, 2) plans of one episode -> the PLAN_COLUMNS."""
+    """(F, 6, 2) plans of one episode -> the PLAN_COLUMNS and PUBLISHED_PLAN_COLUMNS."""
     out: dict = {}
-    _flatten(out, "l2", l2_errors(plans, targets.gt, targets.gt_valid), "l2")
-    occ = occupancy_collisions(plans, targets.gt, targets.occ_boxes, targets.occ_valid, targets.gt_valid)
-    _flatten(out, "obj_col", occ["obj_col"], "obj_col")
-    _flatten(out, "obj_box_col", occ["obj_box_col"], "obj_box_col")
-    sparse = _sparse(plans, targets)
-    _flatten(out, "sparse_col", sparse["gt_masked"], "col")
-    _flatten(out, "sparse_col_unmasked", sparse["unmasked"], "col")
-    return {c: out[c] for c in PLAN_COLUMNS}
+    for suffix, convention in PLAN_CONVENTIONS.items():
+        out.update(plan_columns(plan_sums(plans, targets, convention), suffix))
+    return {c: out[c] for c in PLAN_COLUMNS + PUBLISHED_PLAN_COLUMNS}
 
 
-def _motion_frame(obs: dict, labels: dict, frame: int, predictions):
+def _motion_frame(obs: dict, labels: dict, frame: int, predictions, convention=MOTION_OURS):
     """One frame's `MotionFrameResult` against the observed agent slots."""
     real = np.asarray(obs["agents_mask"]) > 0.5
     agents_xy = np.asarray(obs["agents"], dtype=np.float64)[real, :2]
@@ -222,7 +306,29 @@ def _motion_frame(obs: dict, labels: dict, frame: int, predictions):
     pred_ids = np.asarray(predictions.agent_ids).reshape(-1)
     pred_xy = np.array([centre.get(int(i), (math.nan, math.nan)) for i in pred_ids], dtype=np.float64).reshape(-1, 2)
     return motion_frame_metrics(predictions.trajectories_xy_m, predictions.mode_scores, pred_xy,
-                                gt_trajs, gt_valid, agents_xy)
+                                gt_trajs, gt_valid, agents_xy, convention=convention)
+
+
+PERCEPTION_KEYS = ("boxes", "box_scores", "box_labels", "track_ids", "map_polylines", "map_scores", "map_labels")
+
+
+def _perception_frame(obs: dict, perception: dict):
+    """One frame's (detection, map, tracking) accumulations of `extras["perception"]` against the observation."""
+    missing = [k for k in PERCEPTION_KEYS if k not in perception]
+    if missing:
+        raise OpenLoopError(f"extras['perception'] lacks {missing} (needs {list(PERCEPTION_KEYS)})")
+    real = np.asarray(obs["agents_mask"]) > 0.5
+    agents = np.asarray(obs["agents"], dtype=np.float64)[real]
+    gt_boxes, gt_labels = agents[:, :7], np.rint(agents[:, 7]).astype(np.int64)
+    gt_ids = np.rint(np.asarray(obs["agent_ids"], dtype=np.float64)[real]).astype(np.int64)
+    map_real = np.asarray(obs["map_mask"]) > 0.5
+    gt_lines = np.asarray(obs["map_points"], dtype=np.float64)[map_real]
+    gt_types = np.rint(np.asarray(obs["map_types"], dtype=np.float64)[map_real]).astype(np.int64)
+    boxes, scores, labels = perception["boxes"], perception["box_scores"], perception["box_labels"]
+    det = detection_frame(boxes, scores, labels, gt_boxes, gt_labels)
+    trk = tracking_frame(boxes, scores, labels, perception["track_ids"], gt_boxes, gt_labels, gt_ids)
+    mp = map_frame(perception["map_polylines"], perception["map_scores"], perception["map_labels"], gt_lines, gt_types)
+    return det, mp, trk
 
 
 # ----------------------------------------------------------------------------------------------
@@ -241,7 +347,8 @@ def evaluate_open_loop(episode, policy) -> dict:
     targets = _Targets(episode)
     policy.reset(episode.meta.seed)
     plans = np.zeros((episode.frames, PLAN_STEPS, 2))
-    motion, act_time = [], 0.0
+    motion = {suffix: [] for suffix in MOTION_CONVENTIONS_BY_SUFFIX}
+    perception, act_time = [], 0.0
     for f in range(episode.frames):
         obs = episode.observation(f)
         t0 = time.perf_counter()
@@ -250,33 +357,65 @@ def evaluate_open_loop(episode, policy) -> dict:
         plans[f] = validate_waypoints(plan.waypoints_xy_m)
         predictions = getattr(plan, "predictions", None)
         if predictions is not None:
-            motion.append(_motion_frame(obs, episode.labels, f, predictions))
-    record = score_plans(plans, targets)
-    if motion:
-        record.update({k: float(v) for k, v in aggregate_motion(motion).items()})
+            for suffix, convention in MOTION_CONVENTIONS_BY_SUFFIX.items():
+                motion[suffix].append(_motion_frame(obs, episode.labels, f, predictions, convention))
+        extras = getattr(plan, "extras", None) or {}
+        if extras.get("perception") is not None:
+            perception.append(_perception_frame(obs, extras["perception"]))
+    record: dict = {}
+    accum: dict = {"version": ACCUM_VERSION, "horizon": {}, "motion": {}}
+    for suffix, convention in PLAN_CONVENTIONS.items():
+        sums = plan_sums(plans, targets, convention)
+        record.update(plan_columns(sums, suffix))
+        accum["horizon"][convention.name] = {k: v.to_list() for k, v in sums.items()}
+    for suffix, convention in MOTION_CONVENTIONS_BY_SUFFIX.items():
+        totals = motion_totals(motion[suffix])
+        accum["motion"][convention.name] = totals if motion[suffix] else None
+        values = motion_from_totals(totals, convention) if motion[suffix] else dict.fromkeys(MOTION_COLUMNS, math.nan)
+        record.update({f"{k}{suffix}": float(values[k]) for k in MOTION_COLUMNS})
+    if perception:
+        acc = PerceptionAccumulation.of_frames(*zip(*perception))
+        record.update(perception_metrics(acc))
+        record.update(perception_accum=acc.encode(), perception_frames=len(perception))
     else:
-        record.update({k: math.nan for k in MOTION_COLUMNS})
-    record.update(frames=int(episode.frames), act_time_s=float(act_time), motion_matching=MOTION_MATCHING)
+        record.update(dict.fromkeys(PERCEPTION_COLUMNS, math.nan), perception_accum="", perception_frames=0)
+    record.update(frames=int(episode.frames), act_time_s=float(act_time), motion_matching=MOTION_MATCHING,
+                  open_loop_accum=json.dumps(accum, allow_nan=True))
     return {c: record[c] for c in METRIC_COLUMNS}
 
 
-def ground_truth_audit(episode) -> dict:
-    """The logged expert trajectory's own collision rates, every test UNmasked (AUDIT_COLUMNS)."""
+def audit_sums(episode) -> dict[str, dict[str, HorizonSums]]:
+    """The logged trajectory's own collision sums, every test UNmasked, per convention name:
+    {"ours": {"gt_obj_col", "gt_obj_box_col", "gt_sparse_col"}, "published": {...}} (pool them across episodes)."""
     _check_episode(episode)
-    t = _Targets(episode)
+    targets = _Targets(episode)
+    return {c.name: _audit_sums(targets, c) for c in PLAN_CONVENTIONS.values()}
+
+
+def _audit_sums(t: _Targets, convention: PlanningConvention) -> dict[str, HorizonSums]:
+    occ = occupancy_collision_sums(t.gt, t.gt, t.occ_boxes, t.occ_valid, t.gt_valid, convention=convention)
+    return {"gt_obj_col": occ["gt_obj_col"], "gt_obj_box_col": occ["gt_obj_box_col"],
+            "gt_sparse_col": _sparse_sums(t.gt, t, convention)["gt"]}
+
+
+def ground_truth_audit(episode) -> dict:
+    """The logged expert trajectory's own collision rates, every test UNmasked (AUDIT_COLUMNS), both conventions."""
+    sums = audit_sums(episode)
     out: dict = {}
-    occ = occupancy_collisions(t.gt, t.gt, t.occ_boxes, t.occ_valid, t.gt_valid)
-    _flatten(out, "gt_obj_col", occ["gt_obj_col"], "obj_col")
-    _flatten(out, "gt_obj_box_col", occ["gt_obj_box_col"], "obj_box_col")
-    _flatten(out, "gt_sparse_col", _sparse(t.gt, t)["gt"], "col")
+    for suffix, convention in PLAN_CONVENTIONS.items():
+        for name, hs in sums[convention.name].items():
+            inner = name[len("gt_"):]
+            _flatten(out, name, hs.summary(inner), inner, suffix)
     out.update(frames=int(episode.frames), simulator=str(episode.meta.simulator))
     return {c: out[c] for c in AUDIT_COLUMNS}
 
 
 def empty_metrics() -> dict:
     """The metric columns of a record with nothing measured (a failed evaluation)."""
-    out = {c: math.nan for c in PLAN_COLUMNS + MOTION_COLUMNS}
-    out.update(frames=0, act_time_s=0.0, motion_matching=MOTION_MATCHING)
+    out = {c: math.nan for c in PLAN_COLUMNS + PUBLISHED_PLAN_COLUMNS + MOTION_COLUMNS + PUBLISHED_MOTION_COLUMNS
+           + PERCEPTION_COLUMNS}
+    out.update(perception_frames=0, frames=0, act_time_s=0.0, motion_matching=MOTION_MATCHING, open_loop_accum="",
+               perception_accum="")
     return out
 
 

@@ -10,6 +10,12 @@ of the policy's plans on the expert's drive. ``correlations`` are rows of
 ``eval.correlation.correlation_table`` (None: computed here with its default metrics). ``audit`` is a
 list of {simulator, metric, rate, frames}: the expert log's own collision rate under each open-loop
 collision metric.
+
+Open-loop rates are pooled over frames (every frame of a policy's episodes in one batch, from the
+records' ``open_loop_accum``), as the audit is; records without it fall back to the mean of their
+episode rates, marked with a dagger. Perception metrics are pooled per policy from the records'
+``perception_accum``. Our metric conventions are shown beside the published code's, and every
+choice (``open_loop_choices``, ``perception_choices`` of ``meta``, else the code's) is tabulated.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from eval.compare import convention_rows, parse_accum, perception_pooled, pooled_value
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, correlation_table, paired_points, rank_correlation
 
 # Leaderboard columns: (metric, header, aggregation). Open loop first, then closed loop per agents mode.
@@ -50,6 +57,18 @@ DEFAULT_SCATTER_CLOSED = ("episode_score", "collisions_at_fault", "progress")
 MODE_TITLES = {"reactive": "reactive agents", "non-reactive": "non-reactive agents (log replay)",
                OPEN_LOOP: "open loop"}
 DASH = "\u2014"
+DAGGER = "\u2020"  # a value reduced as the mean of episode rates (records without open_loop_accum)
+LEADERBOARD_PERCEPTION = (("det_map", "det mAP"), ("map_mean_ap", "map AP"))  # pooled per policy
+PERCEPTION_DETAIL = (
+    ("det_map", "mAP"), ("det_nds", "NDS*"), ("det_mate_m", "mATE m"), ("det_mase", "mASE"),
+    ("det_maoe_rad", "mAOE rad"), ("det_mave_mps", "mAVE m/s"), ("det_ap_vehicle", "AP vehicle"),
+    ("det_ap_pedestrian", "AP pedestrian"), ("det_ap_cyclist", "AP cyclist"), ("det_ap_static", "AP static"),
+    ("trk_amota", "AMOTA"), ("trk_amotp_m", "AMOTP m"), ("trk_id_switches", "IDS"), ("map_mean_ap", "map AP"),
+    ("map_ap_divider", "divider"), ("map_ap_crossing", "crossing"), ("map_ap_boundary", "boundary"),
+    ("map_ap_centerline", "centerline"), ("map_ap_0p5m", "AP 0.5 m"), ("map_ap_1p0m", "AP 1.0 m"),
+    ("map_ap_1p5m", "AP 1.5 m"),
+)
+CHOICE_KEYS = ("open_loop_choices", "perception_choices")  # meta keys shown in their own section
 
 CSS = """
 body { font-family: -apple-system, "Segoe UI", "DejaVu Sans", Helvetica, Arial, sans-serif; color: #1d2329;
@@ -211,7 +230,7 @@ def _header(run_dir: Path, records: list[dict], meta: dict) -> str:
             f"{m} {sum(r.get('agents') == m for r in records)}" for m in [OPEN_LOOP, *CLOSED_LOOP_MODES])),
         ("generated", _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")),
     ]
-    shown = {"suite", "seeds", "policies"}
+    shown = {"suite", "seeds", "policies", *CHOICE_KEYS}
     rows += [(k, v) for k, v in meta.items() if k not in shown]
     body = "".join(f"<tr><td class='key'>{_e(k)}</td><td>{_meta_value(v)}</td></tr>" for k, v in rows)
     return f"<table class='meta'>{body}</table>"
@@ -251,15 +270,32 @@ def _ol_fmt(metric: str, value: float) -> str:
     return _fmt(value, 2 if unit in ("m", "%") else 3, factor)
 
 
-def _leaderboard(records: list[dict], policies: list[str], modes: list[str]) -> str:
+def _ol_value(rows: list[dict], metric: str) -> tuple[float, bool]:
+    """(value, pooled): pooled over frames when every record has its open_loop_accum (as `eval.compare`),
+    else the mean of episode rates."""
+    if rows and all(parse_accum(r) is not None for r in rows):
+        return pooled_value(rows, metric), True
+    return _mean(r.get(metric) for r in rows), False
+
+
+def _ol_cell(rows: list[dict], metric: str) -> str:
+    v, pooled = _ol_value(rows, metric)
+    mark = "" if pooled or math.isnan(v) else f"<span class='muted' title='mean of episode rates'>{DAGGER}</span>"
+    return f"<td class='num'>{_ol_fmt(metric, v)}{mark}</td>"
+
+
+def _leaderboard(records: list[dict], policies: list[str], modes: list[str], perception: dict) -> str:
     ok = _ok(records)
     open_cols = list(OPEN_COLUMNS)
     head1 = ["<th class='name' rowspan='2'>policy</th>",
-             f"<th class='grp-open' colspan='{len(open_cols) + 1}'>open loop: the expert drives, the policy plans</th>"]
+             f"<th class='grp-open' colspan='{len(open_cols) + 1 + len(LEADERBOARD_PERCEPTION)}'>open loop: the "
+             "expert drives, the policy plans</th>"]
     head2 = ["<th class='grp-open'>ep.</th>"] + [
         f"<th class='grp-open' title='{_e(c)}'>{_wrap(_short(c)[0])}<br>"
         f"<span class='sub'>{_wrap(_short(c)[1])}</span></th>"
-        for c in open_cols]
+        for c in open_cols] + [
+        f"<th class='grp-open' title='{_e(c)}'>{_e(t)}<br><span class='sub'>pooled</span></th>"
+        for c, t in LEADERBOARD_PERCEPTION]
     for m in modes:
         head1.append(f"<th class='grp-{_e(m)}' colspan='{len(CLOSED_COLUMNS) + 1}'>closed loop, "
                      f"{_e(MODE_TITLES.get(m, m))}</th>")
@@ -272,7 +308,8 @@ def _leaderboard(records: list[dict], policies: list[str], modes: list[str]) -> 
         mine = [r for r in records if str(r.get("policy")) == p]
         olr = [r for r in _ok(mine) if r.get("agents") == OPEN_LOOP]
         cells = [f"<td class='name'>{_e(p)}</td>", f"<td class='num'>{len(olr) or DASH}</td>"]
-        cells += [f"<td class='num'>{_ol_fmt(c, _mean(r.get(c) for r in olr))}</td>" for c in open_cols]
+        cells += [_ol_cell(olr, c) for c in open_cols]
+        cells += [f"<td class='num'>{_fmt(perception.get(p, {}).get(c))}</td>" for c, _ in LEADERBOARD_PERCEPTION]
         for m in modes:
             allm = [r for r in mine if r.get("agents") == m]
             okm = [r for r in allm if r.get("status", "ok") == "ok"]
@@ -326,13 +363,103 @@ def _open_detail(records: list[dict], policies: list[str], modes: list[str]) -> 
             for prefix, _ in DETAIL_GROUPS:
                 for h in HORIZONS:
                     name = f"{prefix}_{h}__{conv}"
-                    cells.append(f"<td class='num'>{_ol_fmt(name, _mean(r.get(name) for r in mine))}</td>")
+                    cells.append(_ol_cell(mine, name))
             if conv == last:
-                cells += [f"<td class='num'>{_ol_fmt(c, _mean(r.get(c) for r in mine))}</td>" for c in MOTION_COLUMNS]
+                cells += [_ol_cell(mine, c) for c in MOTION_COLUMNS]
             rows.append("<tr>" + "".join(cells) + "</tr>")
         out.append(f"<h3>convention <code>{_e(conv)}</code> <span class='sub'>({_e(what)})</span></h3>"
                    f"<div class='scroll'><table><thead><tr>{head1}</tr><tr>{head2}</tr></thead>"
                    f"<tbody>{''.join(rows)}</tbody></table></div>")
+    return "".join(out)
+
+
+def _conventions(records: list[dict]) -> str:
+    rows = convention_rows(records)
+    if not rows:
+        return "<p class='note'>No open-loop records in this run.</p>"
+    shown = [r for r in rows if not r["same"] and not r.get("undefined")]
+    same = sorted({r["metric"] for r in rows if r["same"]} - {r["metric"] for r in shown})
+    note = ("<p class='note'>The same under both conventions here: " + ", ".join(f"<code>{_e(m)}</code>" for m in same)
+            + ".</p>") if same else ""
+    if not shown:
+        return note or "<p class='note'>No metric differs between the conventions (or none has values).</p>"
+    body = []
+    for r in shown:
+        m = r["metric"]
+        differs = DASH if _isnan(r["difference_lo"]) else ("yes" if r["differs"] else "no")  # no interval: 1 episode
+        d = DASH if _isnan(r["difference"]) else (
+            f"{_ol_fmt(m, r['difference'])} <span class='muted'>[{_ol_fmt(m, r['difference_lo'])}, "
+            f"{_ol_fmt(m, r['difference_hi'])}]</span>")
+        body.append(f"<tr><td class='name'>{_e(r['policy'])}</td><td class='name'>{_metric_header(m)}</td>"
+                    f"<td class='num'>{_ol_fmt(m, r['ours'])}</td><td class='num'>{_ol_fmt(m, r['published'])}</td>"
+                    f"<td class='num'>{d}</td><td>{differs}</td>"
+                    f"<td class='num'>{_ol_fmt(m, r['ours_episode_mean'])}</td>"
+                    f"<td class='num'>{_ol_fmt(m, r['published_episode_mean'])}</td></tr>")
+    head = ("<tr><th class='name' rowspan='2'>policy</th><th class='name' rowspan='2'>metric</th>"
+            "<th colspan='4'>pooled over frames</th><th colspan='2'>mean of episode rates</th></tr>"
+            "<tr><th>ours (METRICS.md)</th><th>published code</th><th>ours &minus; published [95 % CI]</th>"
+            "<th>differs</th><th>ours</th><th>published</th></tr>")
+    return (note + f"<div class='scroll'><table><thead>{head}</thead><tbody>{''.join(body)}</tbody></table></div>")
+
+
+def _perception(perception: dict, policies: list[str]) -> str:
+    from eval.metrics.perception import NDS_NOTE
+
+    order = [p for p in policies if p in perception] + [p for p in perception if p not in policies]
+    if not any(perception[p].get("frames") for p in order):
+        return ("<p class='note'>No perception output in this run: only policies that return "
+                "<code>extras['perception']</code> (SparseAD) are scored; the baselines have none.</p>")
+    head = "<th class='name'>policy</th><th>episodes</th><th>frames</th>" + "".join(
+        f"<th title='{_e(c)}'>{_e(t)}</th>" for c, t in PERCEPTION_DETAIL)
+    body = []
+    for p in order:
+        m = perception[p]
+        cells = [f"<td class='name'>{_e(p)}</td><td class='num'>{_e(m.get('episodes', 0))}</td>"
+                 f"<td class='num'>{_e(m.get('frames', 0))}</td>"]
+        cells += [f"<td class='num'>{_fmt(m.get(c), 0 if c == 'trk_id_switches' else 3)}</td>"
+                  for c, _ in PERCEPTION_DETAIL]
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return (f"<p class='note'>* {_e(NDS_NOTE)}.</p><div class='scroll'><table><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(body)}</tbody></table></div>")
+
+
+def _kv_table(items: dict) -> str:
+    rows = "".join(f"<tr><td class='key'>{_e(k)}</td><td>{_meta_value(v)}</td></tr>" for k, v in items.items())
+    return f"<table class='meta'>{rows}</table>"
+
+
+def _choices(meta: dict) -> str:
+    from eval.metrics.perception import PERCEPTION_CHOICES
+    from eval.open_loop import OPEN_LOOP_CHOICES
+
+    recorded = all(k in meta for k in CHOICE_KEYS)
+    ol = meta.get("open_loop_choices") or OPEN_LOOP_CHOICES
+    pc = meta.get("perception_choices") or PERCEPTION_CHOICES
+    out = [] if recorded else ["<p class='note'>This run's summary records no choices; shown are the current "
+                               "code's.</p>"]
+    conventions = ol.get("conventions", {}) if isinstance(ol, dict) else {}
+    if conventions:
+        rows = []
+        for name, c in conventions.items():
+            alts = c.get("alternatives", {}) if isinstance(c, dict) else {}
+            code = c.get("published_code", []) if isinstance(c, dict) else []
+            rows.append(
+                f"<tr><td class='name'><code>{_e(name)}</code></td><td>{_e(c.get('ours'))}</td>"
+                f"<td>{_e(c.get('published'))}</td><td>{_meta_value(c.get('metrics', []))}</td>"
+                f"<td>{_e('; '.join(code) if isinstance(code, list) else code)}</td>"
+                f"<td>{'<br>'.join(f'<code>{_e(k)}</code>: {_e(v)}' for k, v in alts.items())}</td></tr>")
+        out.append("<h3>Open-loop metric conventions</h3><p class='note'>Ours (METRICS.md) is the default in every "
+                   "column; the published code's variant is the column of the same name with the suffix "
+                   "<code>__published</code> (all of its choices at once). The published definitions are as we "
+                   "understand that code.</p>"
+                   "<div class='scroll'><table><thead><tr><th class='name'>choice</th><th>ours (default)</th>"
+                   "<th>published code</th><th>metrics</th><th>published code: file, function</th>"
+                   f"<th>alternatives</th></tr></thead><tbody>{''.join(rows)}</tbody></table></div>")
+    for key, title in (("reduction", "Reduction over episodes"), ("harness", "Open-loop harness choices"),
+                       ("columns", "Column names")):
+        if isinstance(ol, dict) and ol.get(key):
+            out.append(f"<h3>{_e(title)}</h3>{_kv_table(ol[key])}")
+    out.append(f"<h3>Perception choices</h3>{_kv_table(pc) if isinstance(pc, dict) else _meta_value(pc)}")
     return "".join(out)
 
 
@@ -607,23 +734,40 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     if correlations is None:
         correlations = correlation_table(records)
     correlations = list(correlations)
-    nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("scatter", "Open vs closed"),
+    nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("conventions", "Conventions"),
+           ("perception", "Perception"), ("scatter", "Open vs closed"),
            ("families", "Per family"), ("scenarios", "Per scenario"), ("audit", "Ground-truth audit"),
-           ("correlations", "Correlation table")]
+           ("correlations", "Correlation table"), ("choices", "Metric choices")]
+    perception = perception_pooled(records)
     parts.append("<nav>" + "".join(f"<a href='#{k}'>{_e(v)}</a>" for k, v in nav) + "</nav>")
     parts.append(f"<h2 id='meta'>Run</h2>{_header(run_dir, records, meta)}")
 
-    parts.append("<h2 id='leaderboard'>Leaderboard</h2><p class='note'>Means over ok episodes; policies sorted "
+    parts.append("<h2 id='leaderboard'>Leaderboard</h2><p class='note'>Open loop: pooled over the frames of a "
+                 f"policy's ok episodes ({DAGGER}: mean of episode rates, for records without open_loop_accum); "
+                 "closed loop: means over ok episodes; policies sorted "
                  f"by {_e(modes[0] if modes else '')} episode score. Open-loop L2 and collision rates are given "
                  "in both conventions where named (<code>per_step</code>: UniAD; "
                  "<code>running_mean</code>: ST-P3 / VAD); "
-                 "collision rates in %. Closed-loop columns are split by agents mode. Failed episodes in red.</p>")
-    parts.append(_leaderboard(records, policies, modes))
-    parts.append("<h3>Open loop in detail</h3><p class='note'>Means over episodes of the per-episode means over "
-                 "frames; L2 in m, collision rates in %. <code>obj_col</code> / <code>obj_box_col</code>: occupancy "
-                 "grid, unrotated ego box, frames where the expert's own log collides excluded; "
-                 "<code>sparse_col</code>: oriented boxes, the same mask; unmasked: without it.</p>")
+                 "collision rates in %; METRICS.md conventions (the published code's are under Conventions). "
+                 "Perception pooled per policy. Closed-loop columns are split by agents mode. Failed episodes in "
+                 "red.</p>")
+    parts.append(_leaderboard(records, policies, modes, perception))
+    parts.append("<h3>Open loop in detail</h3><p class='note'>Pooled over the frames of each policy's episodes "
+                 f"({DAGGER}: mean of episode rates); L2 in m, collision rates in %. <code>obj_col</code> / "
+                 "<code>obj_box_col</code>: occupancy grid, unrotated ego box, frames where the expert's own log "
+                 "collides excluded; <code>sparse_col</code>: oriented boxes, the same mask; unmasked: without it.</p>")
     parts.append(_open_detail(records, policies, modes))
+    parts.append("<h2 id='conventions'>Ours beside the published code</h2><p class='note'>Each open-loop metric "
+                 "under our conventions (METRICS.md) and under the published code's (ST-P3 / UniAD / VAD / "
+                 "SparseDrive for planning, ViP3D for motion, as we understand that code; the choices are tabulated "
+                 "under Metric choices), wherever the two differ. Interval: paired bootstrap over episodes, 95 % "
+                 "percentile; <i>differs</i> when it excludes 0.</p>")
+    parts.append(_conventions(records))
+    parts.append("<h2 id='perception'>Perception</h2><p class='note'>Detection and tracking: nuScenes protocols; "
+                 "map: MapTR protocol (AP over Chamfer thresholds 0.5 / 1.0 / 1.5 m); pooled over each policy's "
+                 "open-loop frames. &mdash;: not defined (no perception output, or the class is absent from the "
+                 "ground truth).</p>")
+    parts.append(_perception(perception, policies))
 
     parts.append("<h2 id='scatter'>Open loop against closed loop</h2><p class='note'>One point per (policy, scenario): "
                  "mean over seeds. Titles: Spearman ρ and Kendall τ-b at this level with paired-bootstrap 95 % "
@@ -650,7 +794,8 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     parts.append("<h2 id='audit'>Ground-truth audit</h2><p class='note'>The expert's logged trajectory scored as if "
                  "it were a plan: how often each open-loop collision metric calls the log itself a collision. "
                  "On nuScenes the occupancy metric gives about 10.3 % and the sparse metric 0.58 % (SparseAD "
-                 "appendix); this much of a policy's collision rate is metric artefact.</p>")
+                 "appendix); this much of a policy's collision rate is metric artefact. Reduced as the policies' "
+                 "rates (pooled over frames); <code>__published</code>: the published code's convention.</p>")
     parts.append(_audit(list(audit or [])))
 
     parts.append("<h2 id='correlations'>Correlation table</h2><p class='note'>Every open-loop metric against every "
@@ -662,6 +807,7 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "without ties, Spearman's from the t approximation, which overstates significance below about "
                  "10 points.</p>")
     parts.append(_corr_table(correlations))
+    parts.append(f"<h2 id='choices'>Metric choices</h2>{_choices(meta)}")
     return _page(title, "".join(parts))
 
 

@@ -134,7 +134,20 @@ class SparseADPolicy:
         keep = ((det.scores[0] > self.detection_score_threshold) & ~det.padding[0]).cpu().numpy()
         mkeep = ((mp.scores[0] > self.map_score_threshold) & ~mp.padding[0]).cpu().numpy()
         np_ = lambda x: x[0].float().cpu().numpy()  # noqa: E731
+        every = (~det.padding[0]).cpu().numpy()
+        map_every = (~mp.padding[0]).cpu().numpy()
         return {
+            # Every decoded (non-padding) query, unthresholded: what the perception metrics score
+            # (AP sweeps the score). Ego frame; see `eval.metrics.perception`.
+            "perception": {
+                "boxes": np_(det.boxes)[every],  # (n, 7) x, y, yaw, length, width, vx, vy
+                "box_scores": np_(det.scores)[every],
+                "box_labels": det.labels[0].cpu().numpy()[every],  # AgentClass
+                "track_ids": out.track_ids[0].cpu().numpy()[every],  # 0: not tracked
+                "map_polylines": np_(mp.points)[map_every],  # (m, S, 2)
+                "map_scores": np_(mp.scores)[map_every],
+                "map_labels": mp.labels[0].cpu().numpy()[map_every],  # MapElementType
+            },
             "boxes": np_(det.boxes)[keep],  # (n, 7) x, y, yaw, length, width, vx, vy
             "box_scores": np_(det.scores)[keep],
             "box_labels": det.labels[0].cpu().numpy()[keep],

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from eval.cli import main
@@ -61,6 +63,22 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert ("policy_scenario", "reactive") in levels and ("policy", "non-reactive") in levels
     html = (out / "report.html").read_text()
     assert "Ground-truth audit" in html and html.count("data:image/png;base64") >= 2
+    # The conventions, the perception table and the choices: printed, saved and reported.
+    for title in ("beside the published code's conventions", "Perception on the expert logs", "NDS here"):
+        assert title in text
+    assert {"open_loop_choices", "perception_choices", "conventions", "perception", "open_loop"} <= set(saved)
+    assert set(saved["open_loop"]) == {"pooled_over_frames", "mean_of_episode_rates"}
+    assert saved["open_loop_choices"]["reduction"]["used"] == "pooled_over_frames"
+    assert "fifth" in saved["perception_choices"]["nds"]
+    assert {a["reduction"] for a in saved["audit"]} == {"pooled_over_frames"}
+    assert any(a["metric"].endswith("__published") for a in saved["audit"])
+    assert all(math.isnan(v) for k, v in saved["perception"]["constant-velocity"].items() if k.startswith("det_"))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["open_loop_choices"] == saved["open_loop_choices"]
+    assert summary["perception_choices"] == saved["perception_choices"]
+    for heading in ("Ours beside the published code", "Metric choices", "Open-loop metric conventions",
+                    "Perception choices", "No perception output in this run"):
+        assert heading in html
     records = ResultsStore(out).records()
     assert {r["agents"] for r in records} == {"reactive", "non-reactive", "open-loop"}
     # rerunning resumes: nothing new to run, same records
@@ -68,3 +86,94 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
                  "--workers", "1", "--bootstrap", "200"]) == 0
     assert len(ResultsStore(out).records()) == len(records)
     assert main(["report", str(out)]) == 0
+
+
+# ---- reductions, conventions and perception from records: hand-computed ---------------------------
+def _record(policy, l2_sums, l2_counts, pub_sums=None, ade=None, matched=None, seed=0, perception=""):
+    """An ok open-loop record whose open_loop_accum holds these per-waypoint L2 sums / counts and motion totals."""
+    def motion(total, n):
+        return None if total is None else {"sum_min_ade_m": total, "sum_min_fde_m": total, "num_matched": n,
+                                           "num_misses": 0, "num_hits": n, "num_false_positives": n, "num_gt": n}
+    pub = pub_sums if pub_sums is not None else l2_sums
+    accum = {"version": 1, "horizon": {"ours": {"l2": [[l2_sums] * 6, [l2_counts] * 6]},
+                                       "published": {"l2": [[pub] * 6, [l2_counts] * 6]}},
+             "motion": {"ours": motion(ade, matched), "published": motion(ade, matched)}}
+    own = l2_sums / l2_counts
+    return {"policy": policy, "scenario": "s", "seed": seed, "agents": "open-loop", "status": "ok",
+            "l2_avg__running_mean": own, "l2_avg__per_step": own, "l2_avg__running_mean__published": pub / l2_counts,
+            "min_ade_m": math.nan if ade is None else ade / matched, "open_loop_accum": json.dumps(accum),
+            "perception_accum": perception}
+
+
+def test_open_loop_rates_pooled_over_frames_and_as_the_mean_of_episode_rates():
+    from eval.compare import open_loop_means
+
+    # Episode A: 1 frame, 1 m at every waypoint; episode B: 2 frames, 3 m each (sums 6 of 2).
+    records = [_record("p", 1.0, 1, ade=1.0, matched=1), _record("p", 6.0, 2, ade=6.0, matched=2, seed=1)]
+    pooled = open_loop_means(records)["p"]
+    assert pooled["l2_avg__running_mean"] == pytest.approx(7.0 / 3) and pooled["episodes"] == 2
+    assert pooled["min_ade_m"] == pytest.approx(7.0 / 3)  # (1 + 6) m over 3 matched agents
+    mean = open_loop_means(records, "mean_of_episode_rates")["p"]
+    assert mean["l2_avg__running_mean"] == pytest.approx(2.0) and mean["min_ade_m"] == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="unknown reduction"):
+        open_loop_means(records, "median")
+    # A record without open_loop_accum (an older store) cannot be pooled: the policy falls back, named; failed
+    # records never count.
+    old = open_loop_means([{**records[0], "open_loop_accum": None}, records[1]])["p"]
+    assert old["reduction"] == "mean_of_episode_rates" and old["l2_avg__running_mean"] == pytest.approx(2.0)
+    assert open_loop_means(records)["p"]["reduction"] == "pooled_over_frames"
+    assert open_loop_means(records + [{**records[0], "status": "failed"}])["p"]["episodes"] == 2
+
+
+def test_conventions_rows_with_a_paired_bootstrap_interval():
+    from eval.compare import convention_rows
+
+    # The published L2 is 1 m larger at every waypoint of every frame: ours - published = -1 in every resample.
+    records = [_record("p", 1.0, 1, pub_sums=2.0), _record("p", 6.0, 2, pub_sums=8.0, seed=1)]
+    rows = {r["metric"]: r for r in convention_rows(records, n_boot=200)}
+    r = rows["l2_avg__running_mean"]
+    assert (r["ours"], r["published"]) == pytest.approx((7.0 / 3, 10.0 / 3))
+    assert (r["difference"], r["difference_lo"], r["difference_hi"]) == pytest.approx((-1.0, -1.0, -1.0))
+    assert r["differs"] and not r["same"] and r["reduction"] == "pooled_over_frames"
+    assert r["ours_episode_mean"] == pytest.approx(2.0) and r["published_episode_mean"] == pytest.approx(3.0)
+    # Same numbers under both conventions, and metrics nobody has (motion without predictions).
+    same = {m["metric"]: m for m in convention_rows([_record("p", 1.0, 1), _record("p", 2.0, 1, seed=1)], 50)}
+    assert same["l2_avg__per_step"]["same"] and not same["l2_avg__per_step"]["differs"]
+    assert same["min_ade_m"]["undefined"]
+
+
+def test_perception_pooled_per_policy():
+    from eval.compare import perception_pooled
+    from eval.metrics.perception import MapAccumulation, PerceptionAccumulation, TrackingSequence, detection_frame
+
+    car = np.array([[10.0, 0.0, 0.0, 4.0, 2.0, 5.0, 0.0]])
+    far = car + [20.0, 0, 0, 0, 0, 0, 0]
+
+    def accum(pred, score):
+        frame = detection_frame(pred, [score], [0], car, [0])
+        return PerceptionAccumulation.of_frames([frame], [MapAccumulation.empty()], [TrackingSequence.empty()]).encode()
+
+    # A TP (0.9) in one episode, a FP (0.95) in the other, one car each: pooled AP 8.2 / 81 (see the metric tests).
+    records = [_record("sparse", 1.0, 1, perception=accum(car, 0.9)),
+               _record("sparse", 1.0, 1, perception=accum(far, 0.95), seed=1), _record("cv", 1.0, 1)]
+    pooled = perception_pooled(records)
+    assert pooled["sparse"]["det_ap_vehicle"] == pytest.approx(8.2 / 81)
+    assert pooled["sparse"]["episodes"] == 2 and pooled["sparse"]["frames"] == 2
+    assert pooled["cv"]["episodes"] == 0 and math.isnan(pooled["cv"]["det_map"])  # absent, not zero
+
+
+def test_the_audit_pools_over_frames_or_averages_episode_rates():
+    from eval.compare import reduce_audit
+    from eval.metrics.open_loop import HorizonSums
+
+    def sums(collisions, frames):  # one collision count at every waypoint
+        h = HorizonSums(np.full(6, float(collisions)), np.full(6, frames))
+        return {c: {"gt_obj_col": h, "gt_obj_box_col": h, "gt_sparse_col": h} for c in ("ours", "published")}
+
+    # Episode A: 1 collision in 10 frames; B: 0 in 30. Pooled 1 / 40; the mean of episode rates (0.1 + 0) / 2.
+    rows = reduce_audit({"sim": [(sums(1, 10), 10), (sums(0, 30), 30)]})
+    box = next(r for r in rows if r["metric"] == "obj_box_col_avg__per_step")
+    assert box["rate"] == box["rate_pooled"] == pytest.approx(0.025) and box["rate_episode_mean"] == pytest.approx(0.05)
+    assert box["frames"] == 40 and box["episodes"] == 2
+    mean_rows = reduce_audit({"sim": [(sums(1, 10), 10), (sums(0, 30), 30)]}, "mean_of_episode_rates")
+    assert next(r for r in mean_rows if r["metric"] == "obj_box_col_avg__per_step")["rate"] == pytest.approx(0.05)

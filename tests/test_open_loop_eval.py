@@ -10,8 +10,11 @@ import pytest
 
 from envs.scene import AgentClass
 from envs.trajectory import PREDICTION_MODES, AgentPredictions, PlannedTrajectory
-from eval.metrics.open_loop import MOTION_MATCHING
+from eval.metrics.open_loop import MOTION_MATCHING, PUBLISHED, l2_errors
+from eval.metrics.perception import PERCEPTION_COLUMNS, PerceptionAccumulation, perception_metrics
 from eval.open_loop import (
+    EPISODE_MEAN,
+    OPEN_LOOP_CHOICES,
     OpenLoopError,
     PrivilegedPolicyError,
     _sparse,
@@ -25,20 +28,32 @@ from eval.policies import make_policy
 CONVS = ("per_step", "running_mean")
 HS = ("1s", "2s", "3s", "avg")
 PLAN_METRICS = ("l2", "obj_col", "obj_box_col", "sparse_col", "sparse_col_unmasked")
-EXPECTED_COLUMNS = {f"{m}_{h}__{c}" for c in CONVS for h in HS for m in PLAN_METRICS} | {
-    "min_ade_m", "min_fde_m", "miss_rate", "epa", "frames", "act_time_s", "motion_matching"}
-AUDIT_COLUMNS = {f"gt_{m}_{h}__{c}" for c in CONVS for h in HS for m in ("obj_col", "obj_box_col", "sparse_col")}
+MOTION = ("min_ade_m", "min_fde_m", "miss_rate", "epa")
+OURS_PLAN = {f"{m}_{h}__{c}" for c in CONVS for h in HS for m in PLAN_METRICS}
+PUBLISHED_PLAN = {f"{k}__published" for k in OURS_PLAN}
+EXPECTED_COLUMNS = OURS_PLAN | PUBLISHED_PLAN | set(MOTION) | {f"{m}__published" for m in MOTION} | set(
+    PERCEPTION_COLUMNS) | {"perception_frames", "frames", "act_time_s", "motion_matching", "open_loop_accum",
+                           "perception_accum"}
+AUDIT_OURS = {f"gt_{m}_{h}__{c}" for c in CONVS for h in HS for m in ("obj_col", "obj_box_col", "sparse_col")}
+AUDIT_COLUMNS = AUDIT_OURS | {f"{k}__published" for k in AUDIT_OURS}
 
 
 @pytest.fixture(scope="session")
-def episode(tmp_path_factory):
+def collected(tmp_path_factory):
+    """(the episode, its logs folder): a real expert log of merge, seed 0."""
     from eval.collect import CollectTask, collect_episode
     from sparsead.dataset import load_episode
 
-    task = CollectTask("merge", 0, "test", "expert", str(tmp_path_factory.mktemp("open_loop_data")))
+    root = tmp_path_factory.mktemp("open_loop_data")
+    task = CollectTask("merge", 0, "test", "expert", str(root))
     record = collect_episode(task)
     assert record["status"] == "ok", record["error"]
-    return load_episode(task.path)
+    return load_episode(task.path), root
+
+
+@pytest.fixture(scope="session")
+def episode(collected):
+    return collected[0]
 
 
 # ---------------------------------------------------------------------------------------------- test policies
@@ -80,6 +95,39 @@ class PerfectPredictor(ReplayFuture):
         scores = np.full((len(ids), PREDICTION_MODES), 1.0 / PREDICTION_MODES)
         plan = super().act(observation)
         return PlannedTrajectory(plan.waypoints_xy_m, AgentPredictions(ids, trajs, scores))
+
+
+class ScaledFuture(ReplayFuture):
+    """Plays back the logged future stretched by 1.5: an error that grows along the horizon."""
+
+    def act(self, observation):
+        plan = PlannedTrajectory(1.5 * self.future[self.frame])
+        self.frame += 1
+        return plan
+
+
+class PerfectPerceiver(ReplayFuture):
+    """Replays the future and reports, as extras["perception"], exactly what the observation shows."""
+
+    def __init__(self, labels, drop_key=None):
+        super().__init__(labels, name="perfect-perceiver")
+        self.drop_key = drop_key
+
+    def act(self, observation):
+        plan = super().act(observation)
+        real = observation["agents_mask"] > 0.5
+        agents = observation["agents"][real]
+        lines = observation["map_mask"] > 0.5
+        perception = {
+            "boxes": agents[:, :7], "box_scores": np.full(int(real.sum()), 0.9),
+            "box_labels": np.rint(agents[:, 7]).astype(np.int64),
+            "track_ids": np.rint(observation["agent_ids"][real]).astype(np.int64),
+            "map_polylines": observation["map_points"][lines], "map_scores": np.full(int(lines.sum()), 0.8),
+            "map_labels": np.rint(observation["map_types"][lines]).astype(np.int64),
+        }
+        if self.drop_key:
+            perception.pop(self.drop_key)
+        return PlannedTrajectory(plan.waypoints_xy_m, extras={"perception": perception})
 
 
 class Failing:
@@ -134,6 +182,93 @@ def test_columns_are_exactly_the_documented_ones(episode):
     assert set(record) == EXPECTED_COLUMNS
     assert record["frames"] == episode.frames
     assert record["motion_matching"] == MOTION_MATCHING
+    assert set(OPEN_LOOP_CHOICES) == {"harness", "columns", "conventions", "reduction"}
+    assert OPEN_LOOP_CHOICES["reduction"]["used"] == "pooled_over_frames"
+    assert EPISODE_MEAN in OPEN_LOOP_CHOICES["reduction"]["alternatives"]
+    assert {"gt_mask_denominator", "obj_col_gt_mask", "partial_future", "occupancy_raster", "sparse_box_centre",
+            "sparse_heading", "motion_matching", "epa_clip", "miss", "invalid_last_step"} <= set(
+        OPEN_LOOP_CHOICES["conventions"])
+
+
+def test_published_columns_apply_the_published_conventions(episode):
+    # A plan stretched by 1.5: the published L2 (VAD / SparseDrive) leaves out the frames whose logged future is
+    # incomplete (the last 2.5 s of the log); computed directly on the complete frames it is the same number.
+    record = evaluate_open_loop(episode, ScaledFuture(episode.labels))
+    gt = np.asarray(episode.labels["ego_future_xy_m"], dtype=np.float64)
+    valid = np.asarray(episode.labels["ego_future_valid"], dtype=bool)
+    complete = valid.all(axis=1)
+    assert 0 < complete.sum() < len(complete)
+    direct = l2_errors(1.5 * gt[complete], gt[complete])
+    ours = l2_errors(1.5 * gt, gt, valid)
+    for c in CONVS:
+        for h in HS:
+            assert record[f"l2_{h}__{c}__published"] == pytest.approx(direct[c][f"l2_{h}"])
+            assert record[f"l2_{h}__{c}"] == pytest.approx(ours[c][f"l2_{h}"])
+    assert record["l2_avg__running_mean"] != pytest.approx(record["l2_avg__running_mean__published"])
+    # Replaying the future: the published GT mask keeps masked steps as zeros, so every masked rate is 0 too.
+    replay = evaluate_open_loop(episode, ReplayFuture(episode.labels))
+    for c in CONVS:
+        for m in ("obj_col", "obj_box_col", "sparse_col"):
+            assert replay[f"{m}_avg__{c}__published"] == 0.0
+    assert all(0.0 <= record[k] <= 1.0 for k in PUBLISHED_PLAN if not k.startswith("l2"))
+
+
+def test_a_perfect_perceiver_scores_one_and_baselines_have_no_perception(episode, tmp_path):
+    from eval.compare import perception_pooled
+    from eval.store import ResultsStore
+
+    record = evaluate_open_loop(episode, PerfectPerceiver(episode.labels))
+    assert record["perception_frames"] == episode.frames
+    assert record["det_map"] == pytest.approx(1.0) and record["det_nds"] == pytest.approx(1.0)
+    assert (record["det_mate_m"], record["det_mase"], record["det_maoe_rad"], record["det_mave_mps"]) == \
+        pytest.approx((0.0, 0.0, 0.0, 0.0), abs=1e-6)
+    assert record["trk_amota"] == pytest.approx(1.0) and record["trk_id_switches"] == 0.0
+    assert record["trk_amotp_m"] == pytest.approx(0.0, abs=1e-6)
+    assert record["map_mean_ap"] == pytest.approx(1.0) and record["map_ap_0p5m"] == pytest.approx(1.0)
+    # The stored accumulation gives the record's own values back.
+    back = perception_metrics(PerceptionAccumulation.decode(record["perception_accum"]))
+    assert back == pytest.approx({k: record[k] for k in PERCEPTION_COLUMNS}, nan_ok=True)
+    # Through the results store (Parquet, DuckDB) and pooled per policy: the same values.
+    store = ResultsStore(tmp_path / "run")
+    store.write(open_loop_record(episode, "perfect", PerfectPerceiver(episode.labels)))
+    pooled = perception_pooled(store.records())["perfect"]
+    assert pooled["episodes"] == 1 and pooled["frames"] == episode.frames
+    assert {k: pooled[k] for k in PERCEPTION_COLUMNS} == pytest.approx({k: record[k] for k in PERCEPTION_COLUMNS},
+                                                                       nan_ok=True)
+    cv = evaluate_open_loop(episode, make_policy("constant-velocity"))
+    assert all(math.isnan(cv[k]) for k in PERCEPTION_COLUMNS)
+    assert cv["perception_accum"] == "" and cv["perception_frames"] == 0
+    broken = open_loop_record(episode, "broken", PerfectPerceiver(episode.labels, drop_key="track_ids"))
+    assert broken["status"] == "failed" and "track_ids" in broken["error"]
+
+
+def test_one_episode_pooled_equals_its_own_columns(episode):
+    from eval.compare import pooled_value
+
+    for policy in (PerfectPredictor(episode.labels, extra_unknown_agent=True), make_policy("constant-velocity")):
+        record = {**open_loop_record(episode, "p", policy)}
+        assert record["status"] == "ok"
+        for k in OURS_PLAN | PUBLISHED_PLAN | set(MOTION) | {f"{m}__published" for m in MOTION}:
+            v = pooled_value([record], k)
+            assert v == pytest.approx(record[k], nan_ok=True), k
+
+
+def test_the_audit_is_reduced_like_the_policies(collected):
+    from eval.compare import ground_truth_audit as audit_logs
+
+    episode, root = collected
+    per_episode = ground_truth_audit(episode)
+    rows = audit_logs(root)
+    assert {r["metric"] for r in rows} == {f"{m}{s}" for m in (
+        "obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "sparse_col_avg__running_mean",
+        "obj_col_avg__per_step", "obj_box_col_avg__per_step", "sparse_col_avg__per_step") for s in ("", "__published")}
+    for r in rows:  # one episode: pooled and the mean of episode rates are its own rate
+        assert r["reduction"] == "pooled_over_frames" and r["episodes"] == 1
+        assert r["rate"] == r["rate_pooled"] == pytest.approx(per_episode[f"gt_{r['metric']}"])
+        assert r["rate_episode_mean"] == pytest.approx(r["rate"])
+    assert {r["reduction"] for r in audit_logs(root, reduction=EPISODE_MEAN)} == {EPISODE_MEAN}
+    with pytest.raises(ValueError, match="unknown reduction"):
+        audit_logs(root, reduction="median")
 
 
 def test_replaying_the_future_scores_zero_l2_and_the_audit_rates(episode):
@@ -214,7 +349,7 @@ def test_constant_lateral_offset_gives_l2_of_exactly_one(episode):
 def test_constant_velocity_gives_finite_values(episode):
     record = evaluate_open_loop(episode, make_policy("constant-velocity"))
     values = plan_values(record)
-    assert len(values) == 40
+    assert len(values) == 80  # 40 ours, 40 published
     assert all(np.isfinite(v) for v in values.values()), values
     assert record["l2_3s__per_step"] > record["l2_1s__per_step"] > 0.0
     assert all(0.0 <= v <= 1.0 for k, v in values.items() if not k.startswith("l2"))
@@ -259,6 +394,7 @@ def test_the_expert_is_refused_by_name(episode):
 def test_audit_columns_exist_and_are_rates(episode):
     audit = ground_truth_audit(episode)
     assert set(audit) == AUDIT_COLUMNS | {"frames", "simulator"}
+    assert PUBLISHED.name == "published"
     assert audit["frames"] == episode.frames and audit["simulator"] == "highway-env"
     assert all(0.0 <= audit[k] <= 1.0 for k in AUDIT_COLUMNS)
 

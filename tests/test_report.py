@@ -2,6 +2,7 @@ import math
 import re
 
 import numpy as np
+import pytest
 
 from eval.correlation import correlation_table
 from eval.report import write_report
@@ -145,3 +146,63 @@ def test_render_says_when_chromium_is_missing(tmp_path, monkeypatch):
     with pytest.raises(render.ChromiumNotFound, match="apt-get install -y chromium"):
         render.render_html_to_png(page, tmp_path / "r.png")
     assert render.main([str(page), str(tmp_path / "r.png")]) == 1
+
+
+def _with_accumulations(records):
+    """constant-velocity's open-loop records get open_loop_accum (ours and published L2 sums); the expert's a
+    perception accumulation; the others keep none (their open-loop cells fall back to episode means)."""
+    import json
+
+    from eval.metrics.perception import MapAccumulation, PerceptionAccumulation, TrackingSequence, detection_frame
+
+    car = np.array([[10.0, 0.0, 0.0, 4.0, 2.0, 5.0, 0.0]])
+    out, k = [], 0
+    for r in records:
+        r = dict(r)
+        if r["agents"] == "open-loop" and r["policy"] == "constant-velocity":
+            sums, counts = (10.0, 10) if k == 0 else (3.0, 1)  # 1 m over 10 frames, then 3 m over 1 frame, x3
+            k += 1
+            r["open_loop_accum"] = json.dumps({"version": 1, "horizon": {
+                "ours": {"l2": [[sums] * 6, [counts] * 6]}, "published": {"l2": [[2 * sums] * 6, [counts] * 6]}},
+                "motion": {"ours": None, "published": None}})
+            r["l2_avg__running_mean"] = sums / counts
+            r["l2_avg__running_mean__published"] = 2 * sums / counts
+        if r["agents"] == "open-loop" and r["policy"] == "expert":
+            frame = detection_frame(car, [0.9], [0], car, [0])
+            r["perception_accum"] = PerceptionAccumulation.of_frames(
+                [frame], [MapAccumulation.empty()], [TrackingSequence.empty()]).encode()
+        out.append(r)
+    return out
+
+
+def test_report_pools_open_loop_shows_conventions_perception_and_choices(tmp_path):
+    from eval.metrics.perception import PERCEPTION_CHOICES
+    from eval.open_loop import OPEN_LOOP_CHOICES
+    from eval.report import _ol_value
+
+    records = _with_accumulations(synthetic_records())
+    cv = [r for r in records if r["agents"] == "open-loop" and r["policy"] == "constant-velocity"]
+    assert _ol_value(cv, "l2_avg__running_mean") == (pytest.approx((10.0 + 9.0) / 13), True)  # pooled, not 2.5
+    ev = [r for r in records if r["agents"] == "open-loop" and r["policy"] == EVIL]
+    assert _ol_value(ev, "l2_avg__running_mean")[1] is False  # no accumulation: the mean of episode rates
+    meta = {**META, "open_loop_choices": OPEN_LOOP_CHOICES, "perception_choices": PERCEPTION_CHOICES}
+    small = {"scatter_open": ("l2_avg__running_mean",), "scatter_closed": ("episode_score",)}  # fewer figures
+    text = write_report(tmp_path, records, [], AUDIT, meta, **small).read_text(encoding="utf-8")
+    for heading in ("Ours beside the published code", "Perception", "Metric choices", "Open-loop metric conventions",
+                    "Reduction over episodes", "Perception choices"):
+        assert heading in text
+    assert "1.46" in text and "\u2020" in text  # pooled L2 of constant-velocity; daggers for the others
+    # ours 19 / 13 beside published 38 / 13: the difference -1.46 m, the same in every resample
+    assert "-1.46" in text and "2.92" in text
+    assert "count_as_no_collision" in text and "planning_eval.py" in text and "ViP3D" in text
+    assert "fifth TP term" in text and "mATE" in text  # NDS is shown with its note
+    assert "This run's summary records no choices" not in text
+    bare = write_report(tmp_path / "bare", [r for r in records if r["agents"] == "open-loop"], [], AUDIT,
+                        META).read_text(encoding="utf-8")
+    assert "This run's summary records no choices; shown are the current code's" in bare
+    assert "open_loop_choices" not in _header_rows(text)  # tabulated in its own section, not in the run header
+
+
+def _header_rows(text: str) -> str:
+    start = text.index("<h2 id='meta'>")
+    return text[start:text.index("<h2 id='leaderboard'>")]

@@ -241,3 +241,53 @@ def test_command_batched():
     futures = np.zeros((3, 6, 2))
     futures[:, -1, 1] = [2.0, -2.0, 1.99]
     assert command_from_future(futures).tolist() == [Command.LEFT, Command.RIGHT, Command.STRAIGHT]
+
+
+# ---- input checks and the raster shortcut --------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_waypoints_are_refused_naming_the_argument(bad):
+    # Before the check, a NaN plan passed every separating-axis test: a "collision" with a box 50 m away.
+    plan = _straight()
+    plan[0, 2, 1] = bad
+    gt = _straight()
+    boxes, valid = _agents_at({2: [50.0, 50.0, 0.0, 1.0, 1.0]})
+    for fn in (lambda p, g: l2_errors(p, g), lambda p, g: occupancy_collisions(p, g, boxes, valid),
+               lambda p, g: sparse_collisions(p, g, boxes, valid)):
+        with pytest.raises(ValueError, match=r"^plans has 1 non-finite .* sample 0, waypoint 2"):
+            fn(plan, gt)
+        with pytest.raises(ValueError, match=r"^gt_plans has 1 non-finite"):
+            fn(gt, plan)
+    with pytest.raises(ValueError, match="plans"):
+        sparse_collision_flags(plan, boxes, valid)
+    boxes[0, 2, 0, 0] = np.nan  # a valid agent box with NaN is refused too; an invalid one is ignored
+    with pytest.raises(ValueError, match="agent_boxes"):
+        sparse_collision_flags(gt, boxes, valid)
+    assert not sparse_collision_flags(gt, boxes, np.zeros_like(valid)).any()
+
+
+@pytest.mark.parametrize("raster", ["cell_centre_in_box", "polygon_fill"])
+def test_collision_flags_equal_a_lookup_in_the_full_raster(raster):
+    """The vectorised test evaluates only the cells the ego can touch; a full 200 x 200 raster gives the same."""
+    from eval.metrics.open_loop import BevGrid, OccupancyEgo
+
+    rng = np.random.default_rng(7)
+    b, n = 4, 6
+    plans = np.stack([rng.uniform(0, 12, (b, 6)), rng.uniform(-4, 4, (b, 6))], -1)
+    boxes = np.stack([rng.uniform(-2, 16, (b, 6, n)), rng.uniform(-5, 5, (b, 6, n)), rng.uniform(-3, 3, (b, 6, n)),
+                      rng.uniform(0.2, 5.0, (b, 6, n)), rng.uniform(0.2, 2.5, (b, 6, n))], -1)
+    valid = rng.random((b, 6, n)) < 0.8
+    grid, ego = BevGrid(), OccupancyEgo()
+    obj_col, obj_box_col = occupancy_collision_flags(plans, boxes, valid, raster=raster)
+    centres = grid.cell_centre(np.arange(grid.num_cells))
+    cx, cy = np.meshgrid(centres, centres, indexing="ij")
+    for i in range(b):
+        for t in range(6):
+            occ = rasterise_boxes(boxes[i, t], valid[i, t], raster=raster)
+            x, y = plans[i, t]
+            assert obj_col[i, t] == occ[grid.cell_index(x), grid.cell_index(y)]
+            under = (np.abs(cx - x - ego.centre_ahead_m) <= ego.length_m / 2 + 1e-9) & (
+                np.abs(cy - y) <= ego.width_m / 2 + 1e-9)
+            assert obj_box_col[i, t] == (occ & under).any()
+    assert obj_box_col.any() and not obj_box_col.all()  # the case exercises both outcomes

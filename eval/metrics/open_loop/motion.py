@@ -31,6 +31,19 @@ Choices (named here and returned in every result as ``MotionFrameResult.matching
   a hit when the matched agent's minFDE is < ``HIT_THRESHOLD_M``.
 - EPA (ViP3D) = (hits - 0.5 * false positives) / evaluable ground-truth agents, false positives
   being the predicted agents left unmatched. Empty denominators give NaN, never an error.
+
+Conventions (``MotionConvention``; ``MOTION_OURS`` is the default, ``MOTION_PUBLISHED`` is ViP3D's
+evaluation script as we understand it; `MOTION_CONVENTION_CHOICES` names every field):
+
+- ``matching``: ``greedy_by_confidence`` (above) or ``hungarian`` (the assignment of predictions
+  to ground truth that maximises the number of pairs closer than 2 m, then minimises their total
+  centre distance; scipy's linear_sum_assignment).
+- ``epa_clip``: ours reports EPA as is (it can be negative); ViP3D clips it at 0.
+- ``miss``: ours, a miss when every mode's largest pointwise error exceeds 2 m (METRICS.md);
+  ViP3D's, a miss when minFDE > 2 m.
+- ``invalid_last_step``: ours keeps a ground-truth agent with at least one valid future step
+  (FDE at its last valid step); ViP3D's drops ground-truth agents whose last future step is
+  invalid before matching (a prediction of such an agent is then unmatched, a false positive).
 """
 
 from __future__ import annotations
@@ -50,6 +63,60 @@ HIT_THRESHOLD_M = 2.0  # EPA: a matched agent is a hit when its minFDE is below 
 EPA_FALSE_POSITIVE_WEIGHT = 0.5
 MOTION_MATCHING = "greedy_by_confidence"
 MOTION_MIN_OVER_MODES = "independent"
+GREEDY, HUNGARIAN = "greedy_by_confidence", "hungarian"
+MISS_ALL_MODES_MAX, MISS_MIN_FDE = "every_mode_max_pointwise_error", "min_fde"
+KEEP_PARTIAL, DROP_INVALID_LAST = "keep_if_any_valid_step", "drop_if_last_step_invalid"
+_UNMATCHABLE_COST = 1e9  # Hungarian cost of a pair at or beyond the match distance (never kept)
+
+
+@dataclass(frozen=True)
+class MotionConvention:
+    """The motion-metric choices where ours (METRICS.md) and ViP3D's script differ (module docstring)."""
+
+    name: str = "custom"
+    matching: str = GREEDY
+    epa_clip: bool = False
+    miss: str = MISS_ALL_MODES_MAX
+    invalid_last_step: str = KEEP_PARTIAL
+
+    def __post_init__(self) -> None:
+        for field_name, allowed in (("matching", (GREEDY, HUNGARIAN)), ("miss", (MISS_ALL_MODES_MAX, MISS_MIN_FDE)),
+                                    ("invalid_last_step", (KEEP_PARTIAL, DROP_INVALID_LAST))):
+            if getattr(self, field_name) not in allowed:
+                raise ValueError(f"MotionConvention.{field_name} must be one of {allowed}, "
+                                 f"got {getattr(self, field_name)!r}")
+
+
+MOTION_OURS = MotionConvention(name="ours")
+MOTION_PUBLISHED = MotionConvention(name="published", matching=HUNGARIAN, epa_clip=True, miss=MISS_MIN_FDE,
+                                    invalid_last_step=DROP_INVALID_LAST)
+MOTION_CONVENTIONS = {MOTION_OURS.name: MOTION_OURS, MOTION_PUBLISHED.name: MOTION_PUBLISHED}
+_VIP3D = "ViP3D prediction metrics script (EPA, minADE / minFDE / MR), as we understand it"
+MOTION_CONVENTION_CHOICES: dict[str, dict] = {
+    "motion_matching": {
+        "alternatives": {GREEDY: "predictions in decreasing confidence each take the nearest unmatched ground "
+                                 "truth closer than 2 m",
+                         HUNGARIAN: "the assignment with the most pairs closer than 2 m, then the least total "
+                                    "centre distance"},
+        "ours": GREEDY, "published": HUNGARIAN, "published_code": [_VIP3D],
+        "metrics": ["min_ade_m", "min_fde_m", "miss_rate", "epa"]},
+    "epa_clip": {
+        "alternatives": {"none": "EPA as computed, may be negative", "clip_at_0": "max(0, EPA)"},
+        "ours": "none", "published": "clip_at_0", "published_code": [_VIP3D], "metrics": ["epa"]},
+    "miss": {
+        "alternatives": {MISS_ALL_MODES_MAX: "a miss when every mode's largest pointwise error exceeds 2 m "
+                                             "(METRICS.md)",
+                         MISS_MIN_FDE: "a miss when minFDE exceeds 2 m"},
+        "ours": MISS_ALL_MODES_MAX, "published": MISS_MIN_FDE, "published_code": [_VIP3D],
+        "metrics": ["miss_rate"]},
+    "invalid_last_step": {
+        "alternatives": {KEEP_PARTIAL: "a ground-truth agent with any valid future step is evaluated, FDE at its "
+                                       "last valid step",
+                         DROP_INVALID_LAST: "ground-truth agents whose last future step is invalid are dropped "
+                                            "before matching"},
+        "ours": KEEP_PARTIAL, "published": DROP_INVALID_LAST, "published_code": [_VIP3D],
+        "metrics": ["min_ade_m", "min_fde_m", "miss_rate", "epa"]},
+}
 
 
 @dataclass(frozen=True)
@@ -72,6 +139,8 @@ class MotionFrameResult:
     matched_pairs: tuple[tuple[int, int], ...] = ()
     matching: str = MOTION_MATCHING
     min_over_modes: str = MOTION_MIN_OVER_MODES
+    convention: str = "ours"  # the MotionConvention's name
+    epa_clip: bool = False  # the convention's EPA clip, applied to the aggregate
 
 
 def _as_float(x: np.ndarray, name: str, shape_tail: tuple[int, ...], ndim: int) -> np.ndarray:
@@ -114,6 +183,33 @@ def match_greedy_by_confidence(
     return pairs
 
 
+def match_hungarian(
+    pred_current_xy: np.ndarray,
+    confidence: np.ndarray,
+    gt_current_xy: np.ndarray,
+    max_distance_m: float = MATCH_DISTANCE_M,
+) -> list[tuple[int, int]]:
+    """Hungarian matching -> [(pred index, gt index), ...] in decreasing confidence of the prediction.
+
+    Maximises the number of pairs strictly closer than `max_distance_m`, then minimises their total
+    centre distance. Predictions with a non-finite confidence or centre are never matched.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    pred_xy = np.asarray(pred_current_xy, dtype=np.float64).reshape(-1, 2)
+    gt_xy = np.asarray(gt_current_xy, dtype=np.float64).reshape(-1, 2)
+    conf = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    if len(conf) != len(pred_xy):
+        raise ValueError(f"confidence {conf.shape} does not fit pred_current_xy {pred_xy.shape}")
+    if len(pred_xy) == 0 or len(gt_xy) == 0:
+        return []
+    dist = np.linalg.norm(pred_xy[:, None, :] - gt_xy[None, :, :], axis=-1)  # (N, G)
+    ok = np.isfinite(dist) & (dist < max_distance_m) & np.isfinite(conf)[:, None]
+    rows, cols = linear_sum_assignment(np.where(ok, dist, _UNMATCHABLE_COST))
+    pairs = [(int(p), int(g)) for p, g in zip(rows, cols) if ok[p, g]]
+    return sorted(pairs, key=lambda pg: (-conf[pg[0]], pg[0]))
+
+
 def motion_frame_metrics(
     pred_trajs: np.ndarray,
     pred_scores: np.ndarray,
@@ -124,6 +220,7 @@ def motion_frame_metrics(
     pred_confidence: np.ndarray | None = None,
     num_modes: int | None = MOTION_MODES,
     num_steps: int | None = MOTION_STEPS,
+    convention: MotionConvention = MOTION_OURS,
 ) -> MotionFrameResult:
     """One frame's motion-prediction sums and counts (see the module docstring for every choice).
 
@@ -174,7 +271,11 @@ def motion_frame_metrics(
         raise ValueError(f"gt_valid must be ({g}, {t_gt}), got {valid.shape}")
 
     evaluable = valid.any(axis=1)  # (G,)
-    pairs = match_greedy_by_confidence(pred_xy, conf, gt_xy)
+    kept = np.arange(g)  # ground-truth agents that take part in the matching
+    if convention.invalid_last_step == DROP_INVALID_LAST:
+        kept = np.flatnonzero(valid[:, -1]) if t_gt else kept[:0]
+    match = match_hungarian if convention.matching == HUNGARIAN else match_greedy_by_confidence
+    pairs = [(p, int(kept[gi])) for p, gi in match(pred_xy, conf, gt_xy[kept])]
     sum_ade = sum_fde = 0.0
     matched = misses = hits = 0
     for p, gi in pairs:
@@ -188,7 +289,10 @@ def motion_frame_metrics(
         matched += 1
         sum_ade += min_ade
         sum_fde += min_fde
-        misses += int(bool(np.all(err.max(axis=1) > MISS_THRESHOLD_M)))
+        if convention.miss == MISS_MIN_FDE:
+            misses += int(min_fde > MISS_THRESHOLD_M)
+        else:
+            misses += int(bool(np.all(err.max(axis=1) > MISS_THRESHOLD_M)))
         hits += int(min_fde < HIT_THRESHOLD_M)
     return MotionFrameResult(
         sum_min_ade_m=sum_ade,
@@ -197,9 +301,12 @@ def motion_frame_metrics(
         num_misses=misses,
         num_hits=hits,
         num_false_positives=n - len(pairs),
-        num_gt=int(evaluable.sum()),
+        num_gt=int(evaluable[kept].sum()),
         num_pred=n,
         matched_pairs=tuple(pairs),
+        matching=convention.matching,
+        convention=convention.name,
+        epa_clip=convention.epa_clip,
     )
 
 
@@ -207,26 +314,38 @@ def _ratio(num: float, den: float) -> float:
     return float(num) / den if den > 0 else math.nan
 
 
+MOTION_TOTALS = ("sum_min_ade_m", "sum_min_fde_m", "num_matched", "num_misses", "num_hits",
+                 "num_false_positives", "num_gt")
+
+
+def motion_totals(results: Iterable[MotionFrameResult]) -> dict[str, float]:
+    """The sums of the MOTION_TOTALS fields over frames (JSON-ready; add them across episodes)."""
+    results = list(results)
+    return {k: float(sum(getattr(r, k) for r in results)) for k in MOTION_TOTALS}
+
+
+def motion_from_totals(totals: dict[str, float], convention: MotionConvention = MOTION_OURS) -> dict[str, float]:
+    """MOTION_TOTALS sums -> {"min_ade_m", "min_fde_m", "miss_rate", "epa"} (NaN where undefined)."""
+    epa = _ratio(totals["num_hits"] - EPA_FALSE_POSITIVE_WEIGHT * totals["num_false_positives"], totals["num_gt"])
+    return {
+        "min_ade_m": _ratio(totals["sum_min_ade_m"], totals["num_matched"]),
+        "min_fde_m": _ratio(totals["sum_min_fde_m"], totals["num_matched"]),
+        "miss_rate": _ratio(totals["num_misses"], totals["num_matched"]),
+        "epa": max(0.0, epa) if convention.epa_clip and not math.isnan(epa) else epa,
+    }
+
+
 def aggregate_motion(results: Iterable[MotionFrameResult]) -> dict[str, float]:
     """Totals over frames -> {"min_ade_m", "min_fde_m", "miss_rate", "epa"} (NaN where undefined).
+
+    Every result must come from the same convention (its ``epa_clip`` applies to the total).
 
     minADE / minFDE / miss rate are over all matched evaluable agents of all frames; EPA is
     (total hits - 0.5 * total false positives) / total evaluable ground-truth agents.
     """
     results = list(results)
-    for r in results:
-        if r.matching != MOTION_MATCHING or r.min_over_modes != MOTION_MIN_OVER_MODES:
-            raise ValueError(f"cannot aggregate results with matching {r.matching!r} / {r.min_over_modes!r}")
-    ade = sum(r.sum_min_ade_m for r in results)
-    fde = sum(r.sum_min_fde_m for r in results)
-    matched = sum(r.num_matched for r in results)
-    misses = sum(r.num_misses for r in results)
-    hits = sum(r.num_hits for r in results)
-    fps = sum(r.num_false_positives for r in results)
-    gts = sum(r.num_gt for r in results)
-    return {
-        "min_ade_m": _ratio(ade, matched),
-        "min_fde_m": _ratio(fde, matched),
-        "miss_rate": _ratio(misses, matched),
-        "epa": _ratio(hits - EPA_FALSE_POSITIVE_WEIGHT * fps, gts),
-    }
+    kinds = {(r.convention, r.matching, r.min_over_modes, r.epa_clip) for r in results}
+    if len(kinds) > 1:
+        raise ValueError(f"cannot aggregate results of different conventions {sorted(kinds)}; aggregate each apart")
+    epa_clip = bool(results[0].epa_clip) if results else False
+    return motion_from_totals(motion_totals(results), MotionConvention(epa_clip=epa_clip))
