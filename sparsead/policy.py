@@ -145,7 +145,7 @@ class SparseADPolicy:
                 "box_scores": np_(det.scores)[every],
                 "box_labels": det.labels[0].cpu().numpy()[every],  # AgentClass
                 "track_ids": out.track_ids[0].cpu().numpy()[every],  # 0: not tracked
-                "map_polylines": self.model.map_perception.sample_curves(
+                "map_polylines": self.model.map_perception.sample_curves(  # (m, MAP_OUTPUT_POINTS, 2)
                     mp.control_points, mp.prior_class, MAP_OUTPUT_POINTS)[0].float().cpu().numpy()[map_every],
                 "map_scores": np_(mp.scores)[map_every],
                 "map_labels": mp.labels[0].cpu().numpy()[map_every],  # MapElementType
