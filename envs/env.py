@@ -20,7 +20,7 @@ import numpy as np
 
 from envs.backend import AutopilotBackend, SimulatorBackend
 from envs.controller import ControllerConfig, TrajectoryController
-from envs.episode_log import EpisodeLog, EpisodeRecorder
+from envs.episode_log import EpisodeLog, EpisodeRecorder, route_goal_m
 from envs.factory import make_backend
 from envs.geometry import boxes_overlap
 from envs.lanes import LaneLocator, RouteTracker
@@ -32,7 +32,6 @@ from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionEr
 from scenarios.spec import ScenarioSpec
 
 ACTION_MODES = ("trajectory", "control")
-ROUTE_END_MARGIN_M = 1.0  # the route counts as completed this close to its end
 
 
 @dataclass(frozen=True)
@@ -119,6 +118,7 @@ class ClosedLoopEnv(gym.Env):
         if self._replay is not None:
             self._replay.check_matches(self.spec_scenario.name, self.backend.sim_dt_s, static_map, route, ego)
         self._tracker = RouteTracker(route.points_xy_m, ego.xy)
+        self._route_goal_m = route_goal_m(route.length_m, ego.length_m)
         self._history = HistoryBuffer()
         self._recorder = EpisodeRecorder(self.backend.sim_dt_s, route.length_m, static_map.drivable_area)
         self.controller.reset()
@@ -137,7 +137,7 @@ class ClosedLoopEnv(gym.Env):
         if self.config.action_mode == "trajectory":
             self.controller.set_plan(action, self._scene.ego, self._time_s)
         progress_before = self._tracker.progress_m
-        collided_now = False
+        collided_now = route_done = False
         for _ in range(self.spec_scenario.ticks_per_plan):
             if not self._autopilot:
                 if self.config.action_mode == "trajectory":
@@ -148,15 +148,15 @@ class ClosedLoopEnv(gym.Env):
             self.backend.tick()
             self._tick += 1
             collided_now |= self._observe_tick(self._agents_now())
-            if collided_now and self.config.terminate_on_collision:
-                break
+            route_done = self._tracker.progress_m >= self._route_goal_m
+            if route_done or (collided_now and self.config.terminate_on_collision):
+                break  # the episode ends at the tick it completes its route (or collides)
         self._collided |= collided_now
         obs = self._make_observation()
         rewards = {
             "progress": self.config.progress_reward_per_m * (self._tracker.progress_m - progress_before),
             "collision": self.config.collision_reward * float(collided_now),
         }
-        route_done = self._tracker.progress_m >= self.backend.route().length_m - ROUTE_END_MARGIN_M
         terminated = bool(route_done or (collided_now and self.config.terminate_on_collision))
         truncated = bool(not terminated and self._time_s >= self.spec_scenario.duration_s - 1e-9)
         info = self._info()

@@ -46,6 +46,20 @@ class EpisodeLog:
     def duration_s(self) -> float:
         return float(self.num_ticks * self.dt_s)
 
+    @property
+    def route_goal_m(self) -> float:
+        """The route progress (of the ego's centre) at which the route counts as completed."""
+        return route_goal_m(self.route_length_m, float(self.ego_boxes[0, 3]) if self.num_ticks else 0.0)
+
+
+ROUTE_END_MARGIN_M = 1.0  # the route counts as completed when the ego's front is this close to its end
+
+
+def route_goal_m(route_length_m: float, ego_length_m: float) -> float:
+    """Progress of the ego's centre along a route at which its front is `ROUTE_END_MARGIN_M` short of the
+    end: completing a route that ends at the map's edge never takes the ego's front off the map."""
+    return route_length_m - ego_length_m / 2.0 - ROUTE_END_MARGIN_M
+
 
 class EpisodeRecorder:
     """Collects ticks and builds an `EpisodeLog`; agents get a slot on first sight."""

@@ -102,3 +102,31 @@ def test_history_fills_all_five_past_frames():
     assert obs["ego_history_mask"].tolist() == [1, 1, 1, 1, 1]
     # 0.5 s apart and oldest first: x increases towards the present.
     assert np.all(np.diff(obs["ego_history"][:, 0]) > 0)
+
+
+def test_the_episode_ends_at_the_tick_the_egos_front_reaches_the_route_end():
+    """Checked every tick, not every plan: an ego driving 25 m/s covers 12.5 m per plan, and the route's end
+    may be the map's edge. The episode ends once the ego's centre is half a length plus 1 m short of it."""
+    import dataclasses
+
+    from envs.episode_log import ROUTE_END_MARGIN_M
+    from scenarios.catalog import get_scenario
+
+    spec = get_scenario("highway-light")
+    spec = dataclasses.replace(spec, params={**spec.params, "route_ahead_m": 33.0})
+    env = ClosedLoopEnv(spec)
+    obs, info = env.reset(seed=0)
+    t = 0.5 * np.arange(1, 7)
+    while True:
+        speed = max(float(obs["ego_status"][0]), 5.0)
+        obs, _, terminated, truncated, info = env.step(np.stack([speed * t, np.zeros(6)], -1))
+        if terminated or truncated:
+            break
+    log = env.episode_log()
+    env.close()
+    assert info["route_completed"] and terminated
+    length = float(log.ego_boxes[0, 3])
+    front_short_of_end = log.route_length_m - (log.route_progress_m[-1] + length / 2)
+    step_m = float(log.ego_speed_mps[-1]) * log.dt_s
+    # stopped within one tick of the goal, not at the next plan boundary
+    assert ROUTE_END_MARGIN_M - step_m - 1e-6 <= front_short_of_end <= ROUTE_END_MARGIN_M + 1e-6

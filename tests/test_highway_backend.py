@@ -85,3 +85,31 @@ def test_episodes_do_not_depend_on_what_ran_before_in_the_process():
     HighwayBackend(get_scenario("intersection")).reset(0)
     np.testing.assert_array_equal(before, run())
     assert IDMVehicle.DISTANCE_WANTED == distance
+
+
+@pytest.mark.parametrize("name, seed", [("roundabout", 0), ("roundabout", 1), ("merge", 2)])
+def test_the_simulators_own_cars_stay_on_the_drivable_area(name, seed):
+    """highway-env's cars track their lanes and cut across the kinks where lanes meet (roundabout
+    entries and exits, the end of the merge's acceleration lane); the drivable area has the fillets a
+    real road has there, so none of their corners leaves it by more than the metric's 0.3 m (cars that
+    crashed into each other excepted)."""
+    import shapely
+
+    from envs.geometry import box_corners
+
+    backend = HighwayBackend(get_scenario(name))
+    backend.reset(seed)
+    area = backend.static_map().drivable_area
+    worst = 0.0
+    for _ in range(150):
+        backend.tick()
+        agents = backend.agents()
+        crashed = {getattr(v, "_sparsead_id", None) for v in backend.highway_env.road.vehicles if v.crashed}
+        upright = ~np.isin(agents.ids, list(crashed))  # a wreck may slide off the road: not a map matter
+        corners = box_corners(agents.boxes[upright]).reshape(-1, 2)
+        x0, y0, x1, y1 = area.bounds  # cars driving on past the ends of the mapped roads are not on the map
+        corners = corners[(corners[:, 0] > x0) & (corners[:, 0] < x1) & (corners[:, 1] > y0) & (corners[:, 1] < y1)]
+        outside = corners[~shapely.contains_xy(area, corners[:, 0], corners[:, 1])]
+        if len(outside):
+            worst = max(worst, float(shapely.distance(shapely.points(outside), area.boundary).max()))
+    assert worst <= 0.3

@@ -67,7 +67,7 @@ def build_static_map(network: RoadNetwork, speed_limit_mps: float | None = None)
                     polylines.append(MapPolyline(kind, lane_line(lane, fraction), f"{lane_id}:side{side}"))
                 left, right = lane_line(lane, -0.5), lane_line(lane, 0.5)
                 surfaces.append(shapely.Polygon(np.concatenate([left, right[::-1]])))
-    surfaces += _junction_surfaces(network)
+    surfaces += _junction_surfaces(network) + _connection_surfaces(network)
     drivable = shapely.union_all(shapely.make_valid(np.array(surfaces)))
     return StaticMap(polylines=tuple(polylines), drivable_area=drivable)
 
@@ -96,6 +96,61 @@ def _junction_surfaces(network: RoadNetwork) -> list:
             if hull.area > 0:
                 surfaces.append(hull)
     return surfaces
+
+
+CONNECTION_M = 5.0  # of a lane's end and of the lanes it leads into, joined by their convex hull
+SMOOTH_JOIN_GAP_M = 0.1  # a lane continuing another this close to its end, and within
+SMOOTH_JOIN_ANGLE_RAD = np.deg2rad(2.0)  # this of its heading, joins it smoothly: no fillet needed
+CONTINUATION_ANGLE_RAD = np.deg2rad(60.0)  # lanes turning more than this from a lane's end do not continue it
+
+
+def _connection_surfaces(network: RoadNetwork) -> list:
+    """One surface per kinked join of a lane and a lane of a road starting where it ends: the convex
+    hull of the last `CONNECTION_M` of the one and the first `CONNECTION_M` of the other.
+
+    highway-env's lanes meet at kinks (its roundabout's entries and exits meet the ring at an angle,
+    the merge's acceleration lane ends square beside the lane it merges into) and its own cars, which
+    track their lanes, cut across those kinks by up to a metre: a real road has a fillet there. A lane
+    is joined to the nearest lane of each road starting at its end (within `JUNCTION_GAP_M` and
+    `CONTINUATION_ANGLE_RAD`) where it is that lane's nearest on its road or has no smooth continuation
+    of its own (it ends: cars must cross over); smooth joins need nothing."""
+    surfaces = []
+    for start, ends in network.graph.items():
+        for end, lanes in ends.items():
+            following_roads = list(network.graph.get(end, {}).values())
+            joins = {id(lane): [_join(lane, f) for road in following_roads for f in road] for lane in lanes}
+            for lane in lanes:
+                continues = any(_smooth(gap, turn) for gap, turn in joins[id(lane)])
+                for road in following_roads:
+                    gap, turn, following = min(((*_join(lane, f), f) for f in road), key=lambda j: j[0])
+                    if gap > JUNCTION_GAP_M or turn > CONTINUATION_ANGLE_RAD or _smooth(gap, turn):
+                        continue
+                    nearest = min(lanes, key=lambda other: _join(other, following)[0]) is lane
+                    if not (nearest or not continues):
+                        continue
+                    tail = _lane_piece(lane, max(0.0, lane.length - CONNECTION_M), lane.length)
+                    head = _lane_piece(following, 0.0, min(following.length, CONNECTION_M))
+                    hull = shapely.MultiPoint(np.concatenate([tail, head])).convex_hull
+                    if hull.area > 0:
+                        surfaces.append(hull)
+    return surfaces
+
+
+def _join(lane: AbstractLane, following: AbstractLane) -> tuple[float, float]:
+    """(gap m, heading change rad) from a lane's end to another's start."""
+    gap = float(np.linalg.norm(following.position(0.0, 0.0) - lane.position(lane.length, 0.0)))
+    turn = abs((following.heading_at(0.0) - lane.heading_at(lane.length) + np.pi) % (2 * np.pi) - np.pi)
+    return gap, float(turn)
+
+
+def _smooth(gap_m: float, turn_rad: float) -> bool:
+    return gap_m <= SMOOTH_JOIN_GAP_M and turn_rad <= SMOOTH_JOIN_ANGLE_RAD
+
+
+def _lane_piece(lane: AbstractLane, s_from: float, s_to: float) -> np.ndarray:
+    """(K, 2) world points on both edges of a lane between two arclengths, every metre or so."""
+    s = np.linspace(s_from, s_to, max(2, int(np.ceil(s_to - s_from)) + 1))
+    return to_world(np.array([lane.position(si, f * lane.width_at(si)) for si in s for f in (-0.5, 0.5)]))
 
 
 def _cross_section(lane: AbstractLane, s: float) -> np.ndarray:

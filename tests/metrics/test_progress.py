@@ -5,7 +5,8 @@ from eval.metrics.closed_loop import Progress
 from tests.metrics.log_builder import make_log
 
 
-def progress_log(start_m, end_m, route_length_m=100.0):
+def progress_log(start_m, end_m, route_length_m=103.0):
+    """A 4 m ego from start_m to end_m along a 103 m route, whose goal is at 100 m (its front 1 m short of the end)."""
     xy = np.array([[start_m, 0.0], [end_m, 0.0]])
     return make_log(xy, 0.0, route_progress_m=np.array([start_m, end_m]), route_length_m=route_length_m)
 
@@ -34,6 +35,7 @@ def test_no_expert_compares_the_ego_with_itself():
     assert result.expert_progress_m == 0.5 and result.progress == 1.0
 
 
-@pytest.mark.parametrize("end_m, completion", [(60.0, 0.5), (10.0, 0.0), (150.0, 1.0)])
+@pytest.mark.parametrize("end_m, completion", [(60.0, 0.5), (10.0, 0.0), (150.0, 1.0), (100.0, 1.0)])
 def test_route_completion_of_the_route_left_at_start(end_m, completion):
+    """Measured against the goal: 20 m -> 100 m is the 80 m left, 60 m is half of it."""
     assert Progress().compute(progress_log(20.0, end_m), None).route_completion == pytest.approx(completion)

@@ -18,7 +18,8 @@ T = 31  # 3 s at 0.1 s, ego at 10 m/s: 30 m
 
 def test_empty_scene_every_metric_defined_and_scored_from_the_weighted_terms():
     ego_xy, speed = straight_ego(0.0, 10.0, T)
-    log = make_log(ego_xy, speed, speed_limit_mps=10.0, route_length_m=100.0)
+    # route goal: 103 m less half the 4 m ego and the 1 m end margin = 100 m
+    log = make_log(ego_xy, speed, speed_limit_mps=10.0, route_length_m=103.0)
     assert log.agent_boxes.shape == (T, 0, 5)
     m = compute_closed_loop_metrics(log, expert_progress_m=60.0)
     assert list(m) == KEYS and all(isinstance(v, float) for v in m.values())
@@ -39,7 +40,7 @@ def test_aggregate_with_static_hit_overspeed_and_red_lights():
     red = np.zeros(T, dtype=bool)
     red[5:9] = red[20:22] = True  # two violations
     log = make_log(
-        ego_xy, speed, agents=(cone,), speed_limit_mps=10.0 - 2.23 / 2, route_length_m=100.0, ran_red_light=red
+        ego_xy, speed, agents=(cone,), speed_limit_mps=10.0 - 2.23 / 2, route_length_m=103.0, ran_red_light=red
     )
     m = compute_closed_loop_metrics(log, expert_progress_m=30.0)
     assert m["no_at_fault_collision"] == 0.5  # first at-fault static collision

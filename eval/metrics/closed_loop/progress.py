@@ -19,7 +19,7 @@ class ProgressResult:
     expert_progress_m: float  # the reference used (the ego's own when none was given)
     progress: float  # min(1, max(ego, 2 m) / max(expert, 2 m))
     making_progress: float  # 1 if progress >= 0.2 else 0
-    route_completion: float  # ego progress / route left at the start, clipped to [0, 1]
+    route_completion: float  # ego progress / route left at the start (to the goal), clipped to [0, 1]
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class Progress:
         ego_m = float(log.route_progress_m[-1] - log.route_progress_m[0])
         expert_m = ego_m if expert_progress_m is None else float(expert_progress_m)
         ratio = min(1.0, max(ego_m, self.min_progress_m) / max(expert_m, self.min_progress_m))
-        route_left_m = log.route_length_m - float(log.route_progress_m[0])
+        route_left_m = log.route_goal_m - float(log.route_progress_m[0])  # to where the route counts as completed
         completion = float(np.clip(ego_m / route_left_m, 0.0, 1.0)) if route_left_m > 0.0 else 1.0
         return ProgressResult(
             ego_progress_m=ego_m,

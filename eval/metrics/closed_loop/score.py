@@ -57,7 +57,8 @@ METRIC_CHOICES: dict[str, str] = {
     "expert_progress_none": "expert_progress_m=None uses the ego's own progress, so progress = 1",
     "progress_clamp": f"progress = min(1, max(ego, {progress.MIN_PROGRESS_M:g} m) / max(expert, "
     f"{progress.MIN_PROGRESS_M:g} m)), ego = route_progress_m[-1] - route_progress_m[0]",
-    "route_completion": "clip(ego progress / (route_length_m - route_progress_m[0]), 0, 1); 1 if no route is left",
+    "route_completion": "clip(ego progress / (route goal - route_progress_m[0]), 0, 1), the goal being where the ego's "
+                        "front is 1 m short of the route's end (where the episode ends); 1 if no route is left",
     "ttc_projection": f"steps {ttc.TTC_STEP_S:g} .. {ttc.TTC_HORIZON_S:g} s inclusive, at every tick; ego along "
     "its heading at its signed speed, agents with their velocity vectors; skips ticks with a stopped ego, "
     "agents overlapping the ego at the tick (no TTC = 0 at collisions) and agents behind; not restricted to "
