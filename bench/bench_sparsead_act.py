@@ -1,8 +1,10 @@
-"""Parameter counts and milliseconds per `SparseADPolicy.act` on one CPU core.
+"""Parameter counts and milliseconds per `SparseADPolicy.act` on one CPU core, as a ratio to the
+simulator's time per planning step measured in the same run.
 
-Configs `small` and `base`, untrained weights, synthetic observations from
-`envs.observation.observation_space` with 10, 50 and 100 real agents (and 30 of 48 map
-elements real). Run: `.venv/bin/python bench/bench_sparsead_act.py` (well under 2 minutes).
+`small` is the shipped checkpoint (trained: its detections are confident, so the motion planner gets
+every agent, as in closed loop; `--checkpoint` for another), `base` untrained weights. Synthetic
+observations from `envs.observation.observation_space` with 10, 50 and 100 real agents (and 30 of 48
+map elements real). Run: `.venv/bin/python bench/bench_sparsead_act.py` (well under 2 minutes).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from envs.observation import ObservationConfig, observation_space  # noqa: E402
 from envs.scene import HISTORY_FRAMES  # noqa: E402
 from sparsead.policy import SparseADPolicy  # noqa: E402
+
+SHIPPED_SMALL = Path(__file__).resolve().parents[1] / "sparsead" / "checkpoints" / "sparsead_small.safetensors"
 
 
 def synthetic_observation(rng: np.random.Generator, n_agents: int, n_map: int = 30) -> dict[str, np.ndarray]:
@@ -75,21 +79,29 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--configs", nargs="+", default=["small", "base"])
     parser.add_argument("--agents", nargs="+", type=int, default=[10, 50, 100])
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_SMALL, help="weights for `small`")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    simulator_ms = {}
     for scenario in ("highway-dense", "intersection-dense"):
-        print(f"simulator ({scenario}): {simulator_ms_per_planning_step(scenario):.1f} ms per planning step "
+        simulator_ms[scenario] = simulator_ms_per_planning_step(scenario)
+        print(f"simulator ({scenario}): {simulator_ms[scenario]:.1f} ms per planning step "
               "(the budget act() is compared with)")
+    budget_ms = min(simulator_ms.values())
     for name in args.configs:
-        policy = SparseADPolicy.untrained(name, seed=0)
+        if name == "small" and args.checkpoint.exists():
+            policy, weights = SparseADPolicy.from_checkpoint(args.checkpoint), str(args.checkpoint)
+        else:
+            policy, weights = SparseADPolicy.untrained(name, seed=0), "untrained"
         m = policy.model
         parts = {
             "tokens": count(m.token_source), "obstacles": count(m.obstacles),
             "map": count(m.map_perception), "motion_planner": count(m.motion_planner),
         }
-        print(f"\n[{name}] parameters: {count(m):,} (" + ", ".join(f"{k} {v:,}" for k, v in parts.items()) + ")")
+        print(f"\n[{name}] {weights}, parameters: {count(m):,} ("
+              + ", ".join(f"{k} {v:,}" for k, v in parts.items()) + ")")
         reps = 10 if name != "base" else 3
         for n in args.agents:
             frames = [synthetic_observation(rng, n) for _ in range(reps + 1)]
@@ -100,7 +112,8 @@ def main() -> None:
                 t0 = time.perf_counter()
                 policy.act(obs)
                 times.append((time.perf_counter() - t0) * 1000)
-            print(f"  {n:4d} agents: {np.median(times):8.1f} ms/act (median of {reps}, min {min(times):.1f})")
+            print(f"  {n:4d} agents: {np.median(times):8.1f} ms/act (median of {reps}, min {min(times):.1f}), "
+                  f"{np.median(times) / budget_ms:.2f}x the simulator's {budget_ms:.1f} ms per planning step")
 
 
 if __name__ == "__main__":

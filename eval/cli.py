@@ -443,6 +443,31 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return 0 if not failed else 1
 
 
+def parse_model_options(items: list[str] | None) -> dict:
+    """['ego_history_query=false', ...] -> {'ego_history_query': False}, typed by `SparseADConfig`'s fields;
+    ValueError naming the bad item (unknown field, a field that cannot be given as text, a bad value)."""
+    import dataclasses
+    import typing
+
+    from eval.policies import parse_value, settable
+    from sparsead.config import SparseADConfig
+
+    hints = typing.get_type_hints(SparseADConfig)
+    names = {f.name for f in dataclasses.fields(SparseADConfig)} - {"name"}
+    out = {}
+    for item in items or []:
+        key, eq, text = item.partition("=")
+        if not eq or key not in names:
+            raise ValueError(f"--model-option {item!r}: expected FIELD=VALUE with FIELD a SparseADConfig field")
+        if not settable(hints[key]):
+            raise ValueError(f"--model-option {item!r}: {key} ({hints[key]}) cannot be given on the command line")
+        try:
+            out[key] = parse_value(text, hints[key])
+        except ValueError as err:
+            raise ValueError(f"--model-option {item!r}: {err}") from None
+    return out
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
 
@@ -466,9 +491,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
              "val_every_steps": args.val_every}  # unset ones keep TrainConfig's defaults
+    try:
+        overrides = parse_model_options(args.model_option)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     cfg = TrainConfig(model=args.config, data_root=args.data, sources=tuple(args.sources.split(",")), seed=args.seed,
-                      threads=args.threads, **{k: v for k, v in given.items() if v is not None},
-                      stop_after_steps=args.stop_after)
+                      threads=args.threads, model_overrides=overrides,
+                      **{k: v for k, v in given.items() if v is not None}, stop_after_steps=args.stop_after)
     checkpoint = args.checkpoint or str(out / f"sparsead_{args.config}.safetensors")
     bar = tqdm(total=min(cfg.steps, cfg.stop_after_steps or cfg.steps), unit="step", dynamic_ncols=True)
 
@@ -570,6 +600,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train SparseAD (or the ego-status MLP) on collected expert data")
     tr.add_argument("--model", choices=("sparsead", "ego-mlp"), default="sparsead")
     tr.add_argument("--config", default="small", help="SparseAD config: tiny, small, base")
+    tr.add_argument("--model-option", action="append", metavar="FIELD=VALUE",
+                    help="a SparseAD config field replaced, e.g. ego_history_query=false (the zero-history ablation)")
     tr.add_argument("--data", default="data/expert", help="dataset root written by `sparsead collect`")
     tr.add_argument("--sources", default="expert,dart", help="training sources (expert, dart, dagger)")
     tr.add_argument("--steps", type=int, default=None, help="SparseAD optimiser steps (default: TrainConfig's)")

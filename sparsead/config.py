@@ -63,9 +63,13 @@ class SparseADConfig:
     map_token_proposals: int = 48  # map queries initialised from the best-scored sensor tokens (any class)
     map_queries_per_class: tuple[int, ...] = (2, 2, 2, 2)  # learnable map queries per class
     map_memory_topk_per_class: tuple[int, ...] = (4, 4, 4, 2)  # K_o per class stored per frame
-    bezier_pieces_per_class: tuple[int, ...] = (7, 7, 7, 1)  # <max pieces, max degree>, paper
+    # <max pieces, max degree> (paper). With pieces * degree + 1 = map_sample_points, the curve is exactly
+    # determined by the points it is supervised and refined on (more control points let it wiggle between them).
+    bezier_pieces_per_class: tuple[int, ...] = (3, 3, 3, 1)
     bezier_degree_per_class: tuple[int, ...] = (3, 3, 3, 1)
     proposal_gate_m: float = 2.0  # training: a token this close to a GT object (element midpoint) may propose it
+    map_refine_neighbours: int = 4  # each sampled curve point attends to this many nearest tokens (0: off)
+    map_refine_max_offset_m: float = 4.0  # and moves by at most this per layer
     map_sample_points: int = 10  # S points sampled on each curve for downstream use
 
     # --- memory bank ---------------------------------------------------------------------
@@ -77,6 +81,8 @@ class SparseADConfig:
     track_query_drop_prob: float = 0.5  # training augmentation on track queries (paper)
     track_query_false_positive_prob: float = 0.2  # approximate negative track query (paper)
     track_query_false_positive_jitter_m: float = 3.0
+    track_anchor_gate_m: float = 3.0  # a track's reference snaps to the nearest proposed token this close
+    track_anchor_min_score: float = 0.3  # (one the proposal head scores above this as an object)
 
     # --- motion planner ------------------------------------------------------------------
     motion_modes: int = 6  # K for agents and ego

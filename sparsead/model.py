@@ -252,9 +252,11 @@ class SparseAD(nn.Module):
         ).squeeze(2)  # (B, N, T, 2)
         traj = cv_traj.scatter(1, index[:, :, None, None].expand(-1, -1, t, 2), best_traj)
         motion_q = det.queries.new_zeros(b, nq, c).scatter(1, index[:, :, None].expand(-1, -1, c), motion.agent_queries)
+        # A track's reference in the next frame: its box moved at its decoded velocity (decoded from the
+        # sensor tokens, it is reliable from the start of training; the motion prediction is not).
         frame = FrameInstances(
             queries=det.queries, boxes=det.boxes, scores=det.scores, motion_queries=motion_q, motion_traj=traj,
-            next_xy=traj[:, :, 0], next_yaw=det.boxes[..., 2],
+            next_xy=det.boxes[..., 0:2] + dt * det.boxes[..., 5:7], next_yaw=det.boxes[..., 2],
         )
         s = det.track_slot_start
         tracks = _slice_instances(frame, slice(s, None))

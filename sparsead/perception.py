@@ -125,6 +125,20 @@ def select_token_proposals(logits: Tensor, padding: Tensor, k: int) -> tuple[Ten
     return index, top.values > -0.5
 
 
+def anchor_tracks(track_xy: Tensor, track_valid: Tensor, token_xy: Tensor, token_ok: Tensor,
+                  gate_m: float) -> tuple[Tensor, Tensor]:
+    """The token each live track anchors on: the nearest `token_ok` one within `gate_m` of its predicted
+    position. (B, I, 2), (B, I) bool, (B, T, 2), (B, T) bool -> token index (B, I) long and anchored
+    (B, I) bool. A track re-anchored on the evidence every frame cannot drift off its object while the
+    sensor sees it (its own extrapolation, trusted alone, does)."""
+    if token_xy.shape[1] == 0:
+        zeros = torch.zeros(track_xy.shape[:2], dtype=torch.long, device=track_xy.device)
+        return zeros, zeros.bool()
+    distance = torch.cdist(track_xy, token_xy).masked_fill(~token_ok[:, None], float("inf"))  # (B, I, T)
+    nearest = distance.min(-1)
+    return nearest.indices, track_valid & (nearest.values <= gate_m)
+
+
 def _prior_bias(layer: nn.Linear) -> nn.Linear:
     nn.init.constant_(layer.bias, FOCAL_PRIOR_BIAS)
     return layer
@@ -187,15 +201,23 @@ class ObstaclePerception(nn.Module):
         mem_pos = self.pos_encoder(mem_xy) + self.age_embed(ages)[None]
         mem_pad = ~state.det_valid.reshape(b, m * kd)
 
-        # queries: top-K_d of the newest memory frame (stored sorted), token proposals, learnable, track slots
+        # Track slots anchor on the object-like token nearest their extrapolated position and read its features;
+        # a token taken by a track is not proposed again (one query per tracked object).
         prop_logits = self.proposal_head(tokens.tokens)
-        prop_index, prop_valid = select_token_proposals(prop_logits, tokens.padding_mask, cfg.det_token_proposals)
-        prop_q = self.proposal_proj(gather_rows(tokens.tokens, prop_index))
+        objectness = torch.sigmoid(prop_logits.detach()).max(-1).values.masked_fill(tokens.padding_mask, 0.0)
+        anchor, anchored = anchor_tracks(track_xy, track_valid, tokens.positions,
+                                         objectness > cfg.track_anchor_min_score, cfg.track_anchor_gate_m)
+        track_xy = torch.where(anchored[..., None], gather_rows(tokens.positions, anchor), track_xy)
+        token_feats = self.proposal_proj(tokens.tokens)
+        trk_q = track_queries + self.track_embed + gather_rows(token_feats, anchor) * anchored[..., None]
+        taken = torch.zeros_like(tokens.padding_mask).scatter(1, anchor, anchored)
+        # queries: top-K_d of the newest memory frame (stored sorted), token proposals, learnable, track slots
+        prop_index, prop_valid = select_token_proposals(prop_logits, tokens.padding_mask | taken, cfg.det_token_proposals)
+        prop_q = gather_rows(token_feats, prop_index)
         prop_xy = gather_rows(tokens.positions, prop_index)
         learn_q = self.query_embed.weight[None].expand(b, -1, -1)
         learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
         learn_pad = torch.zeros(b, cfg.det_num_queries, dtype=torch.bool, device=dev)
-        trk_q = track_queries + self.track_embed
         x = torch.cat([mem_q[:, :kd], prop_q, learn_q, trk_q], 1)
         ref_xy = torch.cat([state.det_xy[:, 0], prop_xy, learn_xy, track_xy], 1)
         pad = torch.cat([~state.det_valid[:, 0], ~prop_valid, learn_pad, ~track_valid], 1)
@@ -216,6 +238,59 @@ class ObstaclePerception(nn.Module):
             scores=scores, labels=labels, track_slot_start=cfg.track_slot_start, layers=tuple(layers),
             proposal_logits=prop_logits, proposal_index=prop_index,
         )
+
+
+REFINE_RELATIVE_SCALE_M = 5.0  # token positions relative to a curve point are divided by this
+
+
+class MapPointRefinement(nn.Module):
+    """Every point sampled on a map query's curve attends to its `k` nearest sensor tokens (their
+    features and where they lie relative to the point) and regresses how far to move, within
+    `max_offset_m`: the sparse counterpart of sampling features around a reference point, which a single
+    query vector attending to all tokens cannot do to sub-metre precision.
+
+    One attention head over a handful of keys, half as wide as the queries: keys and values are
+    projected once per token, then gathered for each point (a generic attention block over thousands
+    of tiny sequences costs ten times as much; this is bound by memory traffic)."""
+
+    RELATIVE_HIDDEN = 16  # width of the relative-position encoder's hidden layer
+
+    def __init__(self, dim: int, num_points: int, k: int, max_offset_m: float):
+        super().__init__()
+        self.k, self.max_offset_m = k, max_offset_m
+        width = max(dim // 2, 8)
+        self.query = nn.Linear(dim, width)
+        self.point_embed = nn.Embedding(num_points, dim)
+        self.key = nn.Linear(dim, width)
+        self.value = nn.Linear(dim, width)
+        self.relative_pe = MLP(2, self.RELATIVE_HIDDEN, width, 2)
+        self.out = nn.Linear(width, dim)
+        self.norm = nn.LayerNorm(dim)
+        self.offset_head = MLP(dim, dim, 2, 2)
+        with torch.no_grad():
+            self.offset_head.net[-1].weight.mul_(0.1)
+            self.offset_head.net[-1].bias.zero_()
+
+    def forward(self, queries: Tensor, points: Tensor, tokens: SensorTokens) -> Tensor:
+        """queries (B, No, C), points (B, No, S, 2) metres -> offsets (B, No, S, 2) metres."""
+        b, no, s, _ = points.shape
+        c = queries.shape[-1]
+        flat = points.reshape(b, no * s, 2)
+        distance = torch.cdist(flat, tokens.positions).masked_fill(tokens.padding_mask[:, None], float("inf"))
+        k = min(self.k, distance.shape[-1])
+        near = distance.topk(k, dim=-1, largest=False)  # (B, P, k), P = No * S
+        index = near.indices.reshape(b, no * s * k)
+        relative = (gather_rows(tokens.positions, index).view(b, no * s, k, 2) - flat[:, :, None]) / REFINE_RELATIVE_SCALE_M
+        rel = self.relative_pe(relative)  # (B, P, k, C)
+        width = rel.shape[-1]
+        keys = gather_rows(self.key(tokens.tokens), index).view(b, no * s, k, width) + rel
+        values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
+        content = (queries[:, :, None] + self.point_embed.weight[None, None]).reshape(b, no * s, c)
+        logits = torch.einsum("bpc,bpkc->bpk", self.query(content), keys) / math.sqrt(width)
+        weights = torch.softmax(logits.masked_fill(~torch.isfinite(near.values), -1e9), dim=-1)
+        attended = torch.einsum("bpk,bpkc->bpc", weights, values)
+        x = self.norm(content + self.out(attended))
+        return torch.tanh(self.offset_head(x)).view(b, no, s, 2) * self.max_offset_m
 
 
 class MapPerception(nn.Module):
@@ -261,6 +336,11 @@ class MapPerception(nn.Module):
         self.register_buffer("bezier_basis", basis, persistent=False)
         n_ctrl = torch.tensor([p * d + 1 for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)])
         self.register_buffer("ctrl_valid_table", torch.arange(kc)[None] < n_ctrl[:, None], persistent=False)
+        # Least-squares (min-norm) control point change that moves the sampled points by given offsets.
+        self.register_buffer("basis_pinv", torch.stack([torch.linalg.pinv(bs) for bs in basis]), persistent=False)
+        self.refinements = nn.ModuleList(
+            MapPointRefinement(c, config.map_sample_points, config.map_refine_neighbours, config.map_refine_max_offset_m)
+            for _ in range(config.map_decoder_layers if config.map_refine_neighbours > 0 else 0))
 
     def sample_curves(self, control_points: Tensor, prior_class: Tensor, num_points: int) -> Tensor:
         """Points (B, No, num_points, 2) evenly spaced in the curve parameter on each query's piecewise Bezier
@@ -302,17 +382,20 @@ class MapPerception(nn.Module):
         pad = torch.cat([~state.map_valid[:, 0], ~prop_valid, learn_pad], 1)
         basis = self.bezier_basis[prior]  # (B, No, S, Kc)
 
+        pinv = self.basis_pinv[prior]  # (B, No, Kc, S)
         ctrl_logits = inverse_sigmoid(normalize_xy(ref_xy, r))[:, :, None].expand(-1, -1, kc, -1)
         query_pos = self.pos_encoder(ref_xy)
         layers = []
-        for layer in self.decoder.layers:
+        for i, layer in enumerate(self.decoder.layers):
             x = layer(x, query_pos, pad, mem_q, mem_pos, mem_pad, tokens)
-            ctrl_logits = ctrl_logits + self.ctrl_head(x).view(b, -1, kc, 2)
-            ctrl = torch.sigmoid(ctrl_logits) * 2.0 * r - r
+            ctrl = torch.sigmoid(ctrl_logits + self.ctrl_head(x).view(b, -1, kc, 2)) * 2.0 * r - r
+            if i < len(self.refinements):  # move the sampled points onto the tokens near them
+                offsets = self.refinements[i](x, torch.einsum("bnsk,bnkd->bnsd", basis, ctrl).detach(), tokens)
+                ctrl = ctrl + torch.einsum("bnks,bnsd->bnkd", pinv, offsets)
             points = torch.einsum("bnsk,bnkd->bnsd", basis, ctrl)
             logits = self.cls_head(x)
             layers.append((logits, points))
-            ctrl_logits = ctrl_logits.detach()
+            ctrl_logits = inverse_sigmoid(normalize_xy(ctrl.detach(), r))
             query_pos = self.curve_pe(points.detach())
         scores, labels = torch.sigmoid(logits).max(-1)
         scores = scores.masked_fill(pad, 0.0)

@@ -80,3 +80,18 @@ def test_tracker_follows_a_gentle_left_curve():
     end = states[-1]
     assert end.yaw_rad > 0.5 and end.y_m > 10.0  # turned left, about 48 m along the curve
     assert abs(np.hypot(end.x_m, radius - end.y_m) - radius) < 0.3  # on the curve
+
+
+@pytest.mark.parametrize("scenario, seed, seconds", [
+    ("merge", 202, 9.0),  # the on-ramp car is steered into the ego's lane where its acceleration lane ends
+    ("highway-dense", 233, 3.0),  # spawned 8 m behind a leader that brakes at 6 m/s^2 for its own leader
+    ("intersection-dense", 293, 12.0),  # crept into the junction, then into a car crossing it
+])
+def test_expert_has_no_at_fault_collision_where_it_once_had(scenario, seed, seconds):
+    """Seeds from the expert's tuning range (200-299) on which the expert before these fixes collided at
+    fault (at 7.5 s, 1.4 s and 10.3 s)."""
+    env = ClosedLoopEnv(dataclasses.replace(get_scenario(scenario), duration_s=seconds))
+    result = rollout(env, make_policy("expert"), seed)
+    env.close()
+    assert result.log is not None, result.error
+    assert compute_closed_loop_metrics(result.log, None)["collisions_at_fault"] == 0

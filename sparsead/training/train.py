@@ -47,16 +47,16 @@ class TrainConfig:
     sources: tuple[str, ...] = ("expert", "dart")
     seed: int = 0
     clips: int = 24  # clips per step (batch size)
-    burn_in_frames: int = 3  # per clip, run without gradient to fill the memory
-    train_frames: int = 2  # per clip, trained (frames per step = clips x train_frames)
-    steps: int = 3600
+    burn_in_frames: int = 2  # per clip, run without gradient to fill the memory
+    train_frames: int = 3  # per clip, trained (frames per step = clips x train_frames)
+    steps: int = 1400  # 63 min on 2 cores for `small` on 38k frames (measured; validation still falling at the end)
     lr: float = 1.5e-3
     weight_decay: float = 0.01
     warmup_steps: int = 50
     min_lr_ratio: float = 0.05  # cosine decays to lr * this
     grad_clip_norm: float = 5.0
     planner_fraction: float = 0.2  # last part of the steps: planner only, perception frozen (stage 3)
-    val_every_steps: int = 600  # open-loop L2 on the validation split (and at the end)
+    val_every_steps: int = 350  # open-loop L2 on the validation split (and at the end)
     val_max_episodes: int = 40
     threads: int = 2
     log_every_steps: int = 10

@@ -170,3 +170,17 @@ def test_tracks_persist_through_the_model(rng):
     s = out.detections.track_slot_start
     slot_ids = out.track_ids[0, s:]
     assert set(slot_ids[slot_ids > 0].tolist()) >= ids[0]
+
+
+def test_tracks_are_anchored_on_the_nearest_object_like_token_within_the_gate():
+    from sparsead.perception import anchor_tracks
+
+    tracks = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [30.0, 0.0], [1.0, 0.0]]])
+    live = torch.tensor([[True, True, True, False]])
+    tokens = torch.tensor([[[1.0, 1.0], [10.5, 0.0], [2.0, 0.0], [31.0, 0.0]]])
+    ok = torch.tensor([[True, True, False, False]])  # the last two are not scored as objects
+    index, anchored = anchor_tracks(tracks, live, tokens, ok, gate_m=3.0)
+    # track 0 -> token 0 at (1, 1) (the nearer token 2 is no object); track 1 -> token 1; track 2 has no
+    # object within 3 m; slot 3 holds no live track
+    assert anchored.tolist() == [[True, True, False, False]]
+    assert index[0, :2].tolist() == [0, 1]

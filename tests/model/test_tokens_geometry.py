@@ -93,3 +93,22 @@ def test_anchors():
     assert torch.equal(c1, c2) and c1.shape == (6, 12, 2)
     d = torch.cdist(c1.flatten(1), a.flatten(1)).min(0).values
     assert (d < 1.0).all()  # recovers the six clusters
+
+
+def test_map_curves_are_exactly_determined_by_their_sampled_points():
+    """Each class's piecewise Bezier has as many control points as the points it is supervised on, so the
+    least-squares refinement moves the curve exactly through the refined points and it cannot wiggle."""
+    from sparsead.model import SparseAD
+
+    for name in ("small", "base"):
+        cfg = get_config(name)
+        mp = SparseAD(cfg).map_perception
+        for cls, (pieces, degree) in enumerate(zip(cfg.bezier_pieces_per_class, cfg.bezier_degree_per_class)):
+            n_ctrl = pieces * degree + 1
+            assert n_ctrl <= cfg.map_sample_points
+            basis = mp.bezier_basis[cls][:, :n_ctrl]
+            moved = torch.randn(cfg.map_sample_points, 2)  # offsets of the sampled points
+            ctrl = torch.einsum("ks,sd->kd", mp.basis_pinv[cls], moved)
+            if n_ctrl == cfg.map_sample_points:  # square: the points move exactly as asked
+                torch.testing.assert_close(basis @ ctrl[:n_ctrl], moved, atol=1e-4, rtol=1e-4)
+            assert torch.all(ctrl[n_ctrl:] == 0)  # unused control points stay unused
