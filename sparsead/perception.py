@@ -10,6 +10,8 @@ points, S sampled points, class).
 
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass
 
@@ -345,12 +347,16 @@ class MapPerception(nn.Module):
     def sample_curves(self, control_points: Tensor, prior_class: Tensor, num_points: int) -> Tensor:
         """Points (B, No, num_points, 2) evenly spaced in the curve parameter on each query's piecewise Bezier
         curve (control points (B, No, Kc, 2), classes (B, No) long): denser than the S used downstream."""
+        basis = self._output_basis(num_points).to(control_points)
+        return torch.einsum("bnsk,bnkd->bnsd", basis[prior_class], control_points)
+
+    @functools.lru_cache(maxsize=4)  # noqa: B019 -- a pure function of the (frozen) config; a per-act cost otherwise
+    def _output_basis(self, num_points: int) -> Tensor:
         cfg = self.config
-        basis = torch.stack([
+        return torch.stack([
             piecewise_bezier_basis(p, d, num_points, cfg.max_control_points)
             for p, d in zip(cfg.bezier_pieces_per_class, cfg.bezier_degree_per_class)
-        ]).to(control_points)
-        return torch.einsum("bnsk,bnkd->bnsd", basis[prior_class], control_points)
+        ])
 
     def forward(self, tokens: SensorTokens, state: MemoryState) -> MapOutput:
         cfg = self.config
