@@ -210,12 +210,13 @@ class ObstaclePerception(nn.Module):
         anchor, anchored = anchor_tracks(track_xy, track_valid, tokens.positions,
                                          objectness > cfg.track_anchor_min_score, cfg.track_anchor_gate_m)
         track_xy = torch.where(anchored[..., None], gather_rows(tokens.positions, anchor), track_xy)
-        token_feats = self.proposal_proj(tokens.tokens)
-        trk_q = track_queries + self.track_embed + gather_rows(token_feats, anchor) * anchored[..., None]
+        # Only the tokens that become queries are projected (a few dozen of hundreds).
+        anchor_q = self.proposal_proj(gather_rows(tokens.tokens, anchor))
+        trk_q = track_queries + self.track_embed + anchor_q * anchored[..., None]
         taken = torch.zeros_like(tokens.padding_mask).scatter(1, anchor, anchored)
         # queries: top-K_d of the newest memory frame (stored sorted), token proposals, learnable, track slots
         prop_index, prop_valid = select_token_proposals(prop_logits, tokens.padding_mask | taken, cfg.det_token_proposals)
-        prop_q = gather_rows(token_feats, prop_index)
+        prop_q = self.proposal_proj(gather_rows(tokens.tokens, prop_index))
         prop_xy = gather_rows(tokens.positions, prop_index)
         learn_q = self.query_embed.weight[None].expand(b, -1, -1)
         learn_xy = ((torch.sigmoid(self.reference_logits) * 2.0 - 1.0) * r)[None].expand(b, -1, -1)
@@ -240,6 +241,15 @@ class ObstaclePerception(nn.Module):
             scores=scores, labels=labels, track_slot_start=cfg.track_slot_start, layers=tuple(layers),
             proposal_logits=prop_logits, proposal_index=prop_index,
         )
+
+
+@functools.lru_cache(maxsize=8)  # a pure function of a frozen config: built once, not at every act
+def class_bezier_bases(config: SparseADConfig, num_points: int) -> Tensor:
+    """(NUM_MAP_CLASSES, num_points, Kc) piecewise Bezier basis of each map class (read-only: shared)."""
+    return torch.stack([
+        piecewise_bezier_basis(p, d, num_points, config.max_control_points)
+        for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)
+    ])
 
 
 REFINE_RELATIVE_SCALE_M = 5.0  # token positions relative to a curve point are divided by this
@@ -329,12 +339,7 @@ class MapPerception(nn.Module):
         with torch.no_grad():
             self.ctrl_head.net[-1].weight.mul_(0.1)
             self.ctrl_head.net[-1].bias.zero_()
-        basis = torch.stack(
-            [
-                piecewise_bezier_basis(p, d, config.map_sample_points, kc)
-                for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)
-            ]
-        )  # (NUM_MAP_CLASSES, S, Kc)
+        basis = class_bezier_bases(config, config.map_sample_points).clone()  # (NUM_MAP_CLASSES, S, Kc)
         self.register_buffer("bezier_basis", basis, persistent=False)
         n_ctrl = torch.tensor([p * d + 1 for p, d in zip(config.bezier_pieces_per_class, config.bezier_degree_per_class)])
         self.register_buffer("ctrl_valid_table", torch.arange(kc)[None] < n_ctrl[:, None], persistent=False)
@@ -347,16 +352,8 @@ class MapPerception(nn.Module):
     def sample_curves(self, control_points: Tensor, prior_class: Tensor, num_points: int) -> Tensor:
         """Points (B, No, num_points, 2) evenly spaced in the curve parameter on each query's piecewise Bezier
         curve (control points (B, No, Kc, 2), classes (B, No) long): denser than the S used downstream."""
-        basis = self._output_basis(num_points).to(control_points)
+        basis = class_bezier_bases(self.config, num_points).to(control_points)
         return torch.einsum("bnsk,bnkd->bnsd", basis[prior_class], control_points)
-
-    @functools.lru_cache(maxsize=4)  # noqa: B019 -- a pure function of the (frozen) config; a per-act cost otherwise
-    def _output_basis(self, num_points: int) -> Tensor:
-        cfg = self.config
-        return torch.stack([
-            piecewise_bezier_basis(p, d, num_points, cfg.max_control_points)
-            for p, d in zip(cfg.bezier_pieces_per_class, cfg.bezier_degree_per_class)
-        ])
 
     def forward(self, tokens: SensorTokens, state: MemoryState) -> MapOutput:
         cfg = self.config
