@@ -1,7 +1,8 @@
 """Parameter counts and milliseconds per `SparseADPolicy.act` on one CPU core, as a ratio to the
 simulator's time per planning step measured in the same run.
 
-`small` is the shipped checkpoint (trained: its detections are confident, so the motion planner gets
+`small` is the shipped checkpoint, with each plan selection (the learned score, and the
+collision-aware rescore it ships with; trained: its detections are confident, so the motion planner gets
 every agent, as in closed loop; `--checkpoint` for another), `base` untrained weights. Synthetic
 observations from `envs.observation.observation_space` with 10, 50 and 100 real agents (and 30 of 48
 map elements real). Run: `.venv/bin/python bench/bench_sparsead_act.py` (well under 2 minutes).
@@ -21,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.observation import ObservationConfig, observation_space  # noqa: E402
 from envs.scene import HISTORY_FRAMES  # noqa: E402
+from sparsead.plan_selection import PLAN_SELECTIONS  # noqa: E402
 from sparsead.policy import SparseADPolicy  # noqa: E402
 
 SHIPPED_SMALL = Path(__file__).resolve().parents[1] / "sparsead" / "checkpoints" / "sparsead_small.safetensors"
@@ -90,17 +92,20 @@ def main() -> None:
         print(f"simulator ({scenario}): {simulator_ms[scenario]:.1f} ms per planning step "
               "(the budget act() is compared with)")
     budget_ms = min(simulator_ms.values())
-    for name in args.configs:
+    runs = [(name, selection) for name in args.configs
+            for selection in (PLAN_SELECTIONS if name == "small" else ("collision-aware",))]
+    for name, selection in runs:
         if name == "small" and args.checkpoint.exists():
-            policy, weights = SparseADPolicy.from_checkpoint(args.checkpoint), str(args.checkpoint)
+            policy = SparseADPolicy.from_checkpoint(args.checkpoint, plan_selection=selection)
+            weights = str(args.checkpoint)
         else:
-            policy, weights = SparseADPolicy.untrained(name, seed=0), "untrained"
+            policy, weights = SparseADPolicy.untrained(name, seed=0, plan_selection=selection), "untrained"
         m = policy.model
         parts = {
             "tokens": count(m.token_source), "obstacles": count(m.obstacles),
             "map": count(m.map_perception), "motion_planner": count(m.motion_planner),
         }
-        print(f"\n[{name}] {weights}, parameters: {count(m):,} ("
+        print(f"\n[{name}, plan_selection {selection}] {weights}, parameters: {count(m):,} ("
               + ", ".join(f"{k} {v:,}" for k, v in parts.items()) + ")")
         reps = 10 if name != "base" else 3
         for n in args.agents:

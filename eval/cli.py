@@ -421,7 +421,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         split_sources = sources if split in perturbed_splits else ("expert",)
         expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
         tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, driver[0],
-                                 driver_options, simulator_of=simulator_of, expert_options=expert_options)
+                                 driver_options, simulator_of=simulator_of, expert_options=expert_options,
+                                 tag=args.tag)
     missing = [t for t in tasks if not t.path.exists()]
     console.print(f"collect [bold]{suite.name}[/bold] into {out}: {len(tasks)} episodes "
                   f"({len(tasks) - len(missing)} already there), sources {', '.join(sources)}")
@@ -490,7 +491,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
-             "val_every_steps": args.val_every}  # unset ones keep TrainConfig's defaults
+             "val_every_steps": args.val_every, "lr": args.lr, "planner_fraction": args.planner_fraction,
+             "init_checkpoint": args.init_from}  # unset ones keep TrainConfig's defaults
     try:
         overrides = parse_model_options(args.model_option)
     except ValueError as err:
@@ -591,6 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--planner-labels-on-sumo", action="store_true",
                      help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
+    col.add_argument("--tag", default="", help="a name for this round of dart / dagger episodes (e.g. round2): "
+                     "their shards sit beside an earlier round's in the same dataset root")
     col.add_argument("--noise-accel", type=float, default=0.8, help="DART acceleration noise std, m/s^2")
     col.add_argument("--noise-steer", type=float, default=0.02, help="DART steering noise std, rad")
     col.add_argument("--noise-tau", type=float, default=1.0, help="DART noise correlation time, s")
@@ -613,6 +617,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-every", type=int, default=None, help="SparseAD steps between validations")
     tr.add_argument("--stop-after", type=int, default=None,
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")
+    tr.add_argument("--init-from", default=None, metavar="CHECKPOINT",
+                    help="fine-tune: start SparseAD from these weights (their config and anchors), e.g. a DAgger round")
+    tr.add_argument("--lr", type=float, default=None, help="SparseAD peak learning rate")
+    tr.add_argument("--planner-fraction", type=float, default=None,
+                    help="SparseAD: last fraction of the steps that trains the planner only (1: perception frozen)")
     tr.add_argument("--epochs", type=int, default=60, help="ego-MLP epochs")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)

@@ -11,6 +11,7 @@ Each episode runs in a worker and is written as it ends; a rerun skips the shard
 
 from __future__ import annotations
 
+import re
 import subprocess
 import time
 import traceback
@@ -42,16 +43,20 @@ class CollectTask:
     driver: str = "expert"  # dagger: the policy that drives
     driver_options: tuple = ()  # (key, value) pairs for `make_policy`
     expert_options: tuple = ()  # e.g. (("use_autopilot", False),): our planner labels SUMO states
+    tag: str = ""  # names a collection round in the shard's file, so a second DAgger round sits beside the first
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
+        if self.tag and not re.fullmatch(r"[a-z0-9][a-z0-9-]*", self.tag):
+            raise ValueError(f"tag must be lower-case letters, digits and '-', got {self.tag!r}")
 
     @property
     def key(self) -> str:
-        return f"{self.scenario}__seed{self.seed}__{self.source}"
+        base = f"{self.scenario}__seed{self.seed}__{self.source}"
+        return f"{base}-{self.tag}" if self.tag else base
 
     @property
     def path(self) -> Path:
@@ -145,7 +150,8 @@ def failed_collect_record(task: CollectTask, error: str) -> dict:
 
 def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_dir: str, sources=("expert",),
                     noise: ControlNoise | None = None, driver: str = "expert", driver_options: tuple = (),
-                    simulator_of: dict[str, str] | None = None, expert_options: tuple = ()) -> list[CollectTask]:
+                    simulator_of: dict[str, str] | None = None, expert_options: tuple = (),
+                    tag: str = "") -> list[CollectTask]:
     """Every (scenario, seed, source) task; perturbed sources only where the expert plans (highway-env,
     or SUMO when `expert_options` turn SUMO's autopilot off)."""
     planner_on_sumo = dict(expert_options).get("use_autopilot", True) is False
@@ -158,5 +164,6 @@ def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_d
                         continue
                     tasks.append(CollectTask(scenario, seed, split, source, str(out_dir),
                                              noise if source == "dart" else None, driver, driver_options,
-                                             expert_options if source != "expert" else ()))
+                                             expert_options if source != "expert" else (),
+                                             tag if source != "expert" else ""))
     return tasks

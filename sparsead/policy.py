@@ -7,7 +7,9 @@ the plan for the observation's command, per-agent predictions and decoded percep
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -25,6 +27,7 @@ from sparsead.checkpoint import CheckpointMismatchError, check_config, load_into
 from sparsead.config import SparseADConfig, get_config
 from sparsead.memory import MemoryBank
 from sparsead.model import SparseAD, SparseADOutput
+from sparsead.plan_selection import PLAN_SELECTIONS, RescoreConfig, rescore_output
 
 __all__ = ["SparseADPolicy", "save_checkpoint", "CheckpointMismatchError"]
 
@@ -43,7 +46,11 @@ class SparseADPolicy:
         num_threads: int | None = None,
         detection_score_threshold: float = 0.3,
         map_score_threshold: float = 0.3,
+        plan_selection: Literal["learned", "collision-aware"] = "collision-aware",
     ):
+        """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
+        against SparseAD's own detections and predictions first (`collision-aware`, SparseDrive's
+        rescore; see `sparsead.plan_selection`)."""
         cfg = model.config
         if (cfg.plan_steps, cfg.dt_s) != (PLAN_STEPS, PLAN_DT_S):
             raise ValueError(f"config plans {cfg.plan_steps} steps at {cfg.dt_s} s; the harness needs {PLAN_STEPS} at {PLAN_DT_S} s")
@@ -55,8 +62,13 @@ class SparseADPolicy:
         self.num_threads = num_threads
         self.detection_score_threshold = detection_score_threshold
         self.map_score_threshold = map_score_threshold
+        if plan_selection not in PLAN_SELECTIONS:
+            raise ValueError(f"plan_selection must be one of {PLAN_SELECTIONS}, not {plan_selection!r}")
+        self.plan_selection = plan_selection
+        self.rescore_config = RescoreConfig()
         self.memory = MemoryBank(cfg)
         self.last_output: SparseADOutput | None = None
+        self.last_learned_mode: int | None = None  # the mode the learned score alone would have taken
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -96,6 +108,12 @@ class SparseADPolicy:
         batch = observation_to_batch(observation, self.device)
         with torch.inference_mode():
             out = self.model(batch, self.memory.get(1, self.device))
+            learned_mode = out.plan_mode
+            if self.plan_selection == "collision-aware":
+                # the ego's footprint only: its speed, acceleration and yaw rate are never read
+                ego_size = batch["ego_status"][:, 3:5].float()
+                plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config)
+                out = dataclasses.replace(out, plan=plan_t, plan_mode=mode)
         plan = out.plan[0].double().cpu().numpy()
         if not np.isfinite(plan).all():  # never hand the harness a NaN; forget a poisoned memory
             plan = np.zeros((PLAN_STEPS, 2))
@@ -103,6 +121,7 @@ class SparseADPolicy:
         else:
             self.memory.set(out.state)
         self.last_output = out
+        self.last_learned_mode = int(learned_mode[0])
         plan = np.clip(plan, -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
         return PlannedTrajectory(
             waypoints_xy_m=plan, predictions=self._predictions(observation, out), extras=self._extras(observation, out)
@@ -159,6 +178,8 @@ class SparseADPolicy:
             "map_labels": mp.labels[0].cpu().numpy()[mkeep],
             "map_scores": np_(mp.scores)[mkeep],
             "plans": np_(out.plans),  # (3, Kp, P, 2)
+            "plan_mode": int(out.plan_mode[0]),  # executed mode of the command's plans
+            "plan_mode_learned": self.last_learned_mode,  # the learned score's own choice
             "plan_scores": np_(out.command_plan_scores),
             "ego_trajs": np_(out.ego_trajs),
             "ego_status_decoded": np_(out.ego_status),  # auxiliary head, never an input

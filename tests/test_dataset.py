@@ -147,3 +147,19 @@ def test_our_planner_can_label_perturbed_sumo_states(tmp_path):
     assert ep.meta.simulator == "sumo" and ep.meta.source == "dart"
     np.testing.assert_array_equal(ep.labels["plan_target_xy_m"], ep.labels["driven_plan_xy_m"])
     assert ep.labels["plan_target_xy_m"][5:, -1, 0].max() > 5.0  # real plans ahead, not the autopilot's stand-in
+
+
+def test_a_tagged_dagger_round_sits_beside_the_first_and_both_train(tmp_path):
+    from eval.collect import plan_collection
+    from sparsead.dataset import episode_files
+
+    for tag in ("", "round2"):
+        rec = collect_episode(CollectTask("merge", 2, "train", "dagger", str(tmp_path), driver="constant-velocity", tag=tag))
+        assert rec["status"] == "ok", rec
+    write_manifest(tmp_path)
+    names = sorted(p.name for p in episode_files(tmp_path, ["train"], ["dagger"]))
+    assert names == ["merge__seed2__dagger-round2.npz", "merge__seed2__dagger.npz"]
+    tasks = plan_collection(["merge"], {"train": (2,)}, str(tmp_path), ("expert", "dagger"), tag="round2")
+    assert [t.key for t in tasks] == ["merge__seed2__expert", "merge__seed2__dagger-round2"]  # the expert has no rounds
+    with pytest.raises(ValueError, match="tag"):
+        CollectTask("merge", 2, "train", "dagger", str(tmp_path), tag="Round 2")

@@ -187,6 +187,9 @@ def test_the_default_checkpoint_counts_as_an_option_by_its_hash():
     assert described["checkpoint"] == {"path": str(SPARSEAD_CHECKPOINT),
                                        "sha256": hashlib.sha256(SPARSEAD_CHECKPOINT.read_bytes()).hexdigest()}
     assert described["untrained"] is False
+    # forwarded options name their choice too, given or not: how the plan was picked is part of a result
+    assert described["plan_selection"] == "collision-aware"
+    assert describe_policy_options("sparsead", {"plan_selection": "learned"})["plan_selection"] == "learned"
 
 
 # ------------------------------------------------------------------ failed episodes on resume

@@ -140,3 +140,25 @@ def test_a_partial_rebuild_reproduces_the_full_runs_first_validation(data_root):
     partial = train(TrainConfig(**{**tiny_config(data_root).__dict__, "stop_after_steps": 3}))
     assert partial.validation == full.validation[:1]
     assert [h["step"] for h in partial.history] == [0, 1, 2]
+
+
+def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors(data_root, tmp_path):
+    base = train(tiny_config(data_root))
+    ckpt = tmp_path / "base.safetensors"
+    save_training_outputs(base, tiny_config(data_root), tmp_path / "base", ckpt)
+    cfg = TrainConfig(**{**tiny_config(data_root).__dict__, "steps": 2, "planner_fraction": 1.0, "lr": 1e-4,
+                         "val_every_steps": 100, "init_checkpoint": str(ckpt)})
+    tuned = train(cfg)
+    assert tuned.model.config == base.model.config
+    torch.testing.assert_close(tuned.model.motion_planner.plan_anchors, base.model.motion_planner.plan_anchors)
+    # planner only: perception keeps the checkpoint's weights exactly, the planner moves a little
+    for name, value in tuned.model.map_perception.state_dict().items():
+        torch.testing.assert_close(value, base.model.map_perception.state_dict()[name], msg=name)
+    planner = [(n, v, base.model.motion_planner.state_dict()[n]) for n, v in tuned.model.motion_planner.state_dict().items()
+               if v.dtype.is_floating_point]
+    assert any(not torch.equal(v, b) for _, v, b in planner)
+    assert max(float((v - b).abs().max()) for _, v, b in planner) < 0.05  # 2 steps at lr 1e-4 from it, not from scratch
+    record = save_training_outputs(tuned, cfg, tmp_path / "tuned", tmp_path / "tuned.safetensors")
+    assert record["init_checkpoint_sha256"] and record["anchors"]["plan_frames_per_command"] is not None
+    with pytest.raises(ValueError, match="keeps the checkpoint's config"):
+        train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"ego_history_query": False}}))

@@ -347,14 +347,14 @@ def _jsonable(value: Any) -> Any:
 
 
 def describe_policy_options(name: str, options: tuple[tuple[str, Any], ...] | Mapping[str, Any] = ()) -> dict:
-    """The resolved options of a policy as run: the factory's own options with their defaults, the
-    other options given unless at their default (so giving a default changes nothing), checkpoint
-    files as {'path', 'sha256'} (the default one too). JSON-ready."""
+    """The resolved options of a policy as run: every option it has (its factory's and those its
+    `**options` reach) with the value given or its default, so a run names each choice it was made
+    with (SparseAD's `plan_selection`, for one) and giving a default changes nothing; checkpoint files
+    as {'path', 'sha256'} (the default one too). JSON-ready."""
     entry = policy_entry(name)
-    own = entry.own_options()
-    given = {k: v for k, v in dict(options).items() if k in own or v != entry.option(k).default}
+    given = dict(options)
     out = {}
-    for key in sorted(set(own) | set(given)):
+    for key in sorted(set(entry.options()) | set(given)):
         option = entry.option(key)
         value = given.get(key, option.default)
         if option.is_checkpoint and value is not None:

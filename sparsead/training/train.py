@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from sparsead.checkpoint import load_into, read_config, read_metadata
 from sparsead.config import get_config
 from sparsead.dataset import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
@@ -61,6 +62,8 @@ class TrainConfig:
     threads: int = 2
     log_every_steps: int = 10
     stop_after_steps: int | None = None  # end early on the full run's schedule (a partial rebuild, to check it)
+    # Fine-tuning (a DAgger round on a trained model): start from these weights, their config and anchors.
+    init_checkpoint: str | None = None
 
     @property
     def planner_start_step(self) -> int:
@@ -172,13 +175,25 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
     read_manifest(cfg.data_root)  # a clear error when the dataset is missing
     train_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["train"], cfg.sources))
     val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
-    model_cfg = get_config(cfg.model, **cfg.model_overrides)
+    if cfg.init_checkpoint is not None:
+        model_cfg = read_config(cfg.init_checkpoint)
+        if cfg.model_overrides or model_cfg.name != cfg.model:
+            raise ValueError(f"{cfg.init_checkpoint}: a fine-tune keeps the checkpoint's config "
+                             f"({model_cfg.name!r}); give no model or model options of its own")
+    else:
+        model_cfg = get_config(cfg.model, **cfg.model_overrides)
     add_ear_labels(train_table, model_cfg)
     model = SparseAD(model_cfg)
     model.reseed(cfg.seed)
-    anchors = fit_anchors(train_table, model_cfg.motion_modes, model_cfg.plan_modes, cfg.seed)
-    model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
-    model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
+    if cfg.init_checkpoint is not None:
+        load_into(model, cfg.init_checkpoint)  # its anchors too: the modes it was trained with
+        anchors = {**json.loads(read_metadata(cfg.init_checkpoint).get("training", "{}")).get("anchors", {}),
+                   "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
+                   "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}
+    else:
+        anchors = fit_anchors(train_table, model_cfg.motion_modes, model_cfg.plan_modes, cfg.seed)
+        model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
+        model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed)
@@ -229,8 +244,8 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
                  "train_episodes": sorted(e["file"] for e in manifest["episodes"]
                                           if e["split"] == "train" and e["source"] in cfg.sources),
                  "collected_at_commit": sorted({e["code_commit"] for e in manifest["episodes"]})},
-        "anchors": {"classes_seen": result.anchors["classes_seen"],
-                    "plan_frames_per_command": result.anchors["plan_frames_per_command"]},
+        "anchors": {"classes_seen": result.anchors.get("classes_seen"),
+                    "plan_frames_per_command": result.anchors.get("plan_frames_per_command")},
         "validation": result.validation,
         "wall_time_s": result.wall_time_s,
         "peak_rss_mb": result.peak_rss_mb,
@@ -239,6 +254,10 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
     from eval.collect import git_commit
 
     record["code_commit"] = git_commit()
+    if cfg.init_checkpoint is not None:
+        from eval.policies import file_sha256
+
+        record["init_checkpoint_sha256"] = file_sha256(Path(cfg.init_checkpoint))
     save_checkpoint(result.model, checkpoint, {"training": json.dumps(record)})
     (out_dir / "history.json").write_text(json.dumps({"history": result.history, **record}, indent=1))
     plot_training_curves(result.history, result.validation, out_dir / "training_curve.png")

@@ -1,0 +1,144 @@
+"""Collision-aware plan selection: box overlap by hand-computed cases, the rescore's rules, and the
+policy option that switches it."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sparsead.plan_selection import (
+    RescoreConfig,
+    box_corners,
+    collision_aware_scores,
+    oriented_boxes_overlap,
+    plan_collisions,
+)
+
+
+def box(x, y, yaw=0.0, length=4.0, width=2.0):
+    return torch.tensor([x, y, yaw, length, width], dtype=torch.float64)
+
+
+def test_corners_of_a_box_turned_a_quarter():
+    corners = box_corners(box(1.0, 2.0, math.pi / 2, 4.0, 2.0))
+    expected = torch.tensor([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]], dtype=torch.float64)
+    assert torch.allclose(corners, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "other, overlap",
+    [
+        (box(4.0, 0.0), True),  # end to end, touching: 2 + 2 = 4 m apart
+        (box(4.01, 0.0), False),  # a centimetre short
+        (box(0.0, 2.0), True),  # side by side, touching (1 + 1 = 2 m)
+        (box(0.0, 2.01), False),
+        (box(3.0, 1.5), True),  # corner overlap
+        (box(0.0, 0.0, math.pi / 2, 10.0, 0.5), True),  # a cross: no corner of either inside the other
+        # rotated 45 deg, centre 3.5 m ahead: its nearest corner reaches 3.5 - sqrt(2) * 1.0 = 2.09 m
+        (box(3.5, 0.0, math.pi / 4, 2.0, 2.0), False),
+        (box(3.4, 0.0, math.pi / 4, 2.0, 2.0), True),  # 3.4 - 1.414 = 1.99 < 2
+    ],
+)
+def test_oriented_box_overlap(other, overlap):
+    ego = box(0.0, 0.0)
+    assert bool(oriented_boxes_overlap(ego, other)) is overlap
+    assert bool(oriented_boxes_overlap(other, ego)) is overlap  # symmetric
+
+
+def test_overlap_broadcasts():
+    a = torch.stack([box(0.0, 0.0), box(100.0, 0.0)])[:, None]  # (2, 1, 5)
+    b = torch.stack([box(1.0, 0.0), box(100.0, 1.0), box(50.0, 0.0)])[None]  # (1, 3, 5)
+    assert oriented_boxes_overlap(a, b).tolist() == [[True, False, False], [False, True, False]]
+
+
+def straight_plans(speeds_mps, steps=6, dt=0.5):
+    t = torch.arange(1, steps + 1, dtype=torch.float64) * dt
+    plans = torch.zeros(1, len(speeds_mps), steps, 2, dtype=torch.float64)
+    plans[0, :, :, 0] = torch.tensor(speeds_mps, dtype=torch.float64)[:, None] * t
+    return plans
+
+
+def test_only_the_plans_that_reach_a_stopped_car_collide():
+    plans = straight_plans([10.0, 2.0, 0.0])  # 30 m, 6 m, 0 m in 3 s
+    stopped = torch.tensor([[[20.0, 0.0, 0.0, 4.0, 2.0, 0.0, 0.0]]], dtype=torch.float64)
+    futures = stopped[:, :, None, 0:2].expand(1, 1, 12, 2)
+    hit = plan_collisions(plans, torch.tensor([[4.0, 2.0]], dtype=torch.float64), stopped, futures,
+                          torch.tensor([[True]]))
+    # 10 m/s, ego box 4.4 m long (scaled 1.1): at step 4 (x = 20 m) it spans [17.8, 22.2] m, over the
+    # car's [18, 22]; at step 3 its front is at 17.2 m, and from step 5 on it is past (steps are discrete)
+    assert hit[0, 0].tolist() == [False, False, False, True, False, False]
+    assert not hit[0, 1:].any()
+    # not counted (below the score threshold, padding): no collision
+    none = plan_collisions(plans, torch.tensor([[4.0, 2.0]], dtype=torch.float64), stopped, futures,
+                           torch.tensor([[False]]))
+    assert not none.any()
+
+
+def test_a_car_in_the_next_lane_does_not_collide_with_a_straight_plan():
+    plans = straight_plans([10.0])
+    beside = torch.tensor([[[10.0, 3.5, 0.0, 4.0, 2.0, 10.0, 0.0]]], dtype=torch.float64)
+    t = torch.arange(1, 13, dtype=torch.float64) * 0.5
+    futures = torch.stack([10.0 + 10.0 * t, torch.full_like(t, 3.5)], -1)[None, None]
+    hit = plan_collisions(plans, torch.tensor([[4.0, 2.0]], dtype=torch.float64), beside, futures, torch.tensor([[True]]))
+    assert not hit.any()
+
+
+def test_an_empty_scene_has_no_collisions():
+    plans = straight_plans([10.0, 5.0])
+    hit = plan_collisions(plans, torch.tensor([[4.0, 2.0]], dtype=torch.float64), torch.zeros(1, 0, 7, dtype=torch.float64),
+                          torch.zeros(1, 0, 12, 2, dtype=torch.float64), torch.zeros(1, 0, dtype=torch.bool))
+    assert hit.shape == (1, 2, 6) and not hit.any()
+
+
+def test_rescore_drops_colliding_modes_and_keeps_the_learned_order_otherwise():
+    logits = torch.tensor([[3.0, 1.0, 2.0]])
+    hit = torch.zeros(1, 3, 6, dtype=torch.bool)
+    assert collision_aware_scores(logits, hit).argmax(-1).item() == 0  # nothing collides: learned choice
+    hit[0, 0, 4] = True
+    scores = collision_aware_scores(logits, hit)
+    assert scores.argmax(-1).item() == 2  # the best learned mode collides: the next best safe one
+    assert scores[0, 0] == 3.0 - RescoreConfig().collision_penalty and scores[0, 1:].tolist() == [1.0, 2.0]
+
+
+def test_when_every_mode_collides_the_latest_collision_wins_then_the_learned_score():
+    logits = torch.tensor([[3.0, 1.0, 2.0, 0.5]])
+    hit = torch.zeros(1, 4, 6, dtype=torch.bool)
+    hit[0, 0, 1] = True  # first collision at step 1
+    hit[0, 1, 4] = True  # at step 4
+    hit[0, 2, 2:] = True  # at step 2
+    hit[0, 3, 4:] = True  # at step 4, lower learned score than mode 1
+    assert collision_aware_scores(logits, hit).argmax(-1).item() == 1
+    logits[0, 3] = 1.5
+    assert collision_aware_scores(logits, hit).argmax(-1).item() == 3
+
+
+def test_policy_option_switches_the_selection_and_rejects_an_unknown_one():
+    from envs.env import ClosedLoopEnv
+    from eval.policies import make_policy
+
+    env = ClosedLoopEnv("merge")
+    obs, _ = env.reset(seed=0)
+    env.close()
+    with pytest.raises(ValueError, match="plan_selection"):
+        make_policy("sparsead", plan_selection="safest")
+    for selection in ("learned", "collision-aware"):
+        policy = make_policy("sparsead", plan_selection=selection)
+        policy.reset(0)
+        plan = policy.act(obs).waypoints_xy_m
+        out = policy.last_output
+        assert np.allclose(plan, out.command_plans[0, out.plan_mode[0]].double().numpy(), atol=1e-6)
+        if selection == "learned":
+            assert int(out.plan_mode[0]) == int(out.command_plan_scores[0].argmax())
+
+
+def test_the_policy_option_lists_exactly_the_plan_selections():
+    import inspect
+    import typing
+
+    from sparsead.plan_selection import PLAN_SELECTIONS
+    from sparsead.policy import SparseADPolicy
+
+    hint = typing.get_type_hints(SparseADPolicy.__init__)["plan_selection"]
+    assert typing.get_args(hint) == PLAN_SELECTIONS
+    assert inspect.signature(SparseADPolicy.__init__).parameters["plan_selection"].default == "collision-aware"
