@@ -62,14 +62,17 @@ def positive_int(text: str) -> int:
 
 
 def _policies_arg(text: str, flag: str = "--policy") -> tuple[str, ...]:
-    from eval.policies import POLICIES
+    """Comma-separated policies: built-in names, installed ones, or import paths package.module:factory."""
+    from eval.policies import UnknownPolicyError, known_policy_names, policy_entry
 
     policies = tuple(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
     if not policies:
-        raise UsageError(f"{flag}: no policy named in {text!r}; known: {', '.join(POLICIES)}")
+        raise UsageError(f"{flag}: no policy named in {text!r}; known: {', '.join(known_policy_names())}")
     for p in policies:
-        if p not in POLICIES:
-            raise UsageError(f"{flag}: unknown policy {p!r}; known: {', '.join(POLICIES)}")
+        try:
+            policy_entry(p)
+        except UnknownPolicyError as err:
+            raise UsageError(f"{flag}: {err}") from None
     return policies
 
 
@@ -348,7 +351,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from eval.policies import POLICIES
+    from eval.policies import UnknownPolicyError, known_policy_names, policy_entry
     from scenarios.catalog import all_scenarios, load_suite, suite_names
 
     console = Console()
@@ -366,11 +369,16 @@ def _cmd_list(args: argparse.Namespace) -> int:
         scenarios.add_row(name, spec.family, spec.simulator, f"{spec.duration_s:g} s", spec.description)
     console.print(scenarios)
     policies = Table(title="Policies")
-    policies.add_column("policy")
-    policies.add_column("description")
-    for name, entry in POLICIES.items():
-        policies.add_row(name, entry.description)
+    for col in ("policy", "from", "description"):
+        policies.add_column(col)
+    for name in known_policy_names():
+        try:
+            entry = policy_entry(name)
+            policies.add_row(name, entry.source, entry.description)
+        except UnknownPolicyError as err:  # a broken or colliding installed policy: say so, list the rest
+            policies.add_row(name, "-", f"[red]{err}[/red]")
     console.print(policies)
+    console.print("Any importable factory runs too: --policy package.module:factory")
     return 0
 
 

@@ -285,7 +285,7 @@ class RunPlan:
     record_dir: str | None = None  # rerun recordings of closed-loop episodes
 
     def __post_init__(self) -> None:
-        from eval.policies import POLICIES, resolve_policy_options
+        from eval.policies import UnknownPolicyError, known_policy_names, policy_entry, resolve_policy_options
 
         bad = [a for a in self.agents if a not in AGENTS_MODES]
         if bad:
@@ -295,10 +295,12 @@ class RunPlan:
         if self.needs_expert_logs and not self.expert_logs_dir:
             raise PlanError("agents modes non-reactive / open-loop need expert_logs_dir")
         if not self.policies:
-            raise PlanError(f"no policy to run; known: {', '.join(POLICIES)}")
-        unknown = [p for p in self.policies if p not in POLICIES]
-        if unknown:
-            raise PlanError(f"unknown policy {unknown[0]!r}; known: {', '.join(POLICIES)}")
+            raise PlanError(f"no policy to run; known: {', '.join(known_policy_names())}")
+        for policy in self.policies:
+            try:
+                policy_entry(policy)
+            except UnknownPolicyError as err:
+                raise PlanError(str(err)) from None
         if not self.scenarios:
             raise PlanError("no scenario to run")
         if not self.seeds:
@@ -345,9 +347,12 @@ def applicable(policy: str, scenario: str, agents: str) -> bool:
 
 
 def _is_privileged(policy: str) -> bool:
-    from eval.policies import POLICIES
+    from eval.policies import UnknownPolicyError, policy_entry
 
-    return POLICIES[policy].privileged if policy in POLICIES else False
+    try:
+        return policy_entry(policy).privileged
+    except UnknownPolicyError:
+        return False
 
 
 def is_reference(task: EpisodeTask) -> bool:

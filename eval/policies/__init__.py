@@ -17,6 +17,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import importlib
+import importlib.metadata
 import inspect
 import math
 import re
@@ -226,10 +227,11 @@ def _options_of(func: Callable) -> dict[str, PolicyOption]:
 
 @dataclass(frozen=True)
 class PolicyEntry:
-    factory: Callable[..., Policy]
+    factory: Callable[..., Policy]  # a function or a Policy class; its keyword parameters are the options
     description: str
     privileged: bool
     forwards_to: tuple[str, ...] = ()  # 'module:Name' constructors the factory's **options reach
+    source: str = "built in"  # or the import path, or the installed package whose entry point names it
 
     def __iter__(self):  # the old (factory, description, privileged) tuple
         return iter((self.factory, self.description, self.privileged))
@@ -238,7 +240,7 @@ class PolicyEntry:
         return tuple(self)[index]
 
     def own_options(self) -> dict[str, PolicyOption]:
-        return _options_of(self.factory)
+        return _options_of(self.factory.__init__ if isinstance(self.factory, type) else self.factory)
 
     def options(self) -> dict[str, PolicyOption]:
         """Every option, the forwarded ones included (imports the constructors' modules)."""
@@ -279,10 +281,91 @@ POLICIES: dict[str, PolicyEntry] = {
 }
 
 
+ENTRY_POINT_GROUP = "sparsead.policies"  # installed packages register their policies here
+
+
+class UnknownPolicyError(KeyError):
+    """A policy name that is neither built in, nor an importable `package.module:factory`, nor an
+    installed entry point; or one that two of these claim. The message is one line naming it."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+def _entry_for(obj: Any, source: str) -> PolicyEntry:
+    """A policy entry for an object found outside the registry: a `PolicyEntry`, or a factory / Policy
+    class (its docstring's first line describes it, a `privileged` attribute marks it privileged)."""
+    if isinstance(obj, PolicyEntry):
+        return replace(obj, source=source)
+    if not callable(obj):
+        raise UnknownPolicyError(f"{source}: {obj!r} is not a policy factory, a Policy class or a PolicyEntry")
+    lines = (inspect.getdoc(obj) or "").strip().splitlines()
+    return PolicyEntry(obj, lines[0] if lines else "", bool(getattr(obj, "privileged", False)), source=source)
+
+
+@lru_cache(maxsize=None)
+def installed_policies() -> dict[str, importlib.metadata.EntryPoint]:
+    """Policies that installed packages register under the `sparsead.policies` entry-point group."""
+    found: dict[str, importlib.metadata.EntryPoint] = {}
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        other = found.get(ep.name)
+        if other is not None and other.value != ep.value:
+            raise UnknownPolicyError(
+                f"policy {ep.name!r} is registered twice, by {_dist_name(other)} ({other.value}) and by "
+                f"{_dist_name(ep)} ({ep.value}); run one by its import path")
+        found[ep.name] = ep
+    return found
+
+
+def _dist_name(ep: importlib.metadata.EntryPoint) -> str:
+    return ep.dist.name if ep.dist is not None else "an installed package"
+
+
+def _import_path_entry(spec: str) -> PolicyEntry:
+    module, _, qualname = spec.partition(":")
+    if not module or not qualname or not re.fullmatch(r"[\w.]+", module) or not re.fullmatch(r"[\w.]+", qualname):
+        raise UnknownPolicyError(f"policy {spec!r}: an import path is package.module:factory")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as err:
+        raise UnknownPolicyError(f"policy {spec!r}: cannot import {module!r} ({err})") from None
+    for part in qualname.split("."):
+        if not hasattr(obj, part):
+            raise UnknownPolicyError(f"policy {spec!r}: module {module!r} has no {qualname!r}")
+        obj = getattr(obj, part)
+    return _entry_for(obj, spec)
+
+
+@lru_cache(maxsize=None)
 def policy_entry(name: str) -> PolicyEntry:
-    if name not in POLICIES:
-        raise KeyError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
-    return POLICIES[name]
+    """The entry of a built-in policy name, an import path `package.module:factory`, or a name an
+    installed package registers (entry-point group `sparsead.policies`); UnknownPolicyError otherwise,
+    and for a name that both a built-in and an installed package claim."""
+    installed = installed_policies()
+    if name in POLICIES:
+        if name in installed:
+            ep = installed[name]
+            raise UnknownPolicyError(f"policy {name!r} is built in and also registered by {_dist_name(ep)} "
+                                     f"({ep.value}); run theirs by its import path {ep.value}")
+        return POLICIES[name]
+    if ":" in name:
+        return _import_path_entry(name)
+    if name in installed:
+        ep = installed[name]
+        try:
+            obj = ep.load()
+        except Exception as err:  # a broken package: one line naming it
+            raise UnknownPolicyError(f"policy {name!r} ({_dist_name(ep)}, {ep.value}) does not load: "
+                                     f"{type(err).__name__}: {err}") from None
+        return _entry_for(obj, f"{_dist_name(ep)} ({ep.value})")
+    extra = f"; installed: {', '.join(installed)}" if installed else ""
+    raise UnknownPolicyError(f"unknown policy {name!r}; built in: {', '.join(POLICIES)}{extra}; "
+                             "or an import path package.module:factory")
+
+
+def known_policy_names() -> list[str]:
+    """Built-in and installed policy names (import paths are not listed: any importable one works)."""
+    return list(POLICIES) + [n for n in installed_policies() if n not in POLICIES]
 
 
 def make_policy(name: str, **options) -> Policy:
@@ -292,9 +375,10 @@ def make_policy(name: str, **options) -> Policy:
 def resolve_policy_options(name: str, given: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
     """`given` ({key: text or value}) checked against policy `name`'s options, text parsed; sorted
     (key, value) pairs, hashable. A checkpoint given must exist."""
-    entry = POLICIES.get(name)
-    if entry is None:
-        raise PolicyOptionError(f"{name}: unknown policy; known: {', '.join(POLICIES)}")
+    try:
+        entry = policy_entry(name)
+    except UnknownPolicyError as err:
+        raise PolicyOptionError(str(err)) from None
     out = {}
     for key, value in given.items():
         try:
@@ -311,9 +395,9 @@ def resolve_policy_options(name: str, given: Mapping[str, Any]) -> tuple[tuple[s
 
 
 def parse_policy_option(item: str) -> tuple[str, str, str]:
-    """'POLICY:KEY=VALUE' -> (policy, key, value text)."""
-    policy, sep, rest = item.partition(":")
-    key, eq, value = rest.partition("=")
+    """'POLICY:KEY=VALUE' -> (policy, key, value text); POLICY may be an import path with its own ':'."""
+    head, eq, value = item.partition("=")
+    policy, sep, key = head.rpartition(":")
     if not (sep and eq and policy.strip() and key.strip()):
         raise PolicyOptionError(f"{item!r}: expected POLICY:KEY=VALUE")
     return policy.strip(), key.strip(), value
