@@ -336,11 +336,37 @@ def _import_path_entry(spec: str) -> PolicyEntry:
     return _entry_for(obj, spec)
 
 
+# Policy objects handed to `eval.api.run_suite` (they live in this process only; see `register_object`).
+_OBJECTS: dict[str, PolicyEntry] = {}
+
+
+def register_object(name: str, policy: Policy) -> None:
+    """Make a policy object runnable by `name` in this process (no registry, no import path): every
+    episode gets this same object, `reset(seed)` between episodes. The name must be new."""
+    if name in POLICIES or name in installed_policies() or ":" in name:
+        raise UnknownPolicyError(f"policy object name {name!r} is taken (built in, installed, or an import path)")
+    held = _OBJECTS.get(name)
+    if held is not None and held.factory() is not policy:
+        raise UnknownPolicyError(f"another policy object is already running as {name!r} in this process")
+    lines = (inspect.getdoc(type(policy)) or "").strip().splitlines()
+    _OBJECTS[name] = PolicyEntry(lambda: policy, lines[0] if lines else "", bool(getattr(policy, "privileged", False)),
+                                 source="an object in this process")
+    policy_entry.cache_clear()
+
+
+def unregister_object(name: str) -> None:
+    _OBJECTS.pop(name, None)
+    policy_entry.cache_clear()
+
+
 @lru_cache(maxsize=None)
 def policy_entry(name: str) -> PolicyEntry:
     """The entry of a built-in policy name, an import path `package.module:factory`, or a name an
-    installed package registers (entry-point group `sparsead.policies`); UnknownPolicyError otherwise,
-    and for a name that both a built-in and an installed package claim."""
+    installed package registers (entry-point group `sparsead.policies`), or of a policy object
+    registered in this process; UnknownPolicyError otherwise, and for a name that both a built-in and
+    an installed package claim."""
+    if name in _OBJECTS:
+        return _OBJECTS[name]
     installed = installed_policies()
     if name in POLICIES:
         if name in installed:
