@@ -12,7 +12,6 @@ Each episode runs in a worker and is written as it ends; a rerun skips the shard
 from __future__ import annotations
 
 import re
-import subprocess
 import time
 import traceback
 from dataclasses import asdict, dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.perturbation import ControlNoise, PerturbedControls
+from envs.provenance import git_commit
 from sparsead.dataset import (
     SOURCES,
     SPLITS,
@@ -61,14 +61,6 @@ class CollectTask:
     @property
     def path(self) -> Path:
         return shard_path(self.out_dir, self.key)
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return ""
 
 
 def collect_episode(task: CollectTask) -> dict:

@@ -14,6 +14,7 @@ is fixed, so a rebuild gives the same numbers.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -24,6 +25,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from envs.provenance import git_commit
 from sparsead.checkpoint import load_into, read_config, read_metadata
 from sparsead.config import get_config
 from sparsead.dataset import load_episodes, read_manifest
@@ -251,13 +253,9 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
         "peak_rss_mb": result.peak_rss_mb,
         "train_frames": result.train_frames,
     }
-    from eval.collect import git_commit
-
     record["code_commit"] = git_commit()
-    if cfg.init_checkpoint is not None:
-        from eval.policies import file_sha256
-
-        record["init_checkpoint_sha256"] = file_sha256(Path(cfg.init_checkpoint))
+    if cfg.init_checkpoint is not None:  # which weights it started from, by content
+        record["init_checkpoint_sha256"] = hashlib.sha256(Path(cfg.init_checkpoint).read_bytes()).hexdigest()
     save_checkpoint(result.model, checkpoint, {"training": json.dumps(record)})
     (out_dir / "history.json").write_text(json.dumps({"history": result.history, **record}, indent=1))
     plot_training_curves(result.history, result.validation, out_dir / "training_curve.png")

@@ -6,6 +6,7 @@ import json
 import time
 from pathlib import Path
 
+from envs.provenance import git_commit
 from sparsead.dataset import load_episodes, read_manifest
 from sparsead.ego_mlp import EgoMLPConfig, save_ego_mlp, train_ego_mlp
 from sparsead.training.data import FrameTable
@@ -22,8 +23,6 @@ def train_ego_mlp_on_dataset(data_root: str, checkpoint: str | Path, sources=("e
         train.obs, train.labels["plan_target_xy_m"], train.labels["plan_target_valid"], config, epochs=epochs,
         seed=seed, val=(val.obs, val.labels["ego_future_xy_m"], val.labels["ego_future_valid"]),
     )
-    from eval.collect import git_commit
-
     record = {"data_root": data_root, "sources": list(sources), "epochs": epochs, "seed": seed,
               "train_frames": train.num_frames, "frames_by_split": manifest["frames_by_split"],
               "final_val_l2_m": history["val_l2_m"][-1], "wall_time_s": time.perf_counter() - start,
