@@ -72,7 +72,7 @@ class SimulatorBackend(abc.ABC):
         """True on the tick the ego crosses a stop line whose signal is red."""
         return False
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a default: a backend holding nothing has nothing to release)
         """Release the simulation."""
 
 

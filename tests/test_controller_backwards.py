@@ -82,7 +82,8 @@ def test_plan_that_turns_back_ends_at_rest_where_it_turns():
     turn_point_m = 10.0
     controller = TrajectoryController(wheelbase_m)
     state = BicycleState(0.0, 0.0, 0.0, 10.0)
-    ego = lambda s: EgoState(s.x_m, s.y_m, s.yaw_rad, s.speed_mps, s.acceleration_mps2, s.yaw_rate_radps, 5.0, 1.8)
+    def ego(s):
+        return EgoState(s.x_m, s.y_m, s.yaw_rad, s.speed_mps, s.acceleration_mps2, s.yaw_rate_radps, 5.0, 1.8)
     controller.set_plan(plan, ego(state), 0.0)
     xs, speeds = [state.x_m], [state.speed_mps]
     for tick in range(round(PLAN_STEPS * PLAN_DT_S / dt_s)):

@@ -88,7 +88,7 @@ def _junction_surfaces(network: RoadNetwork) -> list:
                 sections.setdefault(end, []).append(_cross_section(lane, lane.length))
                 sections.setdefault(start, []).append(_cross_section(lane, 0.0))
     surfaces = []
-    for node, parts in sections.items():
+    for parts in sections.values():
         centre = np.mean([p.mean(axis=0) for p in parts], axis=0)
         near = [p for p in parts if np.linalg.norm(p.mean(axis=0) - centre) <= JUNCTION_GAP_M]
         if len(near) >= 2:
@@ -115,7 +115,7 @@ def _connection_surfaces(network: RoadNetwork) -> list:
     `CONTINUATION_ANGLE_RAD`) where it is that lane's nearest on its road or has no smooth continuation
     of its own (it ends: cars must cross over); smooth joins need nothing."""
     surfaces = []
-    for start, ends in network.graph.items():
+    for ends in network.graph.values():
         for end, lanes in ends.items():
             following_roads = list(network.graph.get(end, {}).values())
             joins = {id(lane): [_join(lane, f) for road in following_roads for f in road] for lane in lanes}

@@ -47,7 +47,8 @@ class HighwayParams:
             raise ScenarioError(src, "scenario.sim_hz", f"must be a whole number of Hz for highway-env, got {spec.sim_hz}")
         layout = checked_string(p.get("layout"), src, "params.layout", LAYOUTS)
         config = _config(p.get("config", {}), layout, src)
-        number = lambda key: None if p.get(key) is None else checked_number(p[key], src, SECTION, f"params.{key}")
+        def number(key):
+            return None if p.get(key) is None else checked_number(p[key], src, SECTION, f"params.{key}")
         period = number("spawn_period_s")
         return HighwayParams(layout=layout, config=config, spawn_period_s=1.0 if period is None else period,
                              speed_limit_mps=number("speed_limit_mps"), route_ahead_m=number("route_ahead_m"))

@@ -124,7 +124,8 @@ def content_hash(source_dir: Path) -> str:
 
 def _commands(source_dir: Path, out_file: str) -> list[list[str]]:
     files = source_files(source_dir)
-    by_suffix = lambda suffix: [str(f) for f in files if f.name.endswith(suffix)]
+    def by_suffix(suffix):
+        return [str(f) for f in files if f.name.endswith(suffix)]
     extra = _read_args(source_dir / "netconvert.args") if (source_dir / "netconvert.args").exists() else []
     if (source_dir / "netgenerate.args").exists():
         generated = "generated.net.xml" if extra else out_file

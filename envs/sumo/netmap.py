@@ -115,7 +115,7 @@ class NetIndex:
                 self.junction_shapes[node.getID()] = shape[:, :2]
 
         self.links_from: dict[str, list[Link]] = {}
-        for edge_id, lane_ids in self.edge_lanes.items():
+        for lane_ids in self.edge_lanes.values():
             for lane_id in lane_ids:
                 out = []
                 for c in net.getLane(lane_id).getOutgoing():
@@ -150,7 +150,7 @@ class NetIndex:
             if not lane_ids:
                 continue
             lanes = [self.lanes[l] for l in lane_ids]
-            for lo, hi in zip(lanes[:-1], lanes[1:]):
+            for lo in lanes[:-1]:  # a divider along each lane but the last
                 pts = offset_polyline(lo.shape_xy_m, 0.5 * lo.width_m)
                 if len(pts) >= 2:
                     polylines.append(MapPolyline(MapElementType.DIVIDER, pts, f"{edge_id}#divider{lo.index}"))

@@ -207,7 +207,8 @@ def _grid_edges(options: dict[str, str]) -> dict[str, SourceEdge] | None:
     if nx > _GRID_MAX_LETTERS:
         return None
     lanes = int(options.get("default.lanenumber", options.get("L", _NETGENERATE_DEFAULT_LANES)))
-    node = lambda x, y: f"{chr(ord('A') + x)}{y}"
+    def node(x, y):
+        return f"{chr(ord('A') + x)}{y}"
     pairs = []
     for x in range(nx):
         for y in range(ny):
