@@ -1,9 +1,36 @@
-"""Scenario spec -> simulator backend. One explicit branch per simulator."""
+"""Scenario spec -> simulator backend, one explicit branch per simulator, and what each simulator can do.
+
+The runner and the data collection ask for a capability (`capabilities(simulator)`), never for a
+simulator's name.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from envs.backend import SimulatorBackend
-from scenarios.spec import ScenarioSpec
+from scenarios.spec import SIMULATORS, ScenarioSpec
+
+
+@dataclass(frozen=True)
+class SimulatorCapabilities:
+    expert_is_autopilot: bool  # the expert is the simulator's own driver: it plans nothing we can read and
+    # cannot see replayed agents (no non-reactive expert run; DART / DAgger labels need our planner)
+    replayable_traffic: bool  # traffic switches off so logged agents can be replayed (non-reactive mode)
+    traffic_lights: bool  # the maps can have signals
+
+
+CAPABILITIES: dict[str, SimulatorCapabilities] = {
+    "highway-env": SimulatorCapabilities(expert_is_autopilot=False, replayable_traffic=True, traffic_lights=False),
+    "sumo": SimulatorCapabilities(expert_is_autopilot=True, replayable_traffic=True, traffic_lights=True),
+}
+assert set(CAPABILITIES) == set(SIMULATORS), "every simulator declares its capabilities"
+
+
+def capabilities(simulator: str) -> SimulatorCapabilities:
+    if simulator not in CAPABILITIES:
+        raise ValueError(f"unknown simulator {simulator!r}; known: {', '.join(CAPABILITIES)}")
+    return CAPABILITIES[simulator]
 
 
 def validate_params(spec: ScenarioSpec) -> None:

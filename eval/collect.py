@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.factory import capabilities
 from envs.perturbation import ControlNoise, PerturbedControls
 from envs.provenance import git_commit
 from sparsead.dataset import (
@@ -152,7 +153,9 @@ def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_d
         for scenario in scenarios:
             for seed in seeds:
                 for source in sources:
-                    if source != "expert" and simulator_of and simulator_of.get(scenario) == "sumo" and not planner_on_sumo:
+                    simulator = (simulator_of or {}).get(scenario)
+                    if (source != "expert" and simulator is not None and not planner_on_sumo
+                            and capabilities(simulator).expert_is_autopilot):
                         continue
                     tasks.append(CollectTask(scenario, seed, split, source, str(out_dir),
                                              noise if source == "dart" else None, driver, driver_options,

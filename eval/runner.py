@@ -340,9 +340,10 @@ def applicable(policy: str, scenario: str, agents: str) -> bool:
     if agents == OPEN_LOOP:
         return not _is_privileged(policy)
     if agents == NON_REACTIVE and policy == REFERENCE_POLICY:
+        from envs.factory import capabilities
         from scenarios.catalog import get_scenario
 
-        return get_scenario(scenario).simulator != "sumo"
+        return not capabilities(get_scenario(scenario).simulator).expert_is_autopilot
     return True
 
 

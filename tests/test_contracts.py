@@ -123,3 +123,19 @@ def test_every_policy_plans_finite_waypoints_and_the_same_plan_for_the_same_seed
         plans.append(policy.act(obs).waypoints_xy_m)
     assert plans[0].shape == (6, 2) and np.isfinite(plans[0]).all()
     np.testing.assert_array_equal(plans[0], plans[1])
+
+
+def test_every_simulator_declares_its_capabilities_and_the_runner_asks_for_them(monkeypatch):
+    from dataclasses import replace
+
+    from envs import factory
+    from eval.runner import NON_REACTIVE, applicable
+
+    assert set(factory.CAPABILITIES) == set(BACKEND_SCENARIOS)
+    assert not applicable("expert", "sumo-merge-light", NON_REACTIVE)  # SUMO's expert is its own driver
+    assert applicable("expert", "merge", NON_REACTIVE)
+    # the capability decides, not the simulator's name
+    monkeypatch.setitem(factory.CAPABILITIES, "sumo", replace(factory.CAPABILITIES["sumo"], expert_is_autopilot=False))
+    assert applicable("expert", "sumo-merge-light", NON_REACTIVE)
+    with pytest.raises(ValueError, match="unknown simulator 'carla'"):
+        factory.capabilities("carla")
