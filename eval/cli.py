@@ -193,10 +193,10 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     executor, workers = _executor(args)
     start = time.perf_counter()
     if plan.needs_expert_logs:
-        from sparsead.dataset import shard_path
+        from envs.shards import shard_key, shard_path
 
         need = [(s, seed) for s in plan.scenarios for seed in plan.seeds
-                if not shard_path(plan.expert_logs_dir, f"{s}__seed{seed}__expert").exists()]
+                if not shard_path(plan.expert_logs_dir, shard_key(s, seed, "expert")).exists()]
         if need:
             console.print(f"collecting {len(need)} expert logs into {plan.expert_logs_dir}")
             bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)
@@ -391,7 +391,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from eval.policies import PolicyOptionError, resolve_policy_options
     from eval.runner import MAX_EPISODES_PER_PLAN, LocalExecutor
     from scenarios.catalog import get_scenario, load_suite
-    from sparsead.dataset import SOURCES, SPLITS, write_manifest
+    from envs.shards import SOURCES, SPLITS, write_manifest
 
     console = Console()
     suite = load_suite(args.suite)

@@ -1,6 +1,6 @@
 """`sparsead collect`: expert episodes from both simulators into dataset shards.
 
-Sources (see `sparsead.dataset`): `expert`, the expert's own run (its logged future is the label);
+Sources (see `envs.shards`): `expert`, the expert's own run (its logged future is the label);
 `dart`, the expert's plans executed under `ControlNoise` (labels: the expert's plan from each
 perturbed state); `dagger`, another policy drives and the expert labels every state it visits.
 On SUMO the expert is SUMO's own driver, which plans nothing we can read, so SUMO gives clean
@@ -22,13 +22,14 @@ import numpy as np
 from envs.factory import capabilities
 from envs.perturbation import ControlNoise, PerturbedControls
 from envs.provenance import git_commit
-from sparsead.dataset import (
+from envs.shards import (
     SOURCES,
     SPLITS,
     EpisodeMeta,
     agent_future_labels,
     ego_future_labels,
     save_episode,
+    shard_key,
     shard_path,
 )
 
@@ -56,8 +57,7 @@ class CollectTask:
 
     @property
     def key(self) -> str:
-        base = f"{self.scenario}__seed{self.seed}__{self.source}"
-        return f"{base}-{self.tag}" if self.tag else base
+        return shard_key(self.scenario, self.seed, self.source, self.tag)
 
     @property
     def path(self) -> Path:

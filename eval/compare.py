@@ -262,7 +262,7 @@ def ground_truth_audit(logs_dir: str | Path, scenarios=None, seeds=None, reducti
     reduction, frames, episodes.
     """
     from eval.open_loop import POOLED, REDUCTIONS, audit_sums
-    from sparsead.dataset import load_episode, read_meta
+    from envs.shards import load_episode, read_meta
 
     reduction = reduction or POOLED
     if reduction not in REDUCTIONS:

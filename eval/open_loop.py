@@ -8,7 +8,7 @@ so its memory runs along the expert's log (frames in order, `reset(seed)` once, 
 
 API::
 
-    from sparsead.dataset import load_episode
+    from envs.shards import load_episode
     from eval.open_loop import evaluate_open_loop, ground_truth_audit, open_loop_record
 
     episode = load_episode("data/expert/episodes/merge__seed0__expert.npz")
@@ -26,7 +26,7 @@ Choices (every one named here; `OPEN_LOOP_CHOICES` holds them for summaries):
   values are fractions of frames in [0, 1]; L2 in metres. Waypoints past the log's end
   (`ego_future_valid` False, the last 2.5 s of an episode) are left out.
 - Ground truth: `ego_future_xy_m` / `ego_future_valid` (the logged expert); agents: every logged
-  agent's box at the same future tick (`sparsead.dataset.future_agent_boxes`), padded over frames
+  agent's box at the same future tick (`envs.shards.future_agent_boxes`), padded over frames
   to a common count with valid False.
 - Occupancy (``obj_col``, ``obj_box_col``): the fixed nuScenes ego box 4.084 m x 1.85 m, 0.5 m
   ahead of the waypoint, unrotated (METRICS.md); only vehicles, pedestrians and cyclists are
@@ -224,7 +224,7 @@ class _Targets:
     """What every plan of one episode is scored against (computed once per episode)."""
 
     def __init__(self, episode):
-        from sparsead.dataset import future_agent_boxes
+        from envs.shards import future_agent_boxes
 
         log, meta = episode.log, episode.meta
         labels = episode.labels

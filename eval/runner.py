@@ -4,7 +4,7 @@ The expert's run of each (scenario, seed) is the progress reference, so it runs 
 kept in the store like any other episode). Agents modes: `reactive` (the simulator's traffic, the
 default), `non-reactive` (the traffic replays the expert's logged run) and `open-loop` (the policy
 plans along the expert's log and is scored against its future). The last two read expert logs
-(`sparsead.dataset` shards), which are collected once per (scenario, seed) before they are needed.
+(`envs.shards` shards), which are collected once per (scenario, seed) before they are needed.
 Executors: local worker processes (default) or Ray; neither loses a task when a worker dies.
 
 No closed-loop episode is scored against a missing reference: while the expert's reactive episode
@@ -83,7 +83,7 @@ def run_episode(task: EpisodeTask) -> dict:
         options = None
         if task.agents == NON_REACTIVE:
             from envs.replay import LoggedAgents
-            from sparsead.dataset import load_episode_log
+            from envs.shards import load_episode_log
 
             options = {"replay_log": LoggedAgents(load_episode_log(task.expert_log), scenario=task.scenario)}
         result = rollout(env, policy, task.seed, keep_plans=task.record_dir is not None, reset_options=options)
@@ -107,7 +107,7 @@ def run_episode(task: EpisodeTask) -> dict:
 
 def _open_loop(task: EpisodeTask, policy) -> dict:
     from eval.open_loop import open_loop_record
-    from sparsead.dataset import load_episode
+    from envs.shards import load_episode
 
     rec = open_loop_record(load_episode(task.expert_log), task.policy, policy)
     return {k: v for k, v in rec.items() if k not in ("policy", "scenario", "seed", "agents")}
@@ -329,9 +329,9 @@ class RunPlan:
 
 
 def expert_log_path(logs_dir: str, scenario: str, seed: int) -> str:
-    from sparsead.dataset import shard_path
+    from envs.shards import shard_key, shard_path
 
-    return str(shard_path(logs_dir, f"{scenario}__seed{seed}__expert"))
+    return str(shard_path(logs_dir, shard_key(scenario, seed, "expert")))
 
 
 def applicable(policy: str, scenario: str, agents: str) -> bool:
@@ -388,7 +388,7 @@ def ensure_expert_logs(plan: RunPlan, executor, on_done: Callable[[dict], None] 
     from pathlib import Path
 
     from eval.collect import CollectTask, collect_episode, failed_collect_record
-    from sparsead.dataset import write_manifest
+    from envs.shards import write_manifest
 
     tasks = [CollectTask(s, seed, "test", "expert", plan.expert_logs_dir) for s in plan.scenarios for seed in plan.seeds]
     missing = [t for t in tasks if not t.path.exists()]

@@ -10,7 +10,7 @@ import pytest
 from envs.geometry import world_to_ego
 from eval.cli import main
 from eval.collect import CollectTask, collect_episode
-from sparsead.dataset import (
+from envs.shards import (
     DatasetError,
     episode_files,
     future_agent_boxes,
@@ -151,7 +151,7 @@ def test_our_planner_can_label_perturbed_sumo_states(tmp_path):
 
 def test_a_tagged_dagger_round_sits_beside_the_first_and_both_train(tmp_path):
     from eval.collect import plan_collection
-    from sparsead.dataset import episode_files
+    from envs.shards import episode_files
 
     for tag in ("", "round2"):
         rec = collect_episode(CollectTask("merge", 2, "train", "dagger", str(tmp_path), driver="constant-velocity", tag=tag))

@@ -42,7 +42,7 @@ AUDIT_COLUMNS = AUDIT_OURS | {f"{k}__published" for k in AUDIT_OURS}
 def collected(tmp_path_factory):
     """(the episode, its logs folder): a real expert log of merge, seed 0."""
     from eval.collect import CollectTask, collect_episode
-    from sparsead.dataset import load_episode
+    from envs.shards import load_episode
 
     root = tmp_path_factory.mktemp("open_loop_data")
     task = CollectTask("merge", 0, "test", "expert", str(root))

@@ -9,7 +9,7 @@ import torch
 from eval.collect import CollectTask, collect_episode
 from eval.policies import make_policy
 from sparsead.checkpoint import read_metadata
-from sparsead.dataset import load_episodes, write_manifest
+from envs.shards import load_episodes, write_manifest
 from sparsead.training.anchors_fit import agent_frame_futures, fit_anchors
 from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
 from sparsead.training.track_identity import next_identities, track_gt_index

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from sparsead.config import SparseADConfig
-from sparsead.dataset import EpisodeData
+from envs.shards import EpisodeData
 
 LABEL_KEYS = ("plan_target_xy_m", "plan_target_valid", "agent_futures_xy_m", "agent_futures_valid",
               "ego_future_xy_m", "ego_future_valid")

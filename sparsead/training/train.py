@@ -28,7 +28,7 @@ import torch
 from envs.provenance import git_commit
 from sparsead.checkpoint import load_into, read_config, read_metadata
 from sparsead.config import get_config
-from sparsead.dataset import load_episodes, read_manifest
+from envs.shards import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
 from sparsead.model import SparseAD

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from envs.provenance import git_commit
-from sparsead.dataset import load_episodes, read_manifest
+from envs.shards import load_episodes, read_manifest
 from sparsead.ego_mlp import EgoMLPConfig, save_ego_mlp, train_ego_mlp
 from sparsead.training.data import FrameTable
 

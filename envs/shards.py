@@ -63,7 +63,7 @@ class EpisodeMeta:
 
     @property
     def key(self) -> str:
-        return f"{self.scenario}__seed{self.seed}__{self.source}"
+        return shard_key(self.scenario, self.seed, self.source)
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,6 +206,13 @@ def load_episode_log(path: str | Path) -> EpisodeLog:
 
 
 # ----------------------------------------------------------------------------------------------
+def shard_key(scenario: str, seed: int, source: str, tag: str = "") -> str:
+    """The one name of an episode's shard: `<scenario>__seed<seed>__<source>[-<tag>]` (a tag names a
+    later collection round of the same source)."""
+    base = f"{scenario}__seed{seed}__{source}"
+    return f"{base}-{tag}" if tag else base
+
+
 def shard_path(root: str | Path, meta_or_key) -> Path:
     key = meta_or_key.key if isinstance(meta_or_key, EpisodeMeta) else str(meta_or_key)
     return Path(root) / "episodes" / f"{key}.npz"
