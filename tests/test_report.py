@@ -178,7 +178,7 @@ def _with_accumulations(records):
 def test_report_pools_open_loop_shows_conventions_perception_and_choices(tmp_path):
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
-    from eval.report import _ol_value
+    from eval.report.tables import _ol_value
 
     records = _with_accumulations(synthetic_records())
     cv = [r for r in records if r["agents"] == "open-loop" and r["policy"] == "constant-velocity"]
