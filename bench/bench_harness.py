@@ -14,7 +14,7 @@ import numpy as np
 
 from envs.env import ClosedLoopEnv
 from envs.highway.backend import make_highway_env
-from envs.highway.params import HighwayParams
+from scenarios.highway_params import HighwayParams
 from eval.metrics.closed_loop import compute_closed_loop_metrics
 from eval.policies import make_policy
 from eval.rollout import rollout

@@ -33,18 +33,6 @@ def capabilities(simulator: str) -> SimulatorCapabilities:
     return CAPABILITIES[simulator]
 
 
-def validate_params(spec: ScenarioSpec) -> None:
-    """Check the simulator-specific `params` table; raises `ScenarioError` naming the field."""
-    if spec.simulator == "highway-env":
-        from envs.highway.params import HighwayParams
-
-        HighwayParams.from_spec(spec)
-    elif spec.simulator == "sumo":
-        from envs.sumo.params import SumoParams
-
-        SumoParams.from_spec(spec)
-
-
 def make_backend(spec: ScenarioSpec) -> SimulatorBackend:
     if spec.simulator == "highway-env":
         from envs.highway.backend import HighwayBackend

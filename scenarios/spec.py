@@ -196,8 +196,6 @@ def parse_scenario(data: dict[str, Any], source: str | Path) -> ScenarioSpec:
     if not isinstance(params, dict):
         raise ScenarioError(source, "params", "must be a table")
     spec = ScenarioSpec(**table, params=dict(params), source=str(source))
-    from envs.factory import validate_params  # late import: envs depends on scenarios, not the reverse
-
     validate_params(spec)
     return spec
 
@@ -215,3 +213,18 @@ def read_toml(path: Path) -> dict[str, Any]:
 def load_scenario(path: str | Path) -> ScenarioSpec:
     path = Path(path)
     return parse_scenario(read_toml(path), path)
+
+
+def validate_params(spec: ScenarioSpec) -> None:
+    """Check the simulator-specific `params` table against that simulator's schema
+    (`scenarios.highway_params`, `scenarios.sumo_params`); raises `ScenarioError` naming the field."""
+    # The schemas build on this module's checked_* helpers: imported here, not at the top, to keep
+    # the import order one-way within the package.
+    if spec.simulator == "highway-env":
+        from scenarios.highway_params import HighwayParams
+
+        HighwayParams.from_spec(spec)
+    elif spec.simulator == "sumo":
+        from scenarios.sumo_params import SumoParams
+
+        SumoParams.from_spec(spec)

@@ -8,11 +8,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("scenarios", "envs", "sparsead", "eval")  # lowest first
-# Backward imports not yet removed (issue 12, "layers that hold"): scenario files are validated by the
-# simulators' parameter schemas, which live in envs; SparseAD's training validates with eval's L2.
-# Nothing may be added here.
+# Backward imports not yet removed (issue 12, "layers that hold"): SparseAD's training validates with
+# eval's open-loop L2. Nothing may be added here.
 KNOWN_BACKWARD = {
-    ("scenarios/spec.py", "envs.factory"),
     ("sparsead/training/train.py", "eval.metrics.open_loop"),
 }
 

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from envs.highway.params import ALLOWED_CONFIG, HIGHWAY_ENV_DEFAULT_LANES_COUNT, HighwayParams
-from envs.sumo.params import FlowParams, RandomTripsParams, SumoParams
+from scenarios.highway_params import ALLOWED_CONFIG, HIGHWAY_ENV_DEFAULT_LANES_COUNT, HighwayParams
+from scenarios.sumo_params import FlowParams, RandomTripsParams, SumoParams
 from scenarios.spec import FIELD_RANGES, ScenarioSpec
 
 NUMERIC_TYPES = {"int", "float"}

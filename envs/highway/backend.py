@@ -14,7 +14,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
 from envs.highway.map import build_route, build_static_map, route_lanes, to_world
-from envs.highway.params import HighwayParams
+from scenarios.highway_params import HighwayParams
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap
 from scenarios.spec import ScenarioSpec
 

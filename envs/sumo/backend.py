@@ -43,7 +43,7 @@ from envs.sumo.demand import EGO_ID, EGO_ROUTE, EGO_TYPE, DemandError, random_tr
 from envs.sumo.kinematics import BicycleState, bicycle_step
 from envs.sumo.netbuild import NetworkBuildError, build_network
 from envs.sumo.netmap import Link, net_index
-from envs.sumo.params import SumoParams
+from scenarios.sumo_params import SumoParams
 from scenarios.spec import ScenarioError, ScenarioSpec
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from envs.sumo.netbuild import BuiltNetwork, cache_root, sumo_home, tool_env
-from envs.sumo.params import FlowParams, SumoParams
+from scenarios.sumo_params import FlowParams, SumoParams
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"

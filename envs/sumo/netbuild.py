@@ -18,7 +18,6 @@ import functools
 import hashlib
 import json
 import os
-import shlex
 import shutil
 import subprocess
 import tempfile
@@ -26,14 +25,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-RECIPE_VERSION = "1"  # bump when the options below change the output
+from scenarios.sumo_params import NETCONVERT_OPTIONS, NETWORKS_DIR, read_args
+
+RECIPE_VERSION = "1"  # bump when the options (these, NETCONVERT_OPTIONS) change the output
 NET_FILE = "net.net.xml"
-_NETCONVERT_OPTIONS = [
-    "--offset.disable-normalization", "true",  # keep the source coordinates
-    "--no-turnarounds", "true",
-    "--junctions.corner-detail", "5",
-    "--tls.default-type", "static",
-]
 _NETGENERATE_OPTIONS = ["--offset.disable-normalization", "true"]
 _SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".tll.xml", ".typ.xml")
 _ARGS_FILES = ("netgenerate.args", "netconvert.args")
@@ -95,15 +90,6 @@ def source_files(source_dir: Path) -> list[Path]:
     return files
 
 
-def _read_args(path: Path) -> list[str]:
-    args: list[str] = []
-    for line in path.read_text().splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            args.extend(shlex.split(line))
-    return args
-
-
 def _tool_for(source_dir: Path) -> str:
     return "netgenerate" if (source_dir / "netgenerate.args").exists() else "netconvert"
 
@@ -126,13 +112,13 @@ def _commands(source_dir: Path, out_file: str) -> list[list[str]]:
     files = source_files(source_dir)
     def by_suffix(suffix):
         return [str(f) for f in files if f.name.endswith(suffix)]
-    extra = _read_args(source_dir / "netconvert.args") if (source_dir / "netconvert.args").exists() else []
+    extra = read_args(source_dir / "netconvert.args") if (source_dir / "netconvert.args").exists() else []
     if (source_dir / "netgenerate.args").exists():
         generated = "generated.net.xml" if extra else out_file
-        cmds = [[sumo_binary("netgenerate"), *_read_args(source_dir / "netgenerate.args"), *_NETGENERATE_OPTIONS,
+        cmds = [[sumo_binary("netgenerate"), *read_args(source_dir / "netgenerate.args"), *_NETGENERATE_OPTIONS,
                  "-o", generated]]
         if extra:  # post-process the generated net
-            cmds.append([sumo_binary("netconvert"), "-s", generated, *_NETCONVERT_OPTIONS, *extra, "-o", out_file])
+            cmds.append([sumo_binary("netconvert"), "-s", generated, *NETCONVERT_OPTIONS, *extra, "-o", out_file])
         return cmds
     nodes, edges = by_suffix(".nod.xml"), by_suffix(".edg.xml")
     if not nodes or not edges:
@@ -141,13 +127,11 @@ def _commands(source_dir: Path, out_file: str) -> list[list[str]]:
     for suffix, option in ((".con.xml", "--connection-files"), (".tll.xml", "--tllogic-files"), (".typ.xml", "--type-files")):
         if by_suffix(suffix):
             cmd += [option, ",".join(by_suffix(suffix))]
-    return [cmd + _NETCONVERT_OPTIONS + extra + ["-o", out_file]]
+    return [cmd + NETCONVERT_OPTIONS + extra + ["-o", out_file]]
 
 
 def build_network(source: str | Path, cache_dir: str | Path | None = None) -> BuiltNetwork:
     """Build (or fetch from the cache) the network of a source folder or a name under NETWORKS_DIR."""
-    from envs.sumo.params import NETWORKS_DIR
-
     source_dir = Path(source) if (isinstance(source, Path) or os.sep in str(source)) else NETWORKS_DIR / str(source)
     if not source_dir.is_dir():
         raise NetworkBuildError(f"network source folder {source_dir} does not exist")

@@ -5,7 +5,7 @@ import pytest
 from envs.sumo import netbuild
 from envs.sumo.netbuild import NET_FILE, build_network
 from envs.sumo.netmap import net_index
-from envs.sumo.params import NETWORKS_DIR, available_networks
+from scenarios.sumo_params import NETWORKS_DIR, available_networks
 from envs.scene import MapElementType
 
 NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid"]

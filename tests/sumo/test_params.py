@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from envs.sumo.params import SumoParams
+from scenarios.sumo_params import SumoParams
 from scenarios.spec import ScenarioError, ScenarioSpec, load_scenario, parse_scenario
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "sumo"
@@ -142,7 +142,7 @@ def test_source_networks_match_the_built_networks():
     import sumolib
 
     from envs.sumo.netbuild import build_network
-    from envs.sumo.params import available_networks, source_network
+    from scenarios.sumo_params import available_networks, source_network
 
     for network in available_networks():
         net = sumolib.net.readNet(str(build_network(network).net_file))

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import shlex
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +48,25 @@ from typing import Any
 
 from scenarios.spec import ScenarioError, ScenarioSpec, checked_number, checked_string, toml_key
 
-NETWORKS_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "sumo" / "networks"
+NETWORKS_DIR = Path(__file__).resolve().parent / "sumo" / "networks"
+# Every network is built with these netconvert options (envs.sumo.netbuild): part of what a source
+# means, e.g. whether turnarounds exist.
+NETCONVERT_OPTIONS = [
+    "--offset.disable-normalization", "true",  # keep the source coordinates
+    "--no-turnarounds", "true",
+    "--junctions.corner-detail", "5",
+    "--tls.default-type", "static",
+]
+
+
+def read_args(path: Path) -> list[str]:
+    """A network source's `netgenerate.args` / `netconvert.args`: options, one or more per line, '#' comments."""
+    args: list[str] = []
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            args.extend(shlex.split(line))
+    return args
 
 VEHICLE_CLASSES = ("passenger", "truck", "bus", "delivery", "motorcycle", "bicycle")
 DEPART_LANE_WORDS = ("best", "random", "free", "allowed", "first")
@@ -160,13 +179,11 @@ def source_network(network: str) -> SourceNetwork | None:
     fringe `left1A1`, ...). Edges meeting at a node connect unless the connection files list an
     edge's successors, or it is a turnaround that the build removes. None for a source not read
     (another netgenerate network, extra netconvert options): its edges are checked once built."""
-    from envs.sumo.netbuild import _NETCONVERT_OPTIONS, _read_args  # the build's own options and reading
-
     source_dir = NETWORKS_DIR / network
     if (source_dir / "netconvert.args").exists():
         return None
     if (source_dir / "netgenerate.args").exists():
-        options = _options(_read_args(source_dir / "netgenerate.args"))
+        options = _options(read_args(source_dir / "netgenerate.args"))
         edges = _grid_edges(options)
         return None if edges is None else _connect(edges, {}, _is_true(options.get("no-turnarounds", "false")))
     edges: dict[str, SourceEdge] = {}
@@ -178,7 +195,7 @@ def source_network(network: str) -> SourceNetwork | None:
     for path in sorted(source_dir.glob("*.con.xml")):
         for connection in ElementTree.parse(path).getroot().iter("connection"):
             explicit.setdefault(connection.get("from"), set()).add(connection.get("to"))
-    return _connect(edges, explicit, _is_true(_options(_NETCONVERT_OPTIONS).get("no-turnarounds", "false")))
+    return _connect(edges, explicit, _is_true(_options(NETCONVERT_OPTIONS).get("no-turnarounds", "false")))
 
 
 def _is_true(value: str) -> bool:
