@@ -64,10 +64,45 @@ class CollectTask:
         return shard_path(self.out_dir, self.key)
 
 
+class LabelledDriver:
+    """The policy a collection rollout runs: `driver` drives, and at every frame the expert's own plan
+    from that state (the label) and the observation are kept. Privileged: attaching it attaches the
+    expert (and a privileged driver) to the env, after each reset as `rollout` does."""
+
+    privileged = True
+
+    def __init__(self, driver, expert):
+        self.driver, self.expert = driver, expert
+        self.name = getattr(driver, "name", "driver")
+        self.frames: list[dict] = []
+        self.expert_plans: list[np.ndarray] = []
+        self.driven: list[np.ndarray] = []
+
+    def attach(self, env) -> None:
+        self.expert.attach(env)
+        if self.driver is not self.expert and getattr(self.driver, "privileged", False):
+            self.driver.attach(env)
+
+    def reset(self, seed: int | None) -> None:
+        self.expert.reset(seed)
+        if self.driver is not self.expert:
+            self.driver.reset(seed)
+        self.frames, self.expert_plans, self.driven = [], [], []
+
+    def act(self, observation: dict):
+        expert_plan = self.expert.act(observation)
+        plan = expert_plan if self.driver is self.expert else self.driver.act(observation)
+        self.frames.append(observation)
+        self.expert_plans.append(expert_plan.waypoints_xy_m)
+        self.driven.append(plan.waypoints_xy_m)
+        return plan
+
+
 def collect_episode(task: CollectTask) -> dict:
     """Drive one episode, label its frames and write its shard; returns a status record (never raises)."""
     from envs.env import ClosedLoopEnv
     from eval.policies import make_policy
+    from eval.rollout import rollout
     from scenarios.catalog import get_scenario
 
     record = {"key": task.key, "scenario": task.scenario, "seed": task.seed, "source": task.source,
@@ -86,22 +121,12 @@ def collect_episode(task: CollectTask) -> dict:
         driver = expert if task.source != "dagger" else make_policy(task.driver, **dict(task.driver_options))
         if task.source == "dart":
             env.backend = PerturbedControls(env.backend, task.noise or ControlNoise())
-        obs, info = env.reset(seed=task.seed)
-        expert.reset(task.seed)
-        if driver is not expert:
-            driver.reset(task.seed)
-        frames, expert_plans, driven, end_reason = [], [], [], "time_limit"
-        while True:
-            frames.append(obs)
-            expert_plan = expert.act(obs)
-            plan = expert_plan if driver is expert else driver.act(obs)
-            expert_plans.append(expert_plan.waypoints_xy_m)
-            driven.append(plan.waypoints_xy_m)
-            obs, _, terminated, truncated, info = env.step(plan.waypoints_xy_m)
-            if terminated or truncated:
-                end_reason = "collision" if info["collided"] else "route_completed" if info.get("route_completed") else "time_limit"
-                break
-        log = env.episode_log()
+        labelled = LabelledDriver(driver, expert)
+        result = rollout(env, labelled, task.seed)
+        if result.end_reason == "error":
+            raise RuntimeError(result.error)
+        frames, expert_plans, driven, end_reason = labelled.frames, labelled.expert_plans, labelled.driven, result.end_reason
+        log = result.log
         tpp = spec.ticks_per_plan
         frame_ticks = np.arange(len(frames)) * tpp
         stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
