@@ -4,7 +4,7 @@ import shapely
 
 from envs.scene import AgentClass
 from eval.metrics.closed_loop import CollisionRates, CollisionType, NoAtFaultCollisions
-from tests.metrics.log_builder import make_log, moving_agent, straight_ego
+from tests.eval.metrics.log_builder import make_log, moving_agent, straight_ego
 
 T = 5  # ticks in the short scenes
 

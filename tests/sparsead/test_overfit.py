@@ -12,8 +12,8 @@ import torch
 from sparsead.batch import stack_observations
 from sparsead.losses import SparseADLoss, plan_l2
 from sparsead.targets import targets_from_observation
-from tests.model.conftest import build_model
-from tests.model.synth import road_scene
+from tests.sparsead.conftest import build_model
+from tests.sparsead.synth import road_scene
 
 STEPS = 200
 FRAMES = 4

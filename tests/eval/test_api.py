@@ -10,12 +10,12 @@ import pytest
 from eval.api import run_suite
 from eval.policies import UnknownPolicyError, policy_entry
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 
 def readme_example() -> str:
     text = README.read_text()
-    marker = text.index("<!-- README example: run by tests/test_api.py -->")
+    marker = text.index("<!-- README example: run by tests/eval/test_api.py -->")
     return re.search(r"```python\n(.*?)```", text[marker:], re.S).group(1)
 
 

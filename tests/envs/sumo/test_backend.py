@@ -10,7 +10,7 @@ from envs.scene import AgentClass, TrafficLight
 from envs.sumo.backend import SumoBackend, libsumo
 from scenarios.spec import ScenarioSpec, load_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios" / "sumo"
+SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios" / "sumo"
 MAIN = ["main_in", "merge", "main_out"]
 
 

@@ -3,7 +3,7 @@ import pytest
 import shapely
 
 from eval.metrics.closed_loop import DrivableAreaCompliance
-from tests.metrics.log_builder import make_log
+from tests.eval.metrics.log_builder import make_log
 
 ROAD = shapely.box(-100.0, -5.0, 100.0, 5.0)
 

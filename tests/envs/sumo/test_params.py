@@ -5,7 +5,7 @@ import pytest
 from scenarios.sumo_params import SumoParams
 from scenarios.spec import ScenarioError, ScenarioSpec, load_scenario, parse_scenario
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "sumo"
+SCENARIO_DIR = Path(__file__).resolve().parents[3] / "scenarios" / "sumo"
 GOOD = {
     "network": "highway_merge",
     "ego_route": ["ramp", "merge", "main_out"],

@@ -5,7 +5,7 @@ import pytest
 from envs.geometry import boxes_overlap
 from eval.metrics.closed_loop import TimeToCollision
 from eval.metrics.closed_loop.common import is_behind
-from tests.metrics.log_builder import make_log, moving_agent, straight_ego
+from tests.eval.metrics.log_builder import make_log, moving_agent, straight_ego
 
 
 def head_on_log(gap_m, num_ticks=1, ego_speed_mps=10.0):

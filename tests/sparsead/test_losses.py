@@ -22,8 +22,8 @@ from sparsead.losses import (
     sigmoid_focal_loss,
 )
 from sparsead.targets import box_regression_targets, targets_from_observation
-from tests.model.conftest import build_model
-from tests.model.synth import road_scene
+from tests.sparsead.conftest import build_model
+from tests.sparsead.synth import road_scene
 
 CFG = get_config("tiny")
 BIG = 30.0

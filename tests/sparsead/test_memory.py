@@ -7,7 +7,7 @@ import torch
 from sparsead.batch import stack_observations
 from sparsead.config import get_config
 from sparsead.memory import FrameInstances, MemoryBank, empty_state, push_scene, transform_state, update_instances
-from tests.model.synth import random_observation
+from tests.sparsead.synth import random_observation
 
 CFG = get_config("tiny")
 
@@ -155,7 +155,7 @@ def test_memory_bank_reset():
 
 def test_tracks_persist_through_the_model(rng):
     """With birth/keep thresholds at 0 the untrained model's tracks keep their ids over frames."""
-    from tests.model.conftest import build_model
+    from tests.sparsead.conftest import build_model
 
     model = build_model("tiny", track_birth_score=0.0, track_keep_score=0.0)
     obs = random_observation(rng)

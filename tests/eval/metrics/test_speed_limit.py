@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from eval.metrics.closed_loop import SpeedLimitCompliance
-from tests.metrics.log_builder import make_log
+from tests.eval.metrics.log_builder import make_log
 
 T = 20
 LIMIT_MPS = 10.0

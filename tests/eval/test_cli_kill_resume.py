@@ -18,7 +18,7 @@ from pathlib import Path
 from eval.cli import main
 from eval.store import ResultsStore
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SUITE = '[suite]\nname = "kill"\nscenarios = ["merge", "sumo-merge-light"]\nseeds = [0]\n'
 EPISODES = 4  # 2 scenarios x 1 seed x (expert reference + constant-velocity)
 # Wall-clock fields, different on every run: how long things took and which process ran them.

@@ -8,7 +8,7 @@ from sparsead.checkpoint import CheckpointMismatchError, load_into, read_metadat
 from sparsead.config import get_config
 from sparsead.model import SparseAD
 from sparsead.policy import SparseADPolicy, save_checkpoint
-from tests.model.synth import random_observation
+from tests.sparsead.synth import random_observation
 
 
 def _same_state(a, b):

@@ -25,7 +25,7 @@ from sparsead.ego_mlp import (
     train_ego_mlp,
 )
 from sparsead.policy import SparseADPolicy
-from tests.model.synth import empty_observation, random_observation
+from tests.sparsead.synth import empty_observation, random_observation
 
 SMALL = EgoMLPConfig(hidden_dim=32, num_layers=2)
 T_PLAN = np.arange(1, 7) * 0.5

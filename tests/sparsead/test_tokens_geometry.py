@@ -10,7 +10,7 @@ from sparsead.batch import stack_observations
 from sparsead.config import get_config
 from sparsead.geometry import piecewise_bezier_basis, resample_polyline, transform_points
 from sparsead.tokens import GroundTruthTokenSource, SensorTokens, TokenSource
-from tests.model.synth import random_observation
+from tests.sparsead.synth import random_observation
 
 
 def _source(**overrides) -> GroundTruthTokenSource:

@@ -5,7 +5,7 @@ import pytest
 
 from envs.scene import AgentClass
 from eval.metrics.closed_loop import METRIC_CHOICES, RedLightViolations, compute_closed_loop_metrics
-from tests.metrics.log_builder import make_log, moving_agent, straight_ego
+from tests.eval.metrics.log_builder import make_log, moving_agent, straight_ego
 
 KEYS = (
     "no_at_fault_collision, drivable_area_compliance, driving_direction_compliance, making_progress, progress, "

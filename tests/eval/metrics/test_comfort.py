@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from eval.metrics.closed_loop import Comfort
-from tests.metrics.log_builder import DT_S, make_log, straight_ego
+from tests.eval.metrics.log_builder import DT_S, make_log, straight_ego
 
 T = 31
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from eval.metrics.closed_loop import DrivingDirectionCompliance
-from tests.metrics.log_builder import make_log, straight_ego
+from tests.eval.metrics.log_builder import make_log, straight_ego
 
 TWO_SECONDS = 21  # ticks at 0.1 s
 

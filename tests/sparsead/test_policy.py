@@ -6,7 +6,7 @@ from envs.policy import Policy
 from envs.trajectory import PLAN_STEPS, PREDICTION_MODES, PREDICTION_STEPS, PlannedTrajectory
 from sparsead.config import get_config
 from sparsead.policy import SparseADPolicy
-from tests.model.synth import random_observation, road_scene
+from tests.sparsead.synth import random_observation, road_scene
 
 
 def test_policy_protocol_and_outputs(rng):

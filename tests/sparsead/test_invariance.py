@@ -5,8 +5,8 @@ import torch
 
 from envs.observation import ObservationConfig
 from sparsead.batch import MODEL_INPUT_KEYS, stack_observations
-from tests.model.conftest import build_model
-from tests.model.synth import random_observation
+from tests.sparsead.conftest import build_model
+from tests.sparsead.synth import random_observation
 
 ATOL = 1e-5
 AGENT_KEYS = ("agents", "agent_ids", "agents_mask", "agent_history", "agent_history_mask")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from eval.metrics.closed_loop import Progress
-from tests.metrics.log_builder import make_log
+from tests.eval.metrics.log_builder import make_log
 
 
 def progress_log(start_m, end_m, route_length_m=103.0):

@@ -2,8 +2,8 @@ import pytest
 import torch
 
 from sparsead.batch import stack_observations
-from tests.model.conftest import build_model
-from tests.model.synth import random_observation
+from tests.sparsead.conftest import build_model
+from tests.sparsead.synth import random_observation
 
 
 def _check_shapes(model, out, b, a):

@@ -197,7 +197,7 @@ def test_a_read_only_out_is_refused_before_anything_runs():
         for out in (locked / "run", locked):
             proc = subprocess.run([sys.executable, "-c", READ_ONLY_RUN, "run", "--suite", str(suite), "--policy",
                                    "brake", "--out", str(out), "--workers", "1"], capture_output=True, text=True,
-                                  cwd=Path(__file__).resolve().parents[1])
+                                  cwd=Path(__file__).resolve().parents[2])
             err = proc.stderr.strip()
             assert proc.returncode == 2, err
             assert err.count("\n") == 0 and "not writable" in err and str(locked) in err
@@ -218,7 +218,7 @@ def test_policy_option_values_are_parsed_against_the_signature():
                                    ("seed", 3), ("untrained", False))
     assert options["ego-mlp"] == (("num_threads", 1),)
     assert make_policy("ego-mlp", **dict(options["ego-mlp"])).num_threads == 1
-    shipped = str(Path(__file__).resolve().parents[1] / "sparsead" / "checkpoints" / "ego_mlp.safetensors")
+    shipped = str(Path(__file__).resolve().parents[2] / "sparsead" / "checkpoints" / "ego_mlp.safetensors")
     assert parse_policy_options([f"ego-mlp:checkpoint={shipped}"])["ego-mlp"] == (("checkpoint", Path(shipped)),)
 
 
