@@ -92,8 +92,7 @@ def run_suite(
     finally:
         for name in objects:
             unregister_object(name)
-            for key in [k for k in runner._POLICIES if k[0] == name]:
-                del runner._POLICIES[key]
+            runner.forget_policy(name)
     shown = names + [p for p in ("expert",) if p not in names]
     for mode in agents:
         if mode != "open-loop":

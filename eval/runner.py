@@ -55,6 +55,12 @@ _ENVS: dict = {}
 _POLICIES: dict = {}
 
 
+def forget_policy(name: str) -> None:
+    """Drop this process's built instances of policy `name` (a policy object that is unregistered)."""
+    for key in [k for k in _POLICIES if k[0] == name]:
+        del _POLICIES[key]
+
+
 def run_episode(task: EpisodeTask) -> dict:
     """Run one episode in this process and return its flat record (never raises)."""
     from envs.env import ClosedLoopEnv

@@ -18,7 +18,7 @@ from sparsead.batch import ego_motion_from_history, model_inputs
 from sparsead.config import SparseADConfig
 from sparsead.layers import gather_rows
 from sparsead.memory import FrameInstances, MemoryState, empty_state, push_ego, push_scene, transform_state, update_instances
-from sparsead.motion_planner import MotionInputs, MotionPlanner, MotionPlannerOutput
+from sparsead.motion_planner import MotionInputs, MotionPlanner, MotionPlannerOutput, most_likely_trajectories
 from sparsead.perception import DetectionOutput, MapOutput, MapPerception, ObstaclePerception, augment_track_queries
 from sparsead.tokens import GroundTruthTokenSource, TokenSource
 
@@ -246,10 +246,7 @@ class SparseAD(nn.Module):
         # per obstacle query: motion query, best-mode trajectory, next position
         steps = torch.arange(1, t + 1, device=dev, dtype=det.boxes.dtype) * dt
         cv_traj = det.boxes[:, :, None, 0:2] + steps[None, None, :, None] * det.boxes[:, :, None, 5:7]  # (B, Nq, T, 2)
-        best = motion.agent_mode_logits.argmax(-1)  # (B, N)
-        best_traj = torch.gather(
-            motion.agent_trajs, 2, best[:, :, None, None, None].expand(-1, -1, 1, t, 2)
-        ).squeeze(2)  # (B, N, T, 2)
+        best_traj = most_likely_trajectories(motion.agent_trajs, motion.agent_mode_logits)  # (B, N, T, 2)
         traj = cv_traj.scatter(1, index[:, :, None, None].expand(-1, -1, t, 2), best_traj)
         motion_q = det.queries.new_zeros(b, nq, c).scatter(1, index[:, :, None].expand(-1, -1, c), motion.agent_queries)
         # A track's reference in the next frame: its box moved at its decoded velocity (decoded from the

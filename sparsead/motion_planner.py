@@ -26,6 +26,13 @@ EAR_LONGITUDINAL = ("front", "back", "none")
 TRAJ_SCALE_M = 10.0  # divides trajectories fed to MLPs
 
 
+
+def most_likely_trajectories(trajs: Tensor, mode_logits: Tensor) -> Tensor:
+    """(B, N, K, T, 2) trajectories and (B, N, K) mode logits -> (B, N, T, 2): each row's best mode."""
+    best = mode_logits.argmax(-1)  # (B, N)
+    t = trajs.shape[-2]
+    return torch.gather(trajs, 2, best[:, :, None, None, None].expand(-1, -1, 1, t, 2)).squeeze(2)
+
 @dataclass(frozen=True, eq=False)
 class MotionInputs:
     """What the motion planner reads. N instances (obstacle queries), M memory frames."""

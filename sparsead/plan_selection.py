@@ -6,8 +6,9 @@ plan mode whose box overlaps, at any planned step, the box of a confident decode
 its most likely predicted mode loses its score, unless every mode does. It reads only what SparseAD
 itself outputs (boxes, scores, predicted trajectories) and the ego's footprint, never ground truth.
 Our choices where SparseDrive's differ, each named in `RescoreConfig`:
-- boxes overlap by the separating-axis test on oriented rectangles (SparseDrive: a corner of one
-  inside the other, which misses a cross-shaped overlap);
+- boxes overlap by the harness's own separating-axis test on oriented rectangles, touching
+  counting (`envs.geometry.boxes_overlap`, the closed-loop collision test; SparseDrive: a corner of
+  one inside the other, which misses a cross-shaped overlap);
 - no 0.5 m forward offset of the ego box (SparseDrive's ego origin is the rear axle, ours the centre);
 - when every mode collides, the mode whose first collision comes latest is taken (ties by learned
   score), where SparseDrive keeps the learned choice.
@@ -20,7 +21,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from envs.geometry import boxes_overlap
 from sparsead.geometry import trajectory_headings
+from sparsead.layers import gather_rows
+from sparsead.motion_planner import most_likely_trajectories
 
 PLAN_SELECTIONS = ("learned", "collision-aware")
 
@@ -31,38 +35,6 @@ class RescoreConfig:
     ego_dim_scale: float = 1.1  # the ego box is scaled by this (SparseDrive 1.1)
     static_displacement_m: float = 0.5  # an agent moving less over the horizon keeps its box heading
     collision_penalty: float = 999.0  # subtracted from a colliding mode's logit (SparseDrive -999)
-
-
-def box_corners(boxes: Tensor) -> Tensor:
-    """(..., 5) x_m, y_m, yaw_rad, length_m, width_m -> (..., 4, 2) corners, counter-clockwise."""
-    c, s = torch.cos(boxes[..., 2]), torch.sin(boxes[..., 2])
-    half_l, half_w = boxes[..., 3] / 2, boxes[..., 4] / 2
-    sign_l = boxes.new_tensor([1.0, -1.0, -1.0, 1.0])
-    sign_w = boxes.new_tensor([1.0, 1.0, -1.0, -1.0])
-    dx = sign_l * half_l[..., None]  # (..., 4) along the heading
-    dy = sign_w * half_w[..., None]  # (..., 4) across it
-    x = boxes[..., 0:1] + dx * c[..., None] - dy * s[..., None]
-    y = boxes[..., 1:2] + dx * s[..., None] + dy * c[..., None]
-    return torch.stack([x, y], -1)
-
-
-def oriented_boxes_overlap(a: Tensor, b: Tensor) -> Tensor:
-    """Whether oriented rectangles overlap (touching counts), by the separating-axis test.
-
-    a, b (..., 5) x_m, y_m, yaw_rad, length_m, width_m, broadcast against each other -> (...) bool.
-    """
-    a, b = torch.broadcast_tensors(a, b)
-    ca, cb = box_corners(a), box_corners(b)  # (..., 4, 2)
-    axes = []
-    for yaw in (a[..., 2], b[..., 2]):  # two edge normals per box
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        axes += [torch.stack([c, s], -1), torch.stack([-s, c], -1)]
-    separated = torch.zeros(a.shape[:-1], dtype=torch.bool, device=a.device)
-    for axis in axes:  # (..., 2)
-        pa = (ca * axis[..., None, :]).sum(-1)  # (..., 4)
-        pb = (cb * axis[..., None, :]).sum(-1)
-        separated |= (pa.max(-1).values < pb.min(-1).values) | (pb.max(-1).values < pa.min(-1).values)
-    return ~separated
 
 
 def plan_collisions(
@@ -89,8 +61,9 @@ def plan_collisions(
     dims = agent_boxes[:, :, None, 3:5].expand(b, n, p, 2)
     agents = torch.cat([fut, yaw[..., None], dims], -1)  # (B, N, P, 5)
 
-    hit = oriented_boxes_overlap(ego[:, :, None], agents[:, None])  # (B, K, N, P)
-    return (hit & agent_valid[:, None, :, None]).any(2)
+    # inference only (no gradient): the harness's numpy test, so a plan collides as the metric says
+    hit = boxes_overlap(ego[:, :, None].cpu().double().numpy(), agents[:, None].cpu().double().numpy())  # (B, K, N, P)
+    return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
 
 
 def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: RescoreConfig = RescoreConfig()) -> Tensor:
@@ -116,16 +89,12 @@ def rescore_output(out, ego_size: Tensor, config: RescoreConfig = RescoreConfig(
     Agents are the motion planner's instances (every confident detection, nearest first), each moved
     along its most likely predicted mode; ego_size (B, 2) length_m, width_m."""
     det, index = out.detections, out.motion_index
-    boxes = torch.gather(det.boxes, 1, index[..., None].expand(-1, -1, det.boxes.shape[-1]))
-    scores = torch.gather(det.scores, 1, index)
-    padding = torch.gather(det.padding, 1, index)
-    best = out.instance_mode_logits.argmax(-1)  # (B, N)
-    t = out.instance_trajs.shape[-2]
-    futures = torch.gather(out.instance_trajs, 2, best[..., None, None, None].expand(-1, -1, 1, t, 2)).squeeze(2)
-    valid = (scores >= config.agent_score_threshold) & ~padding
-    collisions = plan_collisions(out.command_plans, ego_size, boxes, futures, valid, config)
-    logits = torch.log(out.command_plan_scores.clamp_min(1e-12))  # the learned logits up to a constant
+    futures = most_likely_trajectories(out.instance_trajs, out.instance_mode_logits)  # (B, N, T, 2)
+    valid = (gather_rows(det.scores, index) >= config.agent_score_threshold) & ~gather_rows(det.padding, index)
+    collisions = plan_collisions(out.command_plans, ego_size, gather_rows(det.boxes, index), futures, valid, config)
+    ar = torch.arange(index.shape[0], device=index.device)
+    logits = out.plan_logits[ar, out.command]  # (B, Kp) the learned scores of the command's modes
     rescored = collision_aware_scores(logits, collisions, config)
     mode = rescored.argmax(-1)
-    plan = out.command_plans[torch.arange(mode.shape[0], device=mode.device), mode]
+    plan = out.command_plans[ar, mode]
     return plan, mode, rescored

@@ -68,7 +68,6 @@ class SparseADPolicy:
         self.rescore_config = RescoreConfig()
         self.memory = MemoryBank(cfg)
         self.last_output: SparseADOutput | None = None
-        self.last_learned_mode: int | None = None  # the mode the learned score alone would have taken
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -108,7 +107,6 @@ class SparseADPolicy:
         batch = observation_to_batch(observation, self.device)
         with torch.inference_mode():
             out = self.model(batch, self.memory.get(1, self.device))
-            learned_mode = out.plan_mode
             if self.plan_selection == "collision-aware":
                 # the ego's footprint only: its speed, acceleration and yaw rate are never read
                 ego_size = batch["ego_status"][:, 3:5].float()
@@ -121,7 +119,6 @@ class SparseADPolicy:
         else:
             self.memory.set(out.state)
         self.last_output = out
-        self.last_learned_mode = int(learned_mode[0])
         plan = np.clip(plan, -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)
         return PlannedTrajectory(
             waypoints_xy_m=plan, predictions=self._predictions(observation, out), extras=self._extras(observation, out)
@@ -179,7 +176,7 @@ class SparseADPolicy:
             "map_scores": np_(mp.scores)[mkeep],
             "plans": np_(out.plans),  # (3, Kp, P, 2)
             "plan_mode": int(out.plan_mode[0]),  # executed mode of the command's plans
-            "plan_mode_learned": self.last_learned_mode,  # the learned score's own choice
+            "plan_mode_learned": int(out.command_plan_scores[0].argmax()),  # the learned score's own choice
             "plan_scores": np_(out.command_plan_scores),
             "ego_trajs": np_(out.ego_trajs),
             "ego_status_decoded": np_(out.ego_status),  # auxiliary head, never an input

@@ -292,6 +292,11 @@ class UnknownPolicyError(KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+def _first_doc_line(obj: Any) -> str:
+    lines = (inspect.getdoc(obj) or "").strip().splitlines()
+    return lines[0] if lines else ""
+
+
 def _entry_for(obj: Any, source: str) -> PolicyEntry:
     """A policy entry for an object found outside the registry: a `PolicyEntry`, or a factory / Policy
     class (its docstring's first line describes it, a `privileged` attribute marks it privileged)."""
@@ -299,8 +304,7 @@ def _entry_for(obj: Any, source: str) -> PolicyEntry:
         return replace(obj, source=source)
     if not callable(obj):
         raise UnknownPolicyError(f"{source}: {obj!r} is not a policy factory, a Policy class or a PolicyEntry")
-    lines = (inspect.getdoc(obj) or "").strip().splitlines()
-    return PolicyEntry(obj, lines[0] if lines else "", bool(getattr(obj, "privileged", False)), source=source)
+    return PolicyEntry(obj, _first_doc_line(obj), bool(getattr(obj, "privileged", False)), source=source)
 
 
 @lru_cache(maxsize=None)
@@ -348,9 +352,8 @@ def register_object(name: str, policy: Policy) -> None:
     held = _OBJECTS.get(name)
     if held is not None and held.factory() is not policy:
         raise UnknownPolicyError(f"another policy object is already running as {name!r} in this process")
-    lines = (inspect.getdoc(type(policy)) or "").strip().splitlines()
-    _OBJECTS[name] = PolicyEntry(lambda: policy, lines[0] if lines else "", bool(getattr(policy, "privileged", False)),
-                                 source="an object in this process")
+    _OBJECTS[name] = PolicyEntry(lambda: policy, _first_doc_line(type(policy)),
+                                 bool(getattr(policy, "privileged", False)), source="an object in this process")
     policy_entry.cache_clear()
 
 

@@ -32,6 +32,10 @@ from envs.trajectory import PLAN_DT_S, PLAN_STEPS, InvalidActionError, PlannedTr
 ACTION_MODES = ("trajectory", "control")
 INTEGRATION_DT_S = 0.1  # the simulators' tick
 MAX_SPEED_MPS = 50.0  # no cap in practice: the plan check refuses more than 150 m in 3 s anyway
+_C = ControllerConfig()
+# the control-mode env's action bounds (its action space): refused beyond, as the env refuses them
+CONTROL_LOW = (-_C.max_deceleration_mps2, -_C.max_steering_rad)  # acceleration m/s^2, steering rad
+CONTROL_HIGH = (_C.max_acceleration_mps2, _C.max_steering_rad)
 
 
 def control_to_waypoints(speed_mps: float, acceleration_mps2: float, steering_rad: float,
@@ -80,9 +84,7 @@ class GymAgentPolicy:
         if action.shape != (2,) or not np.isfinite(action).all():
             raise InvalidActionError(f"{self.name}: a control action is 2 finite numbers (acceleration m/s^2, "
                                      f"steering rad), got {action.tolist() if action.size <= 4 else action.shape}")
-        # the control-mode env's bounds (its action space), refused beyond as the env refuses them
-        c = ControllerConfig()
-        low, high = (-c.max_deceleration_mps2, -c.max_steering_rad), (c.max_acceleration_mps2, c.max_steering_rad)
+        low, high = CONTROL_LOW, CONTROL_HIGH
         if not (low[0] <= action[0] <= high[0] and low[1] <= action[1] <= high[1]):
             raise InvalidActionError(f"{self.name}: control action {action.tolist()} outside [{list(low)}, {list(high)}] "
                                      "(acceleration m/s^2, steering rad)")

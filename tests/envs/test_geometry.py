@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -46,3 +48,39 @@ def test_project_on_polyline_and_wrap():
     s, lateral, heading = project_on_polyline(np.array([12.0, 5.0]), line)
     assert s == pytest.approx(15.0) and lateral == pytest.approx(-2.0) and heading == pytest.approx(np.pi / 2)
     assert wrap_angle(3 * np.pi / 2) == pytest.approx(-np.pi / 2)
+
+
+def box(x, y, yaw=0.0, length=4.0, width=2.0):
+    return np.array([x, y, yaw, length, width])
+
+
+def test_corners_of_a_box_turned_a_quarter():
+    corners = box_corners(box(1.0, 2.0, math.pi / 2, 4.0, 2.0))
+    expected = np.array([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]])
+    assert np.allclose(corners, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "other, overlap",
+    [
+        (box(4.0, 0.0), True),  # end to end, touching: 2 + 2 = 4 m apart
+        (box(4.01, 0.0), False),  # a centimetre short
+        (box(0.0, 2.0), True),  # side by side, touching (1 + 1 = 2 m)
+        (box(0.0, 2.01), False),
+        (box(3.0, 1.5), True),  # corner overlap
+        (box(0.0, 0.0, math.pi / 2, 10.0, 0.5), True),  # a cross: no corner of either inside the other
+        # rotated 45 deg, centre 3.5 m ahead: its nearest corner reaches 3.5 - sqrt(2) * 1.0 = 2.09 m
+        (box(3.5, 0.0, math.pi / 4, 2.0, 2.0), False),
+        (box(3.4, 0.0, math.pi / 4, 2.0, 2.0), True),  # 3.4 - 1.414 = 1.99 < 2
+    ],
+)
+def test_oriented_box_overlap_by_hand(other, overlap):
+    ego = box(0.0, 0.0)
+    assert bool(boxes_overlap(ego, other)) is overlap
+    assert bool(boxes_overlap(other, ego)) is overlap  # symmetric
+
+
+def test_box_overlap_broadcasts():
+    a = np.stack([box(0.0, 0.0), box(100.0, 0.0)])[:, None]  # (2, 1, 5)
+    b = np.stack([box(1.0, 0.0), box(100.0, 1.0), box(50.0, 0.0)])[None]  # (1, 3, 5)
+    assert boxes_overlap(a, b).tolist() == [[True, False, False], [False, True, False]]

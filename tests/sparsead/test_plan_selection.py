@@ -1,55 +1,12 @@
-"""Collision-aware plan selection: box overlap by hand-computed cases, the rescore's rules, and the
-policy option that switches it."""
-
-import math
+"""Collision-aware plan selection: collisions of plans with predicted agents by hand-computed cases
+(the box test itself is `envs.geometry.boxes_overlap`, tests/envs/test_geometry.py), the rescore's
+rules, and the policy option that switches it."""
 
 import numpy as np
 import pytest
 import torch
 
-from sparsead.plan_selection import (
-    RescoreConfig,
-    box_corners,
-    collision_aware_scores,
-    oriented_boxes_overlap,
-    plan_collisions,
-)
-
-
-def box(x, y, yaw=0.0, length=4.0, width=2.0):
-    return torch.tensor([x, y, yaw, length, width], dtype=torch.float64)
-
-
-def test_corners_of_a_box_turned_a_quarter():
-    corners = box_corners(box(1.0, 2.0, math.pi / 2, 4.0, 2.0))
-    expected = torch.tensor([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]], dtype=torch.float64)
-    assert torch.allclose(corners, expected, atol=1e-12)
-
-
-@pytest.mark.parametrize(
-    "other, overlap",
-    [
-        (box(4.0, 0.0), True),  # end to end, touching: 2 + 2 = 4 m apart
-        (box(4.01, 0.0), False),  # a centimetre short
-        (box(0.0, 2.0), True),  # side by side, touching (1 + 1 = 2 m)
-        (box(0.0, 2.01), False),
-        (box(3.0, 1.5), True),  # corner overlap
-        (box(0.0, 0.0, math.pi / 2, 10.0, 0.5), True),  # a cross: no corner of either inside the other
-        # rotated 45 deg, centre 3.5 m ahead: its nearest corner reaches 3.5 - sqrt(2) * 1.0 = 2.09 m
-        (box(3.5, 0.0, math.pi / 4, 2.0, 2.0), False),
-        (box(3.4, 0.0, math.pi / 4, 2.0, 2.0), True),  # 3.4 - 1.414 = 1.99 < 2
-    ],
-)
-def test_oriented_box_overlap(other, overlap):
-    ego = box(0.0, 0.0)
-    assert bool(oriented_boxes_overlap(ego, other)) is overlap
-    assert bool(oriented_boxes_overlap(other, ego)) is overlap  # symmetric
-
-
-def test_overlap_broadcasts():
-    a = torch.stack([box(0.0, 0.0), box(100.0, 0.0)])[:, None]  # (2, 1, 5)
-    b = torch.stack([box(1.0, 0.0), box(100.0, 1.0), box(50.0, 0.0)])[None]  # (1, 3, 5)
-    assert oriented_boxes_overlap(a, b).tolist() == [[True, False, False], [False, True, False]]
+from sparsead.plan_selection import RescoreConfig, collision_aware_scores, plan_collisions
 
 
 def straight_plans(speeds_mps, steps=6, dt=0.5):
