@@ -240,6 +240,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from eval.runner import RunPlan
+    from eval.seed_variance import print_pair_stability
     from eval.summary import print_table
     from scenarios.catalog import load_suite
 
@@ -261,6 +262,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print_open_loop_table(records, console)
         else:
             print_table(summary, shown, console, agents=mode)
+            print_pair_stability(summary["seed_variance"]["pairs"], console, agents=mode)
     console.print(f"store: {out / 'episodes'}  summary: {out / 'summary.json'}"
                   + (f"  recordings: {plan.record_dir}" if plan.record_dir else ""))
     return 0
@@ -275,8 +277,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from eval.correlation import correlation_table
     from eval.report import write_report
     from eval.runner import AGENTS_MODES, RunPlan
+    from eval.seed_variance import print_pair_stability
     from eval.store import atomic_write_text
-    from eval.summary import print_table
+    from eval.summary import print_table, run_meta
     from scenarios.catalog import load_suite
 
     console = Console()
@@ -292,14 +295,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print_open_loop_table(records, console)
     for mode in ("reactive", "non-reactive"):
         print_table(summary, shown, console, agents=mode)
+    for mode in ("reactive", "non-reactive"):
+        print_pair_stability(summary["seed_variance"]["pairs"], console, agents=mode)
     correlations = correlation_table(records, n_boot=args.bootstrap)
     print_correlations(correlations, console)
     audit = ground_truth_audit(plan.expert_logs_dir, set(plan.scenarios), set(seeds))
     print_audit(audit, console)
     atomic_write_text(out / "compare.json", json.dumps({"correlations": correlations, "audit": audit,
+                                                        "seed_variance": summary["seed_variance"],
                                                         **compare_summary(records)}, indent=1,
                                                        default=str, allow_nan=True))
-    meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
+    meta = run_meta(summary)
     report = write_report(out, records, correlations, audit, meta)
     console.print(f"comparison: {out / 'compare.json'}  report: {report}")
     return 0
@@ -313,6 +319,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from eval.compare import ground_truth_audit
     from eval.report import write_report
     from eval.store import ResultsStore
+    from eval.summary import run_meta
 
     console = Console()
     run_dir = Path(args.run_dir)
@@ -322,7 +329,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if (run_dir / "summary.json").exists():
         try:
             summary = json.loads((run_dir / "summary.json").read_text())
-            meta = {k: v for k, v in summary.items() if k not in ("episodes", "per_policy", "per_family", "by_agents")}
+            meta = run_meta(summary)
         except (ValueError, AttributeError) as err:  # e.g. cut short by an older version's in-place write
             print(f"warning: {run_dir / 'summary.json'} is unreadable ({type(err).__name__}: {err}); "
                   f"reporting the episodes without it (a rerun of the run writes it again)", file=sys.stderr)
@@ -496,6 +503,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return 0
     from tqdm import tqdm
 
+    from eval.metrics.open_loop import l2_errors
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
@@ -522,7 +530,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             bar.set_postfix(loss=f"{row['total']:.2f}", plan=f"{row['plan_reg']:.3f}", epoch=row["epoch"])
             bar.refresh()
 
-    result = train(cfg, progress)
+    result = train(cfg, progress, plan_metric=l2_errors)
     bar.close()
     record = save_training_outputs(result, cfg, out, checkpoint)
     v = record["validation"][-1]

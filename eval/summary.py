@@ -50,14 +50,25 @@ def _summarize_mode(records: list[dict]) -> dict:
     return {"per_policy": per_policy, "per_family": per_family}
 
 
+AGGREGATE_KEYS = ("episodes", "per_policy", "per_family", "by_agents", "seed_variance")  # the rest is the run's meta
+
+
 def summarize(records: list[dict]) -> dict:
-    """Closed-loop aggregates: {'per_policy', 'per_family'} for reactive agents (the default mode) and
-    the same under 'by_agents' for every closed-loop agents mode present."""
+    """Closed-loop aggregates: {'per_policy', 'per_family'} for reactive agents (the default mode), the
+    same under 'by_agents' for every closed-loop agents mode present, and 'seed_variance' (the spread
+    over seeds and the pairwise ranking stability, `eval.seed_variance`)."""
+    from eval.seed_variance import seed_variance_summary
+
     closed = [r for r in records if r.get("agents", "reactive") != "open-loop"]
     modes = sorted({r.get("agents", "reactive") for r in closed})
     by_agents = {m: _summarize_mode([r for r in closed if r.get("agents", "reactive") == m]) for m in modes}
     reactive = by_agents.get("reactive", {"per_policy": {}, "per_family": {}})
-    return {**reactive, "by_agents": by_agents}
+    return {**reactive, "by_agents": by_agents, "seed_variance": seed_variance_summary(closed)}
+
+
+def run_meta(summary: dict) -> dict:
+    """What a summary says about the run itself (suite, seeds, policies, choices), without the aggregates."""
+    return {k: v for k, v in summary.items() if k not in AGGREGATE_KEYS}
 
 
 def write_summary(path: Path, records: list[dict], meta: dict) -> dict:

@@ -211,12 +211,20 @@ def _greedy_keep(xy: Tensor, eligible: Tensor, radius_m: float) -> Tensor:
     """Greedy suppression in the given (score) order: xy (B, N, 2), eligible (B, N) bool -> kept (B, N)
     bool; a candidate is dropped when a kept one earlier in the order lies within `radius_m`."""
     keep = eligible.clone()
-    if radius_m <= 0 or xy.shape[1] < 2:
+    n = xy.shape[1]
+    if radius_m <= 0 or n < 2:
         return keep
     close = torch.cdist(xy, xy) < radius_m  # (B, N, N)
-    later = torch.triu(torch.ones(xy.shape[1], xy.shape[1], dtype=torch.bool, device=xy.device), 1)
-    for j in range(xy.shape[1]):  # N steps, each over the whole batch
-        keep &= ~(keep[:, j, None] & later[j][None] & close[:, j])
+    later = torch.triu(torch.ones(n, n, dtype=torch.bool, device=xy.device), 1)
+    suppresses = close & later[None]  # [b, j, i]: j comes before i and lies within the radius
+    # The greedy result is the one fixed point of keep_i = eligible_i & no kept j suppresses i, each
+    # candidate depending on earlier ones only: iterated from `eligible`, a candidate is final once the
+    # rounds outnumber its chain of suppressions (a handful here), not after N sequential steps.
+    for _ in range(n + 1):
+        new = eligible & ~(keep[:, :, None] & suppresses).any(1)
+        if torch.equal(new, keep):
+            break
+        keep = new
     return keep
 
 

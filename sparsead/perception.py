@@ -253,6 +253,7 @@ def class_bezier_bases(config: SparseADConfig, num_points: int) -> Tensor:
 
 
 REFINE_RELATIVE_SCALE_M = 5.0  # token positions relative to a curve point are divided by this
+REFINE_PADDING_FAR_M = 1.0e4  # where padding tokens sit for the neighbour search (beyond any real token)
 
 
 class MapPointRefinement(nn.Module):
@@ -288,10 +289,14 @@ class MapPointRefinement(nn.Module):
         b, no, s, _ = points.shape
         c = queries.shape[-1]
         flat = points.reshape(b, no * s, 2)
-        distance = torch.cdist(flat, tokens.positions).masked_fill(tokens.padding_mask[:, None], float("inf"))
+        # Padding tokens are moved far away rather than their (P, T) distances filled afterwards: the
+        # same neighbours, one pass over the distances fewer; a padding neighbour is masked below.
+        searched = tokens.positions.masked_fill(tokens.padding_mask[..., None], REFINE_PADDING_FAR_M)
+        distance = torch.cdist(flat, searched)
         k = min(self.k, distance.shape[-1])
         near = distance.topk(k, dim=-1, largest=False)  # (B, P, k), P = No * S
         index = near.indices.reshape(b, no * s * k)
+        near_padding = torch.gather(tokens.padding_mask, 1, index).view(b, no * s, k)
         relative = (gather_rows(tokens.positions, index).view(b, no * s, k, 2) - flat[:, :, None]) / REFINE_RELATIVE_SCALE_M
         rel = self.relative_pe(relative)  # (B, P, k, C)
         width = rel.shape[-1]
@@ -299,7 +304,7 @@ class MapPointRefinement(nn.Module):
         values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
         content = (queries[:, :, None] + self.point_embed.weight[None, None]).reshape(b, no * s, c)
         logits = torch.einsum("bpc,bpkc->bpk", self.query(content), keys) / math.sqrt(width)
-        weights = torch.softmax(logits.masked_fill(~torch.isfinite(near.values), -1e9), dim=-1)
+        weights = torch.softmax(logits.masked_fill(near_padding, -1e9), dim=-1)
         attended = torch.einsum("bpk,bpkc->bpc", weights, values)
         x = self.norm(content + self.out(attended))
         return torch.tanh(self.offset_head(x)).view(b, no, s, 2) * self.max_offset_m

@@ -8,11 +8,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("scenarios", "envs", "sparsead", "eval")  # lowest first
-# Backward imports not yet removed (issue 12, "layers that hold"): SparseAD's training validates with
-# eval's open-loop L2. Nothing may be added here.
-KNOWN_BACKWARD = {
-    ("sparsead/training/train.py", "eval.metrics.open_loop"),
-}
 
 
 def backward_imports(root: Path) -> set[tuple[str, str]]:
@@ -36,11 +31,7 @@ def backward_imports(root: Path) -> set[tuple[str, str]]:
 
 
 def test_no_package_imports_a_layer_above_it():
-    assert backward_imports(ROOT) - KNOWN_BACKWARD == set()
-
-
-def test_the_known_exceptions_are_still_there_to_be_removed():
-    assert KNOWN_BACKWARD <= backward_imports(ROOT)  # a removed one must leave the list too
+    assert backward_imports(ROOT) == set()  # none left: SparseAD's training is handed eval's L2 by the CLI
 
 
 def test_a_reversed_import_is_found_even_inside_a_function(tmp_path):

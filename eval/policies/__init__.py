@@ -1,8 +1,9 @@
 """Policies by name. Each entry builds a fresh policy; options go to its constructor.
 
-`POLICIES[name]` is a `PolicyEntry` (factory, description, privileged, forwards_to); it still
+`POLICIES[name]` is a `PolicyEntry` (factory, description, forwards_to, source); it still
 unpacks as the old `(factory, description, privileged)`. Privileged policies read the simulator's
-ground truth (`attach(env)`) and so cannot be evaluated open loop from a log.
+ground truth (`attach(env)`) and so cannot be evaluated open loop from a log; the flag is the policy
+class's own `privileged` attribute, read by `PolicyEntry.privileged`, never restated here.
 
 Options: the factory's keyword parameters, and those of the constructors its `**options` reach
 (`forwards_to`), with their type hints. Text values (`--policy-option sparsead:untrained=false`)
@@ -196,12 +197,18 @@ class PolicyOption:
         return parse_value(text, self.hint)
 
 
-def _target(spec: str) -> Callable:
-    """'module:Name[.attr]' -> that object; a class stands for its `__init__`."""
+def _resolve(spec: str) -> Any:
+    """'module:Name[.attr]' -> that object."""
     module, _, qualname = spec.partition(":")
     obj: Any = importlib.import_module(module)
     for part in qualname.split("."):
         obj = getattr(obj, part)
+    return obj
+
+
+def _target(spec: str) -> Callable:
+    """'module:Name[.attr]' -> the callable whose parameters are options; a class stands for its `__init__`."""
+    obj = _resolve(spec)
     return obj.__init__ if isinstance(obj, type) else obj
 
 
@@ -229,9 +236,17 @@ def _options_of(func: Callable) -> dict[str, PolicyOption]:
 class PolicyEntry:
     factory: Callable[..., Policy]  # a function or a Policy class; its keyword parameters are the options
     description: str
-    privileged: bool
     forwards_to: tuple[str, ...] = ()  # 'module:Name' constructors the factory's **options reach
     source: str = "built in"  # or the import path, or the installed package whose entry point names it
+
+    @property
+    def privileged(self) -> bool:
+        """Whether the policy reads the simulator: the `privileged` attribute of the Policy protocol
+        (envs/policy.py), kept in one place, the policy class (or the factory) itself; a factory that
+        builds a class it forwards its options to has that class's (imports its module)."""
+        if getattr(self.factory, "privileged", False):
+            return True
+        return any(getattr(_resolve(spec), "privileged", False) for spec in self.forwards_to)
 
     def __iter__(self):  # the old (factory, description, privileged) tuple
         return iter((self.factory, self.description, self.privileged))
@@ -267,16 +282,16 @@ def _all_options(entry: PolicyEntry) -> dict[str, PolicyOption]:
 
 
 POLICIES: dict[str, PolicyEntry] = {
-    "expert": PolicyEntry(_expert, "privileged route-following IDM with gap acceptance (SUMO: SUMO's driver)", True,
+    "expert": PolicyEntry(_expert, "privileged route-following IDM with gap acceptance (SUMO: SUMO's driver)",
                           ("eval.policies.expert:ExpertPolicy",)),
-    "constant-velocity": PolicyEntry(_constant_velocity, "straight ahead at the current speed", False,
+    "constant-velocity": PolicyEntry(_constant_velocity, "straight ahead at the current speed",
                                      ("eval.policies.baselines:ConstantVelocityPolicy",)),
-    "brake": PolicyEntry(_brake, "brake to a stop and stay", False, ("eval.policies.baselines:BrakePolicy",)),
-    "sparsead": PolicyEntry(_sparsead, "SparseAD (PyTorch), the shipped `small` checkpoint", False,
+    "brake": PolicyEntry(_brake, "brake to a stop and stay", ("eval.policies.baselines:BrakePolicy",)),
+    "sparsead": PolicyEntry(_sparsead, "SparseAD (PyTorch), the shipped `small` checkpoint",
                             ("sparsead.policy:SparseADPolicy",)),
     "sparsead-degraded": PolicyEntry(_sparsead_degraded, "shipped SparseAD with noisy, lossy perception tokens",
-                                     False, ("eval.policies:_sparsead", "sparsead.policy:SparseADPolicy")),
-    "ego-mlp": PolicyEntry(_ego_mlp, "MLP on ego status, ego history and command only (AD-MLP foil)", False,
+                                     ("eval.policies:_sparsead", "sparsead.policy:SparseADPolicy")),
+    "ego-mlp": PolicyEntry(_ego_mlp, "MLP on ego status, ego history and command only (AD-MLP foil)",
                            ("sparsead.ego_mlp:EgoMLPPolicy",)),
 }
 
@@ -304,7 +319,7 @@ def _entry_for(obj: Any, source: str) -> PolicyEntry:
         return replace(obj, source=source)
     if not callable(obj):
         raise UnknownPolicyError(f"{source}: {obj!r} is not a policy factory, a Policy class or a PolicyEntry")
-    return PolicyEntry(obj, _first_doc_line(obj), bool(getattr(obj, "privileged", False)), source=source)
+    return PolicyEntry(obj, _first_doc_line(obj), source=source)
 
 
 @lru_cache(maxsize=None)
@@ -352,8 +367,11 @@ def register_object(name: str, policy: Policy) -> None:
     held = _OBJECTS.get(name)
     if held is not None and held.factory() is not policy:
         raise UnknownPolicyError(f"another policy object is already running as {name!r} in this process")
-    _OBJECTS[name] = PolicyEntry(lambda: policy, _first_doc_line(type(policy)),
-                                 bool(getattr(policy, "privileged", False)), source="an object in this process")
+    def factory() -> Policy:
+        return policy
+
+    factory.privileged = bool(getattr(policy, "privileged", False))  # the object's own flag, as a class's
+    _OBJECTS[name] = PolicyEntry(factory, _first_doc_line(type(policy)), source="an object in this process")
     policy_entry.cache_clear()
 
 

@@ -8,9 +8,11 @@ from typing import Sequence
 
 from eval.compare import perception_pooled
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, correlation_table
-from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _meta_value, _modes, _page, _policies
-from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter
-from eval.report.tables import CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard, _open_detail, _per_scenario, _perception
+from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
+from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
+from eval.report.tables import (CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard,
+                                _open_detail, _per_scenario, _perception, _seed_pairs)
+from eval.seed_variance import SEED_VARIANCE_CHOICES, seed_variance_summary
 
 
 def _header(run_dir: Path, records: list[dict], meta: dict) -> str:
@@ -60,7 +62,8 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     correlations = list(correlations)
     nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("conventions", "Conventions"),
            ("perception", "Perception"), ("scatter", "Open vs closed"),
-           ("families", "Per family"), ("scenarios", "Per scenario"), ("audit", "Ground-truth audit"),
+           ("families", "Per family"), ("scenarios", "Per scenario"), ("seeds", "Seed variance"),
+           ("audit", "Ground-truth audit"),
            ("correlations", "Correlation table"), ("choices", "Metric choices")]
     perception = perception_pooled(records)
     parts.append("<nav>" + "".join(f"<a href='#{k}'>{_e(v)}</a>" for k, v in nav) + "</nav>")
@@ -114,6 +117,20 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "R: reactive agents, NR: non-reactive (log replay); ✗n: failed episodes.</p>")
     parts.append(_per_scenario(records, policies, modes))
     parts.append(_failures(records))
+
+    seeds = seed_variance_summary(records)
+    parts.append("<h2 id='seeds'>Seed variance and ranking stability</h2><p class='note'>How far a result moves "
+                 "with the seed, and whether the seeds at hand tell two policies apart. Pairs: the difference "
+                 "policy a &minus; policy b seed by seed (each seed's mean over the scenarios both completed); "
+                 "<i>flip rate</i>: the fraction of single seeds that order the two against the mean over all "
+                 "seeds; <i>seeds to separate</i>: how many seeds the 95 % t interval of the mean difference "
+                 "needs to exclude 0 at the spread measured here (a planning estimate, 50 % power).</p>")
+    with matplotlib.rc_context({"font.family": "DejaVu Sans"}):
+        b64 = _seed_spread(seeds["spreads"], policies, modes)
+    parts.append(_img(b64, "seed spread per scenario") if b64 else
+                 "<p class='note'>No scenario has closed-loop episodes of two seeds or more: no spread.</p>")
+    parts.append(_seed_pairs(seeds["pairs"], modes))
+    parts.append(f"<h3>Choices</h3>{_kv_table(SEED_VARIANCE_CHOICES)}")
 
     parts.append("<h2 id='audit'>Ground-truth audit</h2><p class='note'>The expert's logged trajectory scored as if "
                  "it were a plan: how often each open-loop collision metric calls the log itself a collision. "

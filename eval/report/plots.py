@@ -173,3 +173,43 @@ def _distributions(records: list[dict], policies: list[str], modes: list[str]) -
     handles = [Rectangle((0, 0), 1, 1, color=colors[p], alpha=0.75, label=_plain(p)) for p in policies]
     fig.legend(handles=handles, loc="upper center", ncol=min(len(policies), 8), fontsize=9, frameon=False)
     return _png(fig)
+
+
+def _seed_spread(spreads: list[dict], policies: Sequence[str], modes: Sequence[str],
+                 metric: str = "episode_score") -> str | None:
+    """Per scenario, each policy's mean over seeds with its 95 % t interval (one panel per agents mode);
+    `spreads` are `eval.seed_variance.seed_spreads` rows."""
+    rows = [r for r in spreads if r.get("metric") == metric and r.get("agents") in modes]
+    if not any(r["seeds"] >= 2 for r in rows):
+        return None  # one seed per scenario: no spread to draw
+    scenarios = sorted({str(r["scenario"]) for r in rows})
+    shown = [p for p in policies if any(str(r["policy"]) == p for r in rows)]
+    colors = _colors(list(policies))
+    panels = [m for m in modes if any(r["agents"] == m for r in rows)]
+    width, height = 13.4, 2.9 * len(panels) + 1.3
+    fig = _figure(width, height)
+    axes = fig.subplots(len(panels), 1, squeeze=False, gridspec_kw={
+        "left": 0.55 / width, "right": 1 - 0.15 / width, "top": 1 - 0.7 / height, "bottom": 1.0 / height,
+        "hspace": 0.55}).ravel()
+    step = 0.8 / max(1, len(shown))
+    for ax, mode in zip(axes, panels):
+        for pi, p in enumerate(shown):
+            cell = {str(r["scenario"]): r for r in rows if r["agents"] == mode and str(r["policy"]) == p}
+            xs = [si - 0.4 + step * (pi + 0.5) for si, sc in enumerate(scenarios) if sc in cell]
+            means = [cell[sc]["mean"] for sc in scenarios if sc in cell]
+            lo = [cell[sc]["ci_low"] for sc in scenarios if sc in cell]
+            hi = [cell[sc]["ci_high"] for sc in scenarios if sc in cell]
+            err = np.array([[m - (m if _isnan(a) else a) for m, a in zip(means, lo)],
+                            [(m if _isnan(b) else b) - m for m, b in zip(means, hi)]])
+            ax.errorbar(xs, means, yerr=err, fmt="o", ms=4, capsize=2.5, color=colors[p], label=_plain(p))
+        ax.set_xticks(range(len(scenarios)))
+        ax.set_xticklabels([_plain(sc) for sc in scenarios], fontsize=8, rotation=20, ha="right",
+                           rotation_mode="anchor")
+        ax.set_xlim(-0.6, len(scenarios) - 0.4)
+        ax.set_title(_plain(f"{metric}: mean over seeds, 95 % t interval ({MODE_TITLES.get(mode, mode)})"),
+                     fontsize=9.5)
+        ax.tick_params(axis="y", labelsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=min(len(shown), 8), fontsize=9, frameon=False)
+    return _png(fig)

@@ -360,3 +360,27 @@ def _corr_table(correlations: list[dict]) -> str:
                 f"<td class='note'>{_e(r.get('reason') or '')}</td></tr>")
     return (note + f"<div class='scroll'><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody>"
             "</table></div>")
+
+
+def _seed_pairs(pairs: list[dict], modes: list[str]) -> str:
+    """Every pair of policies, paired by seed (`eval.seed_variance.pair_stability` rows)."""
+    shown = [r for r in pairs if r.get("agents") in modes]
+    if not shown:
+        return "<p class='note'>No pair of policies shares a (scenario, seed).</p>"
+    head = ("<th>agents</th><th class='name'>metric</th><th class='name'>policy a</th><th class='name'>policy b</th>"
+            "<th>seeds</th><th>mean a &minus; b</th><th>95 % interval</th><th>flip rate</th><th>separated</th>"
+            "<th>seeds to separate</th>")
+    rows = []
+    for r in shown:
+        lo, hi = _num(r.get("ci_low")), _num(r.get("ci_high"))
+        ci = DASH if math.isnan(lo) else f"[{lo:+.3f}, {hi:+.3f}]"
+        ties = f" <span class='muted'>({_e(r.get('ties'))} tied)</span>" if r.get("ties") else ""
+        need = r.get("seeds_to_separate")
+        rows.append(
+            f"<tr><td>{_e(r.get('agents'))}</td><td class='name'><code>{_e(r.get('metric'))}</code></td>"
+            f"<td class='name'>{_e(r.get('policy_a'))}</td><td class='name'>{_e(r.get('policy_b'))}</td>"
+            f"<td class='num'>{_e(r.get('seeds'))}</td><td class='num'>{_num(r.get('mean_difference')):+.3f}</td>"
+            f"<td class='num'>{ci}</td><td class='num'>{_fmt(r.get('flip_rate'), 2)}{ties}</td>"
+            f"<td>{'yes' if r.get('separated') else 'no'}</td>"
+            f"<td class='num'>{DASH if need is None else _e(need)}</td></tr>")
+    return f"<div class='scroll'><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></div>"

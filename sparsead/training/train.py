@@ -143,12 +143,16 @@ def _clip_step(model: SparseAD, loss_fn: SparseADLoss, table: FrameTable, sample
     return sums
 
 
-@torch.no_grad()
-def validate(model: SparseAD, table: FrameTable, max_episodes: int) -> dict:
-    """Open-loop L2 of the chosen plan against the logged ego future, memory running along each
-    episode (episodes of equal length are batched together). Both conventions, see METRICS.md."""
-    from eval.metrics.open_loop import l2_errors
+# What validation scores plans with: (plans (F, P, 2), logged futures (F, P, 2), valid (F, P)) -> {convention:
+# {metric: value}}; the caller passes the harness's open-loop L2 (`eval.metrics.open_loop.l2_errors`), so the
+# model package does not import the evaluation layer above it.
+PlanMetric = Callable[[np.ndarray, np.ndarray, np.ndarray], dict]
 
+
+@torch.no_grad()
+def validate(model: SparseAD, table: FrameTable, max_episodes: int, plan_metric: PlanMetric) -> dict:
+    """`plan_metric` (open-loop L2, both conventions, see METRICS.md) of the chosen plan against the logged
+    ego future, memory running along each episode (episodes of equal length are batched together)."""
     was_training = model.training
     model.eval()
     plans, gts, valids = [], [], []
@@ -164,13 +168,15 @@ def validate(model: SparseAD, table: FrameTable, max_episodes: int) -> dict:
             gts.append(labels["ego_future_xy_m"].double().numpy())
             valids.append(labels["ego_future_valid"].numpy())
     model.train(was_training)
-    res = l2_errors(np.concatenate(plans), np.concatenate(gts), np.concatenate(valids))
+    res = plan_metric(np.concatenate(plans), np.concatenate(gts), np.concatenate(valids))
     flat = {f"{k}__{conv}": float(v) for conv, d in res.items() if isinstance(d, dict) for k, v in d.items()}
     flat["frames"] = int(sum(len(p) for p in plans))
     return flat
 
 
-def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None) -> TrainResult:
+def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None, *,
+          plan_metric: PlanMetric) -> TrainResult:
+    """Train as `cfg` says; `plan_metric` scores the validation plans (see `PlanMetric`)."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     start = time.perf_counter()
@@ -220,7 +226,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None)
             if progress:
                 progress(step, row)
         if (step + 1) % cfg.val_every_steps == 0 or step == last - 1:
-            v = {"step": step + 1, **validate(model, val_table, cfg.val_max_episodes)}
+            v = {"step": step + 1, **validate(model, val_table, cfg.val_max_episodes, plan_metric)}
             validation.append(v)
             if progress:
                 progress(step, {"validation": v})

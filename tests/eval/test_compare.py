@@ -75,6 +75,14 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert all(math.isnan(v) for k, v in saved["perception"]["constant-velocity"].items() if k.startswith("det_"))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["open_loop_choices"] == saved["open_loop_choices"]
+    # Seed variance: printed, in compare.json and summary.json; one seed, so no interval and no estimate.
+    assert "Seed stability, reactive agents" in text and "Seed stability, non-reactive agents" in text
+    assert saved["seed_variance"] == summary["seed_variance"]
+    pairs = {(r["agents"], r["metric"], r["policy_a"], r["policy_b"]): r for r in saved["seed_variance"]["pairs"]}
+    pair = pairs[("reactive", "episode_score", "brake", "constant-velocity")]
+    assert pair["seeds"] == 1 and pair["seeds_to_separate"] is None and not pair["separated"]
+    assert ("reactive", "episode_score", "brake", "expert") in pairs  # the reference is a policy like the others
+    assert "Seed variance and ranking stability" in html
     assert summary["perception_choices"] == saved["perception_choices"]
     for heading in ("Ours beside the published code", "Metric choices", "Open-loop metric conventions",
                     "Perception choices", "No perception output in this run"):

@@ -142,3 +142,25 @@ def test_policies_from_outside_run_through_the_cli_and_list_where_they_come_from
     rows = {line.split("│")[1].strip(): line.split("│")[2].strip()
             for line in capsys.readouterr().out.splitlines() if line.count("│") == 4}
     assert rows["straight-8"] == "ext-planner (ext_planner:make)" and rows["sparsead"] == "built in"
+
+
+def test_the_privileged_flag_is_the_policy_class_own():
+    """One place: each entry reads `privileged` from the class it builds, never from the registry."""
+    from eval.policies import POLICIES, register_object, unregister_object
+    from eval.policies.expert import ExpertPolicy
+
+    assert ExpertPolicy.privileged is True and POLICIES["expert"].privileged is True
+    assert tuple(POLICIES["expert"])[2] is True  # the old tuple form agrees
+    assert [n for n, e in POLICIES.items() if e.privileged] == ["expert"]
+
+    class Peeking:
+        name, privileged = "peeking", True
+
+        def reset(self, seed):
+            pass
+
+    register_object("peeking-object", Peeking())
+    try:
+        assert policy_entry("peeking-object").privileged is True
+    finally:
+        unregister_object("peeking-object")

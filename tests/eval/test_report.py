@@ -73,15 +73,19 @@ def test_report_is_self_contained_and_complete(tmp_path):
     assert path == tmp_path / "report.html" and path.is_file()
     text = path.read_text(encoding="utf-8")
 
-    # Figures: one scatter grid per closed-loop agents mode and one distribution figure.
+    # Figures: one scatter grid per closed-loop agents mode, one distribution figure, one seed-spread figure.
     images = re.findall(r'<img [^>]*src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
-    assert len(images) == 3
+    assert len(images) == 4
     assert all(len(b) > 1000 for b in images)
     assert _external_refs(text) == []
 
     for heading in ("Leaderboard", "Open loop against closed loop", "Distributions per scenario family",
-                    "Per-scenario outcomes", "Ground-truth audit", "Correlation table"):
+                    "Per-scenario outcomes", "Seed variance and ranking stability", "Ground-truth audit",
+                    "Correlation table"):
         assert heading in text
+    # Seed stability: every pair of the 3 policies, 2 metrics, 2 agents modes; the choices named.
+    assert text.count("<td class='name'><code>episode_score</code></td>") == 3 * 2
+    assert "seeds to separate" in text and "50 % power" in text
     assert text.count("<table") >= 6
     # Escaping: the policy name never appears raw, only escaped.
     assert "<script>" not in text
@@ -104,7 +108,7 @@ def test_report_computes_correlations_when_not_given(tmp_path):
         r.pop("progress", None)  # a missing column
     path = write_report(tmp_path, records, None, [], {})
     text = path.read_text(encoding="utf-8")
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 3  # scatter, distributions, seed spread
     assert "No ground-truth audit" in text
     assert "level <code>policy</code>: one point per policy" in text and "closed loop with reactive agents" in text
     assert "non-reactive agents" not in text
@@ -117,6 +121,7 @@ def test_closed_loop_only_run(tmp_path):
     assert "No open-loop records in this run" in text
     assert "No (policy, scenario) with both open-loop and closed-loop values" in text
     assert len(re.findall(r'src="data:image/png;base64,', text)) == 1  # the distributions only
+    assert "two seeds or more: no spread" in text  # one seed
     assert "&lt;script&gt;" in text and "<script>" not in text
 
 

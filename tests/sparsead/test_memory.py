@@ -184,3 +184,29 @@ def test_tracks_are_anchored_on_the_nearest_object_like_token_within_the_gate():
     # object within 3 m; slot 3 holds no live track
     assert anchored.tolist() == [[True, True, False, False]]
     assert index[0, :2].tolist() == [0, 1]
+
+
+def _greedy_reference(xy, eligible, radius):
+    """The definition, one candidate after another: kept when eligible and no kept earlier one is near."""
+    keep = torch.zeros_like(eligible)
+    for b in range(xy.shape[0]):
+        for i in range(xy.shape[1]):
+            near_kept = [j for j in range(i) if keep[b, j] and float((xy[b, i] - xy[b, j]).norm()) < radius]
+            keep[b, i] = bool(eligible[b, i]) and not near_kept
+    return keep
+
+
+def test_birth_suppression_follows_a_chain_and_matches_the_sequential_definition():
+    from sparsead.memory import _greedy_keep
+
+    # in score order at x = 0, 1.5, 3 m, radius 2 m: the second is suppressed by the first; the third is
+    # near only the suppressed second, so it is kept
+    xy = torch.tensor([[[0.0, 0.0], [1.5, 0.0], [3.0, 0.0]]])
+    assert _greedy_keep(xy, torch.ones(1, 3, dtype=torch.bool), 2.0).tolist() == [[True, False, True]]
+    # an ineligible first candidate suppresses nothing
+    assert _greedy_keep(xy, torch.tensor([[False, True, True]]), 2.0).tolist() == [[False, True, False]]
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        xy = torch.rand(3, 30, 2, generator=gen) * 12.0  # crowded: long chains
+        eligible = torch.rand(3, 30, generator=gen) < 0.8
+        assert torch.equal(_greedy_keep(xy, eligible, 2.0), _greedy_reference(xy, eligible, 2.0))

@@ -99,3 +99,27 @@ def test_the_policy_option_lists_exactly_the_plan_selections():
     hint = typing.get_type_hints(SparseADPolicy.__init__)["plan_selection"]
     assert typing.get_args(hint) == PLAN_SELECTIONS
     assert inspect.signature(SparseADPolicy.__init__).parameters["plan_selection"].default == "collision-aware"
+
+
+def test_the_circle_prefilter_gives_the_box_test_answer_on_every_pair():
+    """`_overlaps` skips pairs whose circumscribed circles are apart; on random boxes near each other, and
+    on boxes exactly touching end to end and corner to corner, it answers as `boxes_overlap` does."""
+    from envs.geometry import boxes_overlap
+    from sparsead.plan_selection import _overlaps
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    a = np.stack([rng.uniform(-8, 8, n), rng.uniform(-8, 8, n), rng.uniform(-np.pi, np.pi, n),
+                  rng.uniform(1, 6, n), rng.uniform(0.5, 2.5, n)], -1)
+    b = np.stack([rng.uniform(-8, 8, n), rng.uniform(-8, 8, n), rng.uniform(-np.pi, np.pi, n),
+                  rng.uniform(1, 6, n), rng.uniform(0.5, 2.5, n)], -1)
+    touching = np.array([[0.0, 0.0, 0.0, 4.0, 2.0], [4.0, 0.0, 0.0, 4.0, 2.0],  # end to end
+                         [0.0, 0.0, 0.0, 4.0, 2.0], [4.0, 2.0, 0.0, 4.0, 2.0]])  # corner to corner
+    a = np.concatenate([a, touching[0::2]])
+    b = np.concatenate([b, touching[1::2]])
+    expected = boxes_overlap(a, b)
+    assert expected[-2:].all() and 0 < expected.sum() < len(expected)
+    np.testing.assert_array_equal(_overlaps(a, b), expected)
+    # broadcast as the rescore calls it: (K, 1, P, 5) plans against (1, N, P, 5) agents
+    np.testing.assert_array_equal(_overlaps(a[:6, None, None], b[None, :50, None]),
+                                  boxes_overlap(a[:6, None, None], b[None, :50, None]))

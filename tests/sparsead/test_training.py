@@ -13,6 +13,7 @@ from envs.shards import load_episodes, write_manifest
 from sparsead.training.anchors_fit import agent_frame_futures, fit_anchors
 from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
 from sparsead.training.track_identity import next_identities, track_gt_index
+from eval.metrics.open_loop import l2_errors
 from sparsead.training.train import TrainConfig, cosine_lr, save_training_outputs, train
 
 
@@ -99,12 +100,12 @@ def test_cosine_schedule_warms_up_then_decays():
 
 
 def test_training_is_deterministic_and_writes_a_loadable_checkpoint(data_root, tmp_path):
-    a = train(tiny_config(data_root))
-    b = train(tiny_config(data_root))
+    a = train(tiny_config(data_root), plan_metric=l2_errors)
+    b = train(tiny_config(data_root), plan_metric=l2_errors)
     assert a.validation == b.validation
     for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
         assert ka == kb and torch.equal(va, vb), ka
-    c = train(tiny_config(data_root, seed=1))
+    c = train(tiny_config(data_root, seed=1), plan_metric=l2_errors)
     assert c.validation != a.validation
     terms = {k for row in a.history for k in row}
     assert {"plan_reg", "det_cls", "map_pts", "motion_reg", "ear", "kinematic", "total"} <= terms
@@ -124,8 +125,8 @@ def test_training_is_deterministic_and_writes_a_loadable_checkpoint(data_root, t
 
 def test_planner_stage_freezes_perception(data_root):
     cfg = TrainConfig(**{**tiny_config(data_root).__dict__, "steps": 4, "planner_fraction": 0.5, "val_every_steps": 100})
-    before = train(TrainConfig(**{**cfg.__dict__, "steps": 2, "planner_fraction": 0.0}))
-    after = train(cfg)
+    before = train(TrainConfig(**{**cfg.__dict__, "steps": 2, "planner_fraction": 0.0}), plan_metric=l2_errors)
+    after = train(cfg, plan_metric=l2_errors)
     # same seed and data: the first 2 steps are identical, the last 2 only move the planner
     for name, value in after.model.obstacles.state_dict().items():
         if value.dtype.is_floating_point:
@@ -136,19 +137,19 @@ def test_planner_stage_freezes_perception(data_root):
 
 
 def test_a_partial_rebuild_reproduces_the_full_runs_first_validation(data_root):
-    full = train(tiny_config(data_root))
-    partial = train(TrainConfig(**{**tiny_config(data_root).__dict__, "stop_after_steps": 3}))
+    full = train(tiny_config(data_root), plan_metric=l2_errors)
+    partial = train(TrainConfig(**{**tiny_config(data_root).__dict__, "stop_after_steps": 3}), plan_metric=l2_errors)
     assert partial.validation == full.validation[:1]
     assert [h["step"] for h in partial.history] == [0, 1, 2]
 
 
 def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors(data_root, tmp_path):
-    base = train(tiny_config(data_root))
+    base = train(tiny_config(data_root), plan_metric=l2_errors)
     ckpt = tmp_path / "base.safetensors"
     save_training_outputs(base, tiny_config(data_root), tmp_path / "base", ckpt)
     cfg = TrainConfig(**{**tiny_config(data_root).__dict__, "steps": 2, "planner_fraction": 1.0, "lr": 1e-4,
                          "val_every_steps": 100, "init_checkpoint": str(ckpt)})
-    tuned = train(cfg)
+    tuned = train(cfg, plan_metric=l2_errors)
     assert tuned.model.config == base.model.config
     torch.testing.assert_close(tuned.model.motion_planner.plan_anchors, base.model.motion_planner.plan_anchors)
     # planner only: perception keeps the checkpoint's weights exactly, the planner moves a little
@@ -161,4 +162,4 @@ def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors
     record = save_training_outputs(tuned, cfg, tmp_path / "tuned", tmp_path / "tuned.safetensors")
     assert record["init_checkpoint_sha256"] and record["anchors"]["plan_frames_per_command"] is not None
     with pytest.raises(ValueError, match="keeps the checkpoint's config"):
-        train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"ego_history_query": False}}))
+        train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"ego_history_query": False}}), plan_metric=l2_errors)
