@@ -39,7 +39,8 @@ MAX_SEEDS_SEARCHED = 100_000  # seeds_to_separate gives None beyond this (a diff
 
 SEED_VARIANCE_CHOICES = {
     "spread": "per (agents mode, policy, scenario): mean over seeds, sample std (ddof=1), 95 % Student-t "
-              "interval of the mean (none with fewer than 2 seeds)",
+              "interval of the mean (none with fewer than 2 seeds; not clipped to the metric's range, so a "
+              "bounded score near 0 or 1 can show an interval beyond it)",
     "pairing": "two policies are compared seed by seed; a seed's value is the mean over the scenarios both "
                "completed (status ok) on that seed",
     "flip_rate": "fraction of seeds whose paired difference has the opposite sign of the mean difference; "
@@ -191,11 +192,13 @@ def seed_variance_summary(records: Sequence[dict], metrics: Sequence[str] = DEFA
 
 def print_pair_stability(rows: Sequence[dict], console, agents: str = "reactive") -> None:
     """The pairs of one agents mode as a rich table."""
+    from rich.console import Console
     from rich.table import Table
 
     mine = [r for r in rows if r["agents"] == agents]
     if not mine:
         return
+    console = Console(width=max(140, (console or Console()).width))  # a wide table; do not squeeze it
     table = Table(title=f"Seed stability, {agents} agents: policy a - policy b, paired by seed "
                         "(mean over the scenarios of each seed; 95 % t interval)")
     for col in ("metric", "a", "b", "seeds", "mean diff", "95 % interval", "flip rate", "separated",
