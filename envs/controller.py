@@ -51,12 +51,13 @@ class TrajectoryController:
         self.config = config
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, acceleration_mps2: float = 0.0) -> None:
+        """Forget the plan; the actuator lag starts at `acceleration_mps2` (a car already accelerating)."""
         self._path_xy: np.ndarray | None = None  # (7, 2) world: plan origin + 6 waypoints
         self._path_s: np.ndarray | None = None
         self._plan_time_s = 0.0
         self._speed_error_integral = 0.0
-        self._acceleration_mps2 = 0.0  # output of the actuator lag
+        self._acceleration_mps2 = float(acceleration_mps2)  # output of the actuator lag
 
     def set_plan(self, waypoints_ego_m: np.ndarray, ego: EgoState, time_s: float) -> None:
         """Fix a new plan (ego frame at `ego`) in the world frame."""

@@ -33,6 +33,29 @@ def capabilities(simulator: str) -> SimulatorCapabilities:
     return CAPABILITIES[simulator]
 
 
+@dataclass(frozen=True)
+class EgoVehicleModel:
+    """The kinematic bicycle a backend simulates the ego with (`envs.sumo.kinematics.bicycle_step`'s form;
+    highway-env's `Vehicle.step` is the same model with the car's length as the wheelbase)."""
+
+    wheelbase_m: float
+    max_speed_mps: float
+
+
+def ego_vehicle_model(spec: ScenarioSpec) -> EgoVehicleModel:
+    """The ego's vehicle model of a scenario, without starting its simulator."""
+    if spec.simulator == "highway-env":
+        from highway_env.vehicle.kinematics import Vehicle
+
+        return EgoVehicleModel(float(Vehicle.LENGTH), float(Vehicle.MAX_SPEED))
+    if spec.simulator == "sumo":
+        from scenarios.sumo_params import SumoParams
+
+        params = SumoParams.from_spec(spec)
+        return EgoVehicleModel(params.ego_wheelbase_m, params.ego_max_speed_mps)
+    raise ValueError(f"unknown simulator {spec.simulator!r}")
+
+
 def make_backend(spec: ScenarioSpec) -> SimulatorBackend:
     if spec.simulator == "highway-env":
         from envs.highway.backend import HighwayBackend

@@ -273,7 +273,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     from rich.console import Console
 
-    from eval.compare import compare_summary, ground_truth_audit, print_audit, print_correlations, print_open_loop_table
+    from eval.compare import (compare_summary, ground_truth_audit, print_audit, print_correlations,
+                              print_open_loop_table, print_pseudo_sim_table)
     from eval.correlation import correlation_table
     from eval.report import write_report
     from eval.runner import AGENTS_MODES, RunPlan
@@ -293,6 +294,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     records, summary = _execute(plan, out, args, console, suite.name)
     shown = list(policies) + [p for p in ("expert",) if p not in policies]
     print_open_loop_table(records, console)
+    print_pseudo_sim_table(records, console)
     for mode in ("reactive", "non-reactive"):
         print_table(summary, shown, console, agents=mode)
     for mode in ("reactive", "non-reactive"):

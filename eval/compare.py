@@ -48,7 +48,10 @@ KEY_PAIRS = (  # the correlations printed in the terminal; every pair is in comp
     ("l2_avg__running_mean", "episode_score"), ("l2_avg__per_step", "episode_score"),
     ("obj_box_col_avg__running_mean", "collisions_at_fault"), ("sparse_col_avg__running_mean", "collisions_at_fault"),
     ("l2_avg__running_mean", "collisions_at_fault"), ("obj_box_col_avg__running_mean", "episode_score"),
+    ("pdms", "episode_score"), ("pdms", "collisions_at_fault"),
 )
+PSEUDO_SIM_TABLE = (("pdms", "PDMS"), ("pdms_nc", "NC"), ("pdms_dac", "DAC"), ("pdms_ttc", "TTC"),
+                    ("pdms_ep", "EP"), ("pdms_comfort", "C"))
 PERCEPTION_TABLE_WIDTH = 200  # characters: the perception table's 17 columns unsqueezed
 CONVENTIONS_BOOTSTRAP = 1000  # resamples of episodes for the interval of ours - published
 CONVENTIONS_CONFIDENCE = 0.95
@@ -245,7 +248,10 @@ def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) ->
 
     metrics = [m for m, _ in OPEN_LOOP_TABLE] + list(CONVENTION_METRICS)
     metrics = list(dict.fromkeys(metrics + [m + _PUBLISHED for m in metrics]))
+    from eval.pseudo_sim import PSEUDO_SIM_CHOICES
+
     return {
+        "pseudo_simulation": {"means": pseudo_sim_means(records), "choices": PSEUDO_SIM_CHOICES},
         "open_loop": {red: open_loop_means(records, red, metrics) for red in REDUCTIONS},
         "conventions": convention_rows(records, n_boot),
         "perception": perception_pooled(records),
@@ -386,11 +392,42 @@ def print_perception_table(records: list[dict], console) -> None:
     wide.print(f"* {NDS_NOTE}")
 
 
+def pseudo_sim_means(records: list[dict]) -> dict[str, dict[str, float]]:
+    """Per policy, the mean over its ok open-loop episodes of each PDMS column (an episode's own value is the
+    mean over its scored frames), with the episodes and frames counted."""
+    out: dict[str, dict[str, float]] = {}
+    for policy, rows in _by_policy(_open_loop_ok(records)).items():
+        scored = [r for r in rows if (r.get("pdms_frames") or 0) > 0]
+        if not scored:
+            continue
+        out[policy] = {m: episode_mean(scored, m) for m, _ in PSEUDO_SIM_TABLE}
+        out[policy].update(episodes=len(scored), frames=int(sum(r["pdms_frames"] for r in scored)))
+    return out
+
+
+def print_pseudo_sim_table(records: list[dict], console) -> None:
+    from rich.table import Table
+
+    from eval.pseudo_sim import PLAN_HORIZON_S
+
+    means = pseudo_sim_means(records)
+    if not means:
+        return
+    table = Table(title=f"Pseudo-simulation on the expert logs: NAVSIM v1 PDM score of each open-loop plan executed "
+                        f"non-reactively over its {PLAN_HORIZON_S:g} s (NAVSIM: 4 s); means over episodes")
+    for col in ("policy", "episodes", "frames", *(title for _, title in PSEUDO_SIM_TABLE)):
+        table.add_column(col, justify="left" if col == "policy" else "right")
+    for policy, m in means.items():
+        table.add_row(policy, str(m["episodes"]), str(m["frames"]), *[_cell(k, m[k]) for k, _ in PSEUDO_SIM_TABLE])
+    _wide(console).print(table)
+
+
 def print_correlations(rows: list[dict], console) -> None:
     from rich.table import Table
 
     console = _wide(console)
-    table = Table(title="Open vs closed loop: rank correlations, bootstrap 95 % intervals (all pairs in compare.json)")
+    table = Table(title="Open loop and pseudo-simulation (pdms) vs closed loop: rank correlations, bootstrap 95 % "
+                        "intervals (all pairs in compare.json)")
     for col in ("open-loop metric", "closed-loop metric", "level", "agents", "n", "Spearman rho [95 % CI]",
                 "Kendall tau-b [95 % CI]"):
         table.add_column(col)

@@ -45,6 +45,7 @@ DEFAULT_OPEN_METRICS = (
     "obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "obj_box_col_avg__per_step",
     "sparse_col_avg__running_mean", "sparse_col_avg__per_step", "sparse_col_unmasked_avg__running_mean",
     "min_ade_m", "min_fde_m", "miss_rate", "epa",
+    "pdms",  # pseudo-simulation (eval.pseudo_sim), carried by the open-loop records
 )
 DEFAULT_CLOSED_METRICS = (
     "episode_score", "driving_score", "collisions_at_fault", "collisions_total", "no_at_fault_collision",

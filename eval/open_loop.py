@@ -78,6 +78,8 @@ import time
 import numpy as np
 
 from envs.scene import AgentClass
+from eval.pseudo_sim import PSEUDO_SIM_CHOICES, PSEUDO_SIM_COLUMNS, pseudo_sim_columns
+from eval.pseudo_sim import score_plans as score_pseudo_plans
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, validate_waypoints
 from eval.metrics.open_loop import (
     CONVENTION_CHOICES,
@@ -131,7 +133,7 @@ PUBLISHED_MOTION_COLUMNS = tuple(f"{c}{PUBLISHED_SUFFIX}" for c in MOTION_COLUMN
 ACCUM_COLUMNS = ("open_loop_accum", "perception_accum")  # strings: what pools exactly across episodes
 METRIC_COLUMNS = (PLAN_COLUMNS + PUBLISHED_PLAN_COLUMNS + MOTION_COLUMNS + PUBLISHED_MOTION_COLUMNS
                   + PERCEPTION_COLUMNS + ("perception_frames", "frames", "act_time_s", "motion_matching")
-                  + ACCUM_COLUMNS)
+                  + ACCUM_COLUMNS + PSEUDO_SIM_COLUMNS)
 AUDIT_COLUMNS = _columns(_AUDIT_METRICS, "gt_") + _columns(_AUDIT_METRICS, "gt_", PUBLISHED_SUFFIX) + (
     "frames", "simulator")
 RECORD_BASE = ("policy", "scenario", "seed", "agents", "family", "simulator", "status", "error")
@@ -170,6 +172,7 @@ OPEN_LOOP_CHOICES = {
                 "published": f"the same name + {PUBLISHED_SUFFIX!r}: every published-code convention below at once"},
     "conventions": {**CONVENTION_CHOICES, **MOTION_CONVENTION_CHOICES},
     "reduction": REDUCTION_CHOICES,
+    "pseudo_simulation": PSEUDO_SIM_CHOICES,
 }
 
 
@@ -381,7 +384,21 @@ def evaluate_open_loop(episode, policy) -> dict:
         record.update(dict.fromkeys(PERCEPTION_COLUMNS, math.nan), perception_accum="", perception_frames=0)
     record.update(frames=int(episode.frames), act_time_s=float(act_time), motion_matching=MOTION_MATCHING,
                   open_loop_accum=json.dumps(accum, allow_nan=True))
+    record.update(_pseudo_simulation(episode, plans))
     return {c: record[c] for c in METRIC_COLUMNS}
+
+
+def _pseudo_simulation(episode, plans: np.ndarray) -> dict[str, float]:
+    """The same plans executed non-reactively over their horizon and PDM-scored (`eval.pseudo_sim`)."""
+    from envs.factory import ego_vehicle_model
+    from scenarios.catalog import get_scenario
+
+    try:
+        vehicle = ego_vehicle_model(get_scenario(episode.meta.scenario))
+    except KeyError:  # a scenario no longer shipped: its ego model is unknown
+        return pseudo_sim_columns([])
+    ticks = np.asarray(episode.labels["frame_tick"], dtype=np.int64)
+    return pseudo_sim_columns(score_pseudo_plans(episode.log, ticks, plans, vehicle))
 
 
 def audit_sums(episode) -> dict[str, dict[str, HorizonSums]]:
@@ -416,6 +433,7 @@ def empty_metrics() -> dict:
            + PERCEPTION_COLUMNS}
     out.update(perception_frames=0, frames=0, act_time_s=0.0, motion_matching=MOTION_MATCHING, open_loop_accum="",
                perception_accum="")
+    out.update(pseudo_sim_columns([]))
     return out
 
 

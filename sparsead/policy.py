@@ -47,10 +47,17 @@ class SparseADPolicy:
         detection_score_threshold: float = 0.3,
         map_score_threshold: float = 0.3,
         plan_selection: Literal["learned", "collision-aware"] = "collision-aware",
+        track_birth_score: float | None = None,
     ):
         """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
         against SparseAD's own detections and predictions first (`collision-aware`, SparseDrive's
-        rescore; see `sparsead.plan_selection`)."""
+        rescore; see `sparsead.plan_selection`). `track_birth_score`: the detection score above which a
+        new track is born, in (0, 1) (None: the checkpoint config's), an inference threshold to
+        calibrate on validation seeds."""
+        if track_birth_score is not None:
+            if not 0.0 < track_birth_score < 1.0:
+                raise ValueError(f"track_birth_score must be in (0, 1), got {track_birth_score}")
+            model.config = dataclasses.replace(model.config, track_birth_score=float(track_birth_score))
         cfg = model.config
         if (cfg.plan_steps, cfg.dt_s) != (PLAN_STEPS, PLAN_DT_S):
             raise ValueError(f"config plans {cfg.plan_steps} steps at {cfg.dt_s} s; the harness needs {PLAN_STEPS} at {PLAN_DT_S} s")

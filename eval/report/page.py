@@ -6,12 +6,12 @@ import datetime as _dt
 from pathlib import Path
 from typing import Sequence
 
-from eval.compare import perception_pooled
+from eval.compare import perception_pooled, pseudo_sim_means
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, correlation_table
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
 from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
 from eval.report.tables import (CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard,
-                                _open_detail, _per_scenario, _perception, _seed_pairs)
+                                _open_detail, _per_scenario, _perception, _pseudo_sim, _seed_pairs)
 from eval.seed_variance import SEED_VARIANCE_CHOICES, seed_variance_summary
 
 
@@ -61,7 +61,7 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
         correlations = correlation_table(records)
     correlations = list(correlations)
     nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("conventions", "Conventions"),
-           ("perception", "Perception"), ("scatter", "Open vs closed"),
+           ("perception", "Perception"), ("pseudo", "Pseudo-simulation"), ("scatter", "Open vs closed"),
            ("families", "Per family"), ("scenarios", "Per scenario"), ("seeds", "Seed variance"),
            ("audit", "Ground-truth audit"),
            ("correlations", "Correlation table"), ("choices", "Metric choices")]
@@ -95,6 +95,12 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "open-loop frames. &mdash;: not defined (no perception output, or the class is absent from the "
                  "ground truth).</p>")
     parts.append(_perception(perception, policies))
+    parts.append("<h2 id='pseudo'>Pseudo-simulation</h2><p class='note'>NAVSIM v1's PDM score: every open-loop plan "
+                 "executed non-reactively from the logged state over its 3 s (NAVSIM: 4 s) by the harness's "
+                 "controller and vehicle model, the other agents as logged; PDMS = NC &middot; DAC &middot; (5 TTC + "
+                 "5 EP + 2 C) / 12 per frame, means over episodes. EP's reference is the expert's own drive. The "
+                 "choices are under Metric choices (open-loop harness, <code>pseudo_simulation</code>).</p>")
+    parts.append(_pseudo_sim(pseudo_sim_means(records), policies))
 
     parts.append("<h2 id='scatter'>Open loop against closed loop</h2><p class='note'>One point per (policy, scenario): "
                  "mean over seeds. Titles: Spearman ρ and Kendall τ-b at this level with paired-bootstrap 95 % "

@@ -241,7 +241,7 @@ def _choices(meta: dict) -> str:
                    "<th>published code</th><th>metrics</th><th>published code: file, function</th>"
                    f"<th>alternatives</th></tr></thead><tbody>{''.join(rows)}</tbody></table></div>")
     for key, title in (("reduction", "Reduction over episodes"), ("harness", "Open-loop harness choices"),
-                       ("columns", "Column names")):
+                       ("columns", "Column names"), ("pseudo_simulation", "Pseudo-simulation choices")):
         if isinstance(ol, dict) and ol.get(key):
             out.append(f"<h3>{_e(title)}</h3>{_kv_table(ol[key])}")
     out.append(f"<h3>Perception choices</h3>{_kv_table(pc) if isinstance(pc, dict) else _meta_value(pc)}")
@@ -384,3 +384,21 @@ def _seed_pairs(pairs: list[dict], modes: list[str]) -> str:
             f"<td>{'yes' if r.get('separated') else 'no'}</td>"
             f"<td class='num'>{DASH if need is None else _e(need)}</td></tr>")
     return f"<div class='scroll'><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></div>"
+
+
+def _pseudo_sim(means: dict[str, dict[str, float]], policies: list[str]) -> str:
+    """Per policy, the PDM score and its terms (`eval.compare.pseudo_sim_means`)."""
+    from eval.compare import PSEUDO_SIM_TABLE
+
+    shown = [p for p in policies if p in means]
+    if not shown:
+        return "<p class='note'>No pseudo-simulated frames in this run (it needs open-loop episodes).</p>"
+    head = "<th class='name'>policy</th><th>episodes</th><th>frames</th>" + "".join(
+        f"<th>{_e(title)}</th>" for _, title in PSEUDO_SIM_TABLE)
+    rows = []
+    for p in shown:
+        m = means[p]
+        cells = "".join(f"<td class='num'{_heat(m[k])}>{_fmt(m[k], 3)}</td>" for k, _ in PSEUDO_SIM_TABLE)
+        rows.append(f"<tr><td class='name'>{_e(p)}</td><td class='num'>{_e(m['episodes'])}</td>"
+                    f"<td class='num'>{_e(m['frames'])}</td>{cells}</tr>")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"

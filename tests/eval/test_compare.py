@@ -83,6 +83,13 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert pair["seeds"] == 1 and pair["seeds_to_separate"] is None and not pair["separated"]
     assert ("reactive", "episode_score", "brake", "expert") in pairs  # the reference is a policy like the others
     assert "Seed variance and ranking stability" in html
+    # Pseudo-simulation: the open-loop plans PDM-scored; printed, saved, reported and correlated
+    assert "Pseudo-simulation on the expert logs" in text and "Pseudo-simulation" in html
+    pdms = saved["pseudo_simulation"]["means"]
+    assert set(pdms) == {"constant-velocity", "brake"} and all(0.0 <= m["pdms"] <= 1.0 for m in pdms.values())
+    assert pdms["brake"]["pdms_ep"] < pdms["constant-velocity"]["pdms_ep"]  # braking makes no progress
+    assert "ep_reference" in saved["pseudo_simulation"]["choices"]
+    assert any(c["open_metric"] == "pdms" and c["n"] for c in saved["correlations"])
     assert summary["perception_choices"] == saved["perception_choices"]
     for heading in ("Ours beside the published code", "Metric choices", "Open-loop metric conventions",
                     "Perception choices", "No perception output in this run"):
