@@ -97,3 +97,23 @@ def test_never_nan_even_if_perception_breaks(rng):
         assert np.isfinite(traj.waypoints_xy_m).all()
         assert np.isfinite(traj.predictions.trajectories_xy_m).all()
         assert np.isfinite(traj.predictions.mode_scores).all()
+
+
+def test_the_birth_threshold_option_reaches_the_memory_update(rng):
+    import pytest
+
+    from sparsead.model import SparseAD
+
+    assert SparseADPolicy.untrained("tiny", seed=0).model.config.track_birth_score == get_config("tiny").track_birth_score
+    low = SparseADPolicy.untrained("tiny", seed=0, track_birth_score=0.001)
+    high = SparseADPolicy.untrained("tiny", seed=0, track_birth_score=0.5)
+    assert low.model.config.track_birth_score == 0.001 and low.config is low.model.config
+    obs = random_observation(rng, n_agents=6)
+    for policy in (low, high):
+        policy.reset(0)
+        policy.act(obs)
+    # an untrained model's detections score about 0.01-0.04 (the classifier's prior): tracks are born at the
+    # low threshold only
+    assert int(low.memory.state.inst_valid.sum()) > 0 and int(high.memory.state.inst_valid.sum()) == 0
+    with pytest.raises(ValueError, match="track_birth_score"):
+        SparseADPolicy(SparseAD(get_config("tiny")), track_birth_score=1.5)
