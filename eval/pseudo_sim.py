@@ -43,7 +43,7 @@ import numpy as np
 from envs.controller import ControllerConfig, TrajectoryController
 from envs.episode_log import EpisodeLog
 from envs.factory import EgoVehicleModel
-from envs.geometry import polyline_arclength, project_on_polyline
+from envs.geometry import boxes_overlap, polyline_arclength, project_on_polyline
 from envs.scene import EgoState
 from envs.sumo.kinematics import BicycleState, bicycle_step
 from eval.metrics.closed_loop import Comfort, DrivableAreaCompliance, NoAtFaultCollisions, TimeToCollision
@@ -148,8 +148,6 @@ def simulate_plan(log: EpisodeLog, tick: int, plan_xy_ego_m: np.ndarray, vehicle
 
 def _without_initial_overlaps(log: EpisodeLog, tick: int, sl: slice) -> np.ndarray:
     """agent_valid over the stretch, agents whose box overlaps the logged ego's at `tick` left out."""
-    from envs.geometry import boxes_overlap
-
     valid = log.agent_valid[sl].copy()
     now = log.agent_valid[tick]
     if now.any():

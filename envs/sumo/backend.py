@@ -426,28 +426,25 @@ class SumoBackend(AutopilotBackend):
         ls = libsumo()
         pos_key, angle_key, speed_key = ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED
         static_rows: list[tuple[int, int, float, float]] = []
-        dynamic_rows: list[tuple] = []
+        dynamic_rows: list[tuple[float, float, float, float]] = []
         with self._sumo_call("agents"):
             for static, domain in ((self._vehicles, ls.vehicle), (self._persons, ls.person)):
                 if not static:
                     continue
-                # the ego and road users we did not subscribe to are not ours; list comprehensions, not a
-                # per-vehicle loop body: this runs every tick for every vehicle
-                mine = [(static[sid], r) for sid, r in domain.getAllSubscriptionResults().items()
-                        if sid in static and pos_key in r]
-                static_rows += [info for info, _ in mine]
-                dynamic_rows += [(*r[pos_key], r[angle_key], r[speed_key]) for _, r in mine]
+                for sid, r in domain.getAllSubscriptionResults().items():
+                    info = static.get(sid)
+                    if info is None or pos_key not in r:
+                        continue  # the ego, or not subscribed by us
+                    x, y = r[pos_key]
+                    if x < _INVALID_POS or y < _INVALID_POS:
+                        continue  # not on the road (teleporting)
+                    static_rows.append(info)
+                    dynamic_rows.append((x, y, r[angle_key], r[speed_key]))
         if not static_rows:
             self._agents_cache = AgentsSnapshot.empty()
             return self._agents_cache
         st = np.array(static_rows, dtype=np.float64)
         dy = np.array(dynamic_rows, dtype=np.float64)
-        on_road = (dy[:, 0] >= _INVALID_POS) & (dy[:, 1] >= _INVALID_POS)  # else teleporting
-        if not on_road.all():
-            st, dy = st[on_road], dy[on_road]
-            if not len(st):
-                self._agents_cache = AgentsSnapshot.empty()
-                return self._agents_cache
         order = np.argsort(st[:, 0], kind="stable")
         st, dy = st[order], dy[order]
         boxes = convert.sumo_to_box(dy[:, 0], dy[:, 1], dy[:, 2], st[:, 2], st[:, 3])
