@@ -422,6 +422,27 @@ def print_pseudo_sim_table(records: list[dict], console) -> None:
     _wide(console).print(table)
 
 
+def print_headline(rows: list[dict], console) -> None:
+    """Which tier predicts closed loop best here (`eval.correlation.best_predictors`)."""
+    from rich.table import Table
+
+    from eval.correlation import best_predictors
+
+    best = best_predictors(rows)
+    if not best:
+        return
+    table = Table(title="Which tier predicts closed loop best here: the largest |Spearman rho| across (policy, "
+                        "scenario) pairs, with its bootstrap 95 % interval, and the runner-up")
+    for col in ("agents", "closed-loop metric", "n", "best predictor", "tier", "rho [95 % CI]", "runner-up",
+                "runner-up rho", "clear lead"):
+        table.add_column(col)
+    for b in best:
+        table.add_row(b["agents"], b["closed_metric"], str(b["n"]), b["best"], b["tier"],
+                      f"{b['rho']:+.2f} [{b['rho_lo']:+.2f}, {b['rho_hi']:+.2f}]", str(b["runner_up"]),
+                      "-" if _isnan(b["runner_up_rho"]) else f"{b['runner_up_rho']:+.2f}", "yes" if b["clear"] else "no")
+    _wide(console).print(table)
+
+
 def print_correlations(rows: list[dict], console) -> None:
     from rich.table import Table
 

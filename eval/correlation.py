@@ -278,3 +278,44 @@ def paired_points(rows: Iterable[dict], open_metric: str, closed_metric: str, le
     closed_means = group_means([r for r in rows if r.get("agents") == agents], [closed_metric], level)
     keys = sorted(set(open_means) & set(closed_means), key=lambda k: tuple(map(str, k)))
     return [(k, open_means[k][open_metric], closed_means[k][closed_metric]) for k in keys]
+
+
+HEADLINE_CLOSED_METRICS = ("episode_score", "collisions_at_fault")
+
+
+def tier_of(metric: str) -> str:
+    """Which tier a predictor belongs to: the pseudo-simulation's PDMS columns, or open loop."""
+    return "pseudo-simulation" if metric.startswith("pdms") else "open loop"
+
+
+def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLINE_CLOSED_METRICS,
+                    level: str = "policy_scenario") -> list[dict]:
+    """The headline: per (agents mode, closed-loop metric), the predictor with the largest |Spearman rho| at
+    `level` (rows of `correlation_table`, those with values), and the runner-up, each with its interval and
+    tier. Only predictors defined on every pair of the cell compete (the largest n there: a motion metric
+    that only the predicting policies have is ranked on fewer points and left out). `clear` says whether
+    the best's |rho| interval lies above the runner-up's |rho|, i.e. whether the lead is more than this
+    sample's noise."""
+    rows = [r for r in rows if r.get("level") == level and r.get("n") and not math.isnan(r.get("rho", math.nan))]
+    out = []
+    for mode in CLOSED_LOOP_MODES:
+        for cm in closed_metrics:
+            mine = [r for r in rows if r["agents"] == mode and r["closed_metric"] == cm]
+            if not mine:
+                continue
+            full = max(r["n"] for r in mine)
+            mine = sorted((r for r in mine if r["n"] == full), key=lambda r: -abs(r["rho"]))
+            best = mine[0]
+            second = mine[1] if len(mine) > 1 else None
+            lo, hi = sorted((abs(best["rho_lo"]), abs(best["rho_hi"]))) if best["rho_lo"] * best["rho_hi"] > 0 \
+                else (0.0, max(abs(best["rho_lo"]), abs(best["rho_hi"])))
+            out.append({
+                "agents": mode, "closed_metric": cm, "level": level, "n": best["n"],
+                "best": best["open_metric"], "tier": tier_of(best["open_metric"]), "rho": best["rho"],
+                "rho_lo": best["rho_lo"], "rho_hi": best["rho_hi"],
+                "runner_up": second["open_metric"] if second else None,
+                "runner_up_tier": tier_of(second["open_metric"]) if second else None,
+                "runner_up_rho": second["rho"] if second else math.nan,
+                "clear": bool(second is not None and abs(second["rho"]) < lo),
+            })
+    return out

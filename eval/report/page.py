@@ -7,11 +7,11 @@ from pathlib import Path
 from typing import Sequence
 
 from eval.compare import perception_pooled, pseudo_sim_means
-from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, correlation_table
+from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, best_predictors, correlation_table
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
 from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
 from eval.report.tables import (CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard,
-                                _open_detail, _per_scenario, _perception, _pseudo_sim, _seed_pairs)
+                                _headline, _open_detail, _per_scenario, _perception, _pseudo_sim, _seed_pairs)
 from eval.seed_variance import SEED_VARIANCE_CHOICES, seed_variance_summary
 
 
@@ -64,7 +64,7 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
            ("perception", "Perception"), ("pseudo", "Pseudo-simulation"), ("scatter", "Open vs closed"),
            ("families", "Per family"), ("scenarios", "Per scenario"), ("seeds", "Seed variance"),
            ("audit", "Ground-truth audit"),
-           ("correlations", "Correlation table"), ("choices", "Metric choices")]
+           ("headline", "Best predictor"), ("correlations", "Correlation table"), ("choices", "Metric choices")]
     perception = perception_pooled(records)
     parts.append("<nav>" + "".join(f"<a href='#{k}'>{_e(v)}</a>" for k, v in nav) + "</nav>")
     parts.append(f"<h2 id='meta'>Run</h2>{_header(run_dir, records, meta)}")
@@ -145,6 +145,11 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "rates (pooled over frames); <code>__published</code>: the published code's convention.</p>")
     parts.append(_audit(list(audit or [])))
 
+    parts.append("<h2 id='headline'>Which tier predicts closed loop best</h2><p class='note'>Per agents mode and "
+                 "closed-loop metric, the open-loop or pseudo-simulation metric with the largest |Spearman ρ| across "
+                 "(policy, scenario) pairs, its paired-bootstrap 95 % interval, and the runner-up; <i>clear lead</i> "
+                 "when the best's |ρ| interval lies above the runner-up's |ρ|.</p>")
+    parts.append(_headline(best_predictors(correlations)))
     parts.append("<h2 id='correlations'>Correlation table</h2><p class='note'>Every open-loop metric against every "
                  "closed-loop metric. level <code>policy</code>: one point per policy (mean over its episodes); "
                  "<code>policy_scenario</code>: one point per (policy, scenario) (mean over seeds). Intervals: "

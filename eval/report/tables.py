@@ -402,3 +402,18 @@ def _pseudo_sim(means: dict[str, dict[str, float]], policies: list[str]) -> str:
         rows.append(f"<tr><td class='name'>{_e(p)}</td><td class='num'>{_e(m['episodes'])}</td>"
                     f"<td class='num'>{_e(m['frames'])}</td>{cells}</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+
+
+def _headline(best: list[dict]) -> str:
+    """`eval.correlation.best_predictors` rows as a table."""
+    if not best:
+        return "<p class='note'>No correlations to rank (no open-loop records paired with closed-loop records).</p>"
+    head = ("<th>agents</th><th class='name'>closed-loop metric</th><th>n</th><th class='name'>best predictor</th>"
+            "<th>tier</th><th>ρ [95 % CI]</th><th class='name'>runner-up</th><th>runner-up ρ</th><th>clear lead</th>")
+    rows = "".join(
+        f"<tr><td>{_e(b['agents'])}</td><td class='name'><code>{_e(b['closed_metric'])}</code></td>"
+        f"<td class='num'>{_e(b['n'])}</td><td class='name'><code>{_e(b['best'])}</code></td><td>{_e(b['tier'])}</td>"
+        f"<td class='num'>{b['rho']:+.2f} [{b['rho_lo']:+.2f}, {b['rho_hi']:+.2f}]</td>"
+        f"<td class='name'><code>{_e(b['runner_up'])}</code></td><td class='num'>{_fmt(b['runner_up_rho'], 2)}</td>"
+        f"<td>{'yes' if b['clear'] else 'no'}</td></tr>" for b in best)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"

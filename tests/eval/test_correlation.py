@@ -137,3 +137,30 @@ def test_paired_points():
     assert len(pts) == 12
     (key, x, y) = pts[0]
     assert key == ("p0", "s0") and x == pytest.approx(0.005) and y == pytest.approx(1.0)
+
+
+def test_the_headline_names_the_best_predictor_its_tier_and_whether_it_leads_clearly():
+    from eval.correlation import best_predictors
+
+    def row(open_metric, closed, rho, lo, hi, agents="reactive", level="policy_scenario", n=32):
+        return {"open_metric": open_metric, "closed_metric": closed, "level": level, "agents": agents, "n": n,
+                "rho": rho, "rho_lo": lo, "rho_hi": hi}
+
+    rows = [
+        row("pdms", "episode_score", 0.62, 0.38, 0.79),
+        row("obj_box_col_avg__running_mean", "episode_score", -0.50, -0.74, -0.17),  # |rho| 0.50 > 0.38: no clear lead
+        row("l2_avg__running_mean", "episode_score", -0.16, -0.56, 0.24),
+        row("obj_box_col_avg__running_mean", "collisions_at_fault", 0.43, 0.10, 0.72),
+        row("pdms", "collisions_at_fault", -0.05, -0.40, 0.30),  # 0.05 < 0.10: a clear lead
+        row("pdms", "episode_score", 0.99, 0.9, 1.0, level="policy", n=4),  # another level: not counted
+        row("epa", "episode_score", math.nan, math.nan, math.nan, n=0),  # no values: not counted
+        row("min_fde_m", "episode_score", -0.9, -0.95, -0.6, n=16),  # defined on half the pairs: not ranked
+    ]
+    best = {(b["agents"], b["closed_metric"]): b for b in best_predictors(rows)}
+    score = best[("reactive", "episode_score")]
+    assert (score["best"], score["tier"], score["runner_up"], score["clear"]) == (
+        "pdms", "pseudo-simulation", "obj_box_col_avg__running_mean", False)
+    at_fault = best[("reactive", "collisions_at_fault")]
+    assert (at_fault["best"], at_fault["tier"], at_fault["runner_up_rho"], at_fault["clear"]) == (
+        "obj_box_col_avg__running_mean", "open loop", -0.05, True)
+    assert ("non-reactive", "episode_score") not in best

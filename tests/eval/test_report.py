@@ -83,8 +83,10 @@ def test_report_is_self_contained_and_complete(tmp_path):
                     "Per-scenario outcomes", "Seed variance and ranking stability", "Ground-truth audit",
                     "Correlation table"):
         assert heading in text
-    # Seed stability: every pair of the 3 policies, 2 metrics, 2 agents modes; the choices named.
-    assert text.count("<td class='name'><code>episode_score</code></td>") == 3 * 2
+    # Seed stability: every pair of the 3 policies, 2 metrics, 2 agents modes; the choices named. The headline:
+    # the best predictor of the score in each agents mode (the other 2 rows of that cell).
+    assert text.count("<td class='name'><code>episode_score</code></td>") == 3 * 2 + 2
+    assert "Which tier predicts closed loop best" in text
     assert "seeds to separate" in text and "50 % power" in text
     assert text.count("<table") >= 6
     # Escaping: the policy name never appears raw, only escaped.
