@@ -22,7 +22,7 @@ from envs.backend import AutopilotBackend, SimulatorBackend
 from envs.controller import ControllerConfig, TrajectoryController
 from envs.episode_log import EpisodeLog, EpisodeRecorder, route_goal_m
 from envs.factory import make_backend
-from envs.geometry import boxes_overlap
+from envs.geometry import boxes_overlap_near
 from envs.lanes import LaneLocator, RouteTracker
 from envs.observation import ObservationConfig, encode_observation, observation_space
 from envs.replay import LoggedAgents
@@ -195,7 +195,7 @@ class ClosedLoopEnv(gym.Env):
                               progress, self.backend.simulator_collision(), self.backend.ego_ran_red_light())
         self._history.maybe_record(self._time_s, ego, agents)
         self._agents = agents
-        return bool(len(agents) and boxes_overlap(ego.box[None], agents.boxes).any())
+        return bool(len(agents) and boxes_overlap_near(ego.box[None], agents.boxes).any())
 
     def _make_observation(self) -> dict[str, np.ndarray]:
         self._scene = self._builder.build(self._time_s, self._ego, self._agents, self._history, self._tracker.progress_m,

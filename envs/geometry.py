@@ -83,6 +83,24 @@ def boxes_overlap(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     return overlap
 
 
+CIRCLE_SLACK_M = 1e-6  # beyond the box test's own touching tolerance (1e-9 of the coordinates' scale)
+
+
+def boxes_overlap_near(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """`boxes_overlap`, broadcast the same way, run only on the pairs whose circumscribed circles meet (boxes
+    whose circles are apart cannot overlap): the same answer at a fraction of the work when most pairs are
+    far apart."""
+    a, b = np.asarray(boxes_a, dtype=np.float64), np.asarray(boxes_b, dtype=np.float64)
+    shape = np.broadcast_shapes(a.shape, b.shape)[:-1]
+    radius_a = 0.5 * np.hypot(a[..., 3], a[..., 4])
+    radius_b = 0.5 * np.hypot(b[..., 3], b[..., 4])
+    near = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]) <= radius_a + radius_b + CIRCLE_SLACK_M
+    hit = np.zeros(shape, dtype=bool)
+    if near.any():
+        hit[near] = boxes_overlap(np.broadcast_to(a, shape + (5,))[near], np.broadcast_to(b, shape + (5,))[near])
+    return hit
+
+
 def polyline_arclength(points_xy: np.ndarray) -> np.ndarray:
     """(K, 2) -> (K,) cumulative distance from the first point, metres."""
     if len(points_xy) == 0:

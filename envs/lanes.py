@@ -13,6 +13,7 @@ from envs.geometry import box_corners, polyline_arclength, wrap_angle
 from envs.scene import StaticMap
 
 LANE_HEADING_TOLERANCE_RAD = np.pi / 2  # a lane counts as "the ego's" only if not opposing its heading
+CORNER_REACH_SLACK_M = 1e-6  # beyond half the ego's diagonal, for rounding, when preselecting segments
 
 
 @dataclass(frozen=True)
@@ -49,39 +50,48 @@ class LaneLocator:
         self._heading = np.concatenate(heading) if heading else np.zeros(0)
         self._first = np.concatenate([[True], self._lane[1:] != self._lane[:-1]]) if len(self._lane) else np.zeros(0, bool)
         self._last = np.concatenate([self._lane[1:] != self._lane[:-1], [True]]) if len(self._lane) else np.zeros(0, bool)
+        self._ab = self._b - self._a  # (S, 2), static: computed once, not at every tick
+        self._length = np.maximum(np.linalg.norm(self._ab, axis=1), 1e-9)
 
-    def _inside(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(Q, 2) points -> (Q, S) bool 'point lies on segment's lane strip', (Q, S) |lateral| m."""
-        ab = self._b - self._a  # (S, 2)
-        length = np.maximum(np.linalg.norm(ab, axis=1), 1e-9)
-        rel = points[:, None, :] - self._a[None]  # (Q, S, 2)
-        along = (rel * ab).sum(-1) / length  # (Q, S)
+    def _inside(self, points: np.ndarray, segments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Q, 2) points -> (Q, S') bool 'point lies on segment's lane strip', (Q, S') |lateral| m and (Q, S')
+        along m, over the segments `segments` (S' indices; None: all S)."""
+        sel = slice(None) if segments is None else segments
+        a, ab, length = self._a[sel], self._ab[sel], self._length[sel]
+        rel = points[:, None, :] - a[None]  # (Q, S', 2)
+        along = (rel * ab).sum(-1) / length  # (Q, S')
         lateral = np.abs(ab[:, 0] * rel[..., 1] - ab[:, 1] * rel[..., 0]) / length
         # A point belongs to the segment whose foot lies on it; ends open so consecutive lanes
         # of a route do not both claim the point at their joint.
         on_segment = (along >= 0.0) & (along < length)
-        on_segment |= (along < 0.0) & self._first & (along > -1e-6)
-        on_segment |= (along >= length) & self._last & (along < length + 1e-6)
-        return on_segment & (lateral <= self._width / 2.0), lateral
+        on_segment |= (along < 0.0) & self._first[sel] & (along > -1e-6)
+        on_segment |= (along >= length) & self._last[sel] & (along < length + 1e-6)
+        return on_segment & (lateral <= self._width[sel] / 2.0), lateral, along
 
     def query(self, ego_box: np.ndarray) -> LaneQuery:
         if len(self._a) == 0:
             return LaneQuery(float("nan"), False, float("nan"))
         centre = np.asarray(ego_box[:2], dtype=np.float64)[None]
-        inside, lateral = self._inside(centre)
-        aligned = np.abs(wrap_angle(self._heading - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
+        inside, lateral, along = self._inside(centre)
         candidates = np.flatnonzero(inside[0])
         if len(candidates):
             # Among lanes under the ego (overlaps in junctions), the one best matching its heading.
-            prefer = candidates[aligned[candidates]] if aligned[candidates].any() else candidates
+            aligned = np.abs(wrap_angle(self._heading[candidates] - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
+            prefer = candidates[aligned] if aligned.any() else candidates
             best = prefer[np.argmin(np.abs(wrap_angle(self._heading[prefer] - ego_box[2])))]
             heading = float(self._heading[best])
             limit = float(self._limits[self._lane[best]])
         else:
             heading, limit = float("nan"), float("nan")
+        # A corner lies within half the box's diagonal of the centre: only segments whose strip, widened by
+        # that, holds the centre can hold a corner (the same answer as testing every segment).
+        reach = 0.5 * float(np.hypot(ego_box[3], ego_box[4])) + CORNER_REACH_SLACK_M
+        near = np.flatnonzero((lateral[0] <= self._width / 2.0 + reach) & (along[0] >= -reach)
+                              & (along[0] <= self._length + reach))
         corners = box_corners(np.asarray(ego_box, dtype=np.float64))  # (4, 2)
-        corner_inside, _ = self._inside(corners)
-        lanes_hit = np.unique(self._lane[corner_inside.any(axis=0) & aligned])
+        corner_inside, _, _ = self._inside(corners, near)
+        aligned_near = np.abs(wrap_angle(self._heading[near] - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
+        lanes_hit = np.unique(self._lane[near][corner_inside.any(axis=0) & aligned_near])
         roads = [self._roads[k] for k in lanes_hit]
         multiple = len(roads) != len(set(roads))
         return LaneQuery(heading, multiple, limit)

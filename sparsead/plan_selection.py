@@ -18,11 +18,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import Tensor
 
-from envs.geometry import boxes_overlap
+from envs.geometry import boxes_overlap_near
 from sparsead.geometry import trajectory_headings
 from sparsead.layers import gather_rows
 from sparsead.motion_planner import most_likely_trajectories
@@ -63,24 +62,9 @@ def plan_collisions(
     agents = torch.cat([fut, yaw[..., None], dims], -1)  # (B, N, P, 5)
 
     # inference only (no gradient): the harness's numpy test, so a plan collides as the metric says
-    hit = _overlaps(ego[:, :, None].cpu().double().numpy(), agents[:, None].cpu().double().numpy())  # (B, K, N, P)
+    hit = boxes_overlap_near(ego[:, :, None].cpu().double().numpy(), agents[:, None].cpu().double().numpy())  # (B, K, N, P)
     return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
 
-
-CIRCLE_SLACK_M = 1e-6  # beyond the box test's own touching tolerance (1e-9 of the coordinates' scale)
-
-
-def _overlaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """`boxes_overlap` of (..., 5) boxes broadcast together, run only on the pairs whose circumscribed
-    circles meet (boxes whose circles are apart cannot overlap): the same answer, a fraction of the work."""
-    shape = np.broadcast_shapes(a.shape, b.shape)[:-1]
-    radius_a = 0.5 * np.hypot(a[..., 3], a[..., 4])
-    radius_b = 0.5 * np.hypot(b[..., 3], b[..., 4])
-    near = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]) <= radius_a + radius_b + CIRCLE_SLACK_M
-    hit = np.zeros(shape, dtype=bool)
-    if near.any():
-        hit[near] = boxes_overlap(np.broadcast_to(a, shape + (5,))[near], np.broadcast_to(b, shape + (5,))[near])
-    return hit
 
 
 def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: RescoreConfig = RescoreConfig()) -> Tensor:

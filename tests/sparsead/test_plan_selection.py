@@ -102,10 +102,11 @@ def test_the_policy_option_lists_exactly_the_plan_selections():
 
 
 def test_the_circle_prefilter_gives_the_box_test_answer_on_every_pair():
-    """`_overlaps` skips pairs whose circumscribed circles are apart; on random boxes near each other, and
-    on boxes exactly touching end to end and corner to corner, it answers as `boxes_overlap` does."""
+    """`boxes_overlap_near` (the rescore's and the env's per-tick test) skips pairs whose circumscribed circles
+    are apart; on random boxes near each other, and on boxes exactly touching end to end and corner to corner,
+    it answers as `boxes_overlap` does."""
     from envs.geometry import boxes_overlap
-    from sparsead.plan_selection import _overlaps
+    from envs.geometry import boxes_overlap_near as _overlaps
 
     rng = np.random.default_rng(0)
     n = 4000

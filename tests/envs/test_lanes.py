@@ -1,0 +1,32 @@
+"""The lane locator's corner test looks only at segments near the ego: the same answer as testing them all."""
+
+import numpy as np
+
+from envs.geometry import box_corners, wrap_angle
+from envs.highway.backend import HighwayBackend
+from envs.lanes import LANE_HEADING_TOLERANCE_RAD, LaneLocator
+from scenarios.catalog import get_scenario
+
+
+def _multiple_lanes_over_every_segment(locator: LaneLocator, box: np.ndarray) -> bool:
+    """The definition: lanes (aligned with the ego) holding a corner, two of them on one road."""
+    inside, _, _ = locator._inside(box_corners(box))
+    aligned = np.abs(wrap_angle(locator._heading - box[2])) <= LANE_HEADING_TOLERANCE_RAD
+    roads = [locator._roads[k] for k in np.unique(locator._lane[inside.any(axis=0) & aligned])]
+    return len(roads) != len(set(roads))
+
+
+def test_the_preselected_segments_give_the_answer_of_all_segments():
+    backend = HighwayBackend(get_scenario("roundabout"))  # curved lanes, junctions, many roads
+    backend.reset(0)
+    locator = LaneLocator(backend.static_map())
+    points = np.concatenate([c.points_xy_m for c in backend.static_map().centerlines()])
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(1500):
+        p = points[rng.integers(len(points))] + rng.normal(0.0, 2.0, 2)
+        box = np.array([p[0], p[1], rng.uniform(-np.pi, np.pi), rng.uniform(3.0, 6.0), rng.uniform(1.6, 2.6)])
+        expected = _multiple_lanes_over_every_segment(locator, box)
+        assert locator.query(box).in_multiple_lanes == expected
+        seen += expected
+    assert 0 < seen < 1500  # both answers occur
