@@ -275,8 +275,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     from eval.compare import (compare_summary, ground_truth_audit, print_audit, print_correlations, print_headline,
                               print_open_loop_table, print_pseudo_sim_table)
-    from eval.correlation import best_predictors
-    from eval.correlation import correlation_table
+    from eval.correlation import best_predictors, correlation_table
     from eval.report import write_report
     from eval.runner import AGENTS_MODES, RunPlan
     from eval.seed_variance import print_pair_stability
@@ -302,12 +301,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         print_pair_stability(summary["seed_variance"]["pairs"], console, agents=mode)
     correlations = correlation_table(records, n_boot=args.bootstrap)
     print_correlations(correlations, console)
-    print_headline(correlations, console)
+    best = best_predictors(correlations)
+    print_headline(best, console)
     audit = ground_truth_audit(plan.expert_logs_dir, set(plan.scenarios), set(seeds))
     print_audit(audit, console)
     atomic_write_text(out / "compare.json", json.dumps({"correlations": correlations, "audit": audit,
                                                         "seed_variance": summary["seed_variance"],
-                                                        "best_predictors": best_predictors(correlations),
+                                                        "best_predictors": best,
                                                         **compare_summary(records)}, indent=1,
                                                        default=str, allow_nan=True))
     meta = run_meta(summary)

@@ -396,7 +396,7 @@ def pseudo_sim_means(records: list[dict]) -> dict[str, dict[str, float]]:
     """Per policy, the mean over its ok open-loop episodes of each PDMS column (an episode's own value is the
     mean over its scored frames), with the episodes and frames counted."""
     out: dict[str, dict[str, float]] = {}
-    for policy, rows in _by_policy(_open_loop_ok(records)).items():
+    for policy, rows in _by_policy(records).items():
         scored = [r for r in rows if (r.get("pdms_frames") or 0) > 0]
         if not scored:
             continue
@@ -422,13 +422,10 @@ def print_pseudo_sim_table(records: list[dict], console) -> None:
     _wide(console).print(table)
 
 
-def print_headline(rows: list[dict], console) -> None:
-    """Which tier predicts closed loop best here (`eval.correlation.best_predictors`)."""
+def print_headline(best: list[dict], console) -> None:
+    """Which tier predicts closed loop best here: the rows of `eval.correlation.best_predictors`."""
     from rich.table import Table
 
-    from eval.correlation import best_predictors
-
-    best = best_predictors(rows)
     if not best:
         return
     table = Table(title="Which tier predicts closed loop best here: the largest |Spearman rho| across (policy, "

@@ -307,8 +307,8 @@ def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLI
             mine = sorted((r for r in mine if r["n"] == full), key=lambda r: -abs(r["rho"]))
             best = mine[0]
             second = mine[1] if len(mine) > 1 else None
-            lo, hi = sorted((abs(best["rho_lo"]), abs(best["rho_hi"]))) if best["rho_lo"] * best["rho_hi"] > 0 \
-                else (0.0, max(abs(best["rho_lo"]), abs(best["rho_hi"])))
+            # the lower end of the best's |rho| interval: 0 when the interval spans 0
+            abs_lo = min(abs(best["rho_lo"]), abs(best["rho_hi"])) if best["rho_lo"] * best["rho_hi"] > 0 else 0.0
             out.append({
                 "agents": mode, "closed_metric": cm, "level": level, "n": best["n"],
                 "best": best["open_metric"], "tier": tier_of(best["open_metric"]), "rho": best["rho"],
@@ -316,6 +316,6 @@ def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLI
                 "runner_up": second["open_metric"] if second else None,
                 "runner_up_tier": tier_of(second["open_metric"]) if second else None,
                 "runner_up_rho": second["rho"] if second else math.nan,
-                "clear": bool(second is not None and abs(second["rho"]) < lo),
+                "clear": bool(second is not None and abs(second["rho"]) < abs_lo),
             })
     return out

@@ -153,7 +153,7 @@ def seed_spreads(records: Sequence[dict], metrics: Sequence[str] = DEFAULT_METRI
 def seed_differences(a: dict[tuple[str, object], float], b: dict[tuple[str, object], float]) -> np.ndarray:
     """Per seed, the mean over the scenarios both have of a - b (seeds in sorted order)."""
     per_seed: dict[object, list[float]] = defaultdict(list)
-    for key in a.keys() & b.keys():
+    for key in sorted(a.keys() & b.keys(), key=lambda k: (k[0], str(k[1]))):  # a fixed order: the same sums
         per_seed[key[1]].append(a[key] - b[key])
     return np.array([np.mean(per_seed[s]) for s in sorted(per_seed, key=str)], dtype=np.float64)
 

@@ -185,9 +185,9 @@ def gather_rows(x: Tensor, index: Tensor) -> Tensor:
     """x (B, N, ...) and index (B, K) long -> (B, K, ...): the same values either way, by the faster
     kernel for the size (torch.gather of an expanded index for a few rows, an index_select of the
     flattened batch for many: several times faster at the refinement's and training's sizes)."""
-    b, n = x.shape[:2]
     if index.numel() < INDEX_SELECT_MIN_ROWS or x.dim() < 3:
         view = index.shape + (1,) * (x.dim() - 2)
         return torch.gather(x, 1, index.view(view).expand(index.shape + x.shape[2:]))
+    b, n = x.shape[:2]
     flat = (index + torch.arange(b, device=index.device)[:, None] * n).reshape(-1)
     return x.reshape((b * n,) + x.shape[2:]).index_select(0, flat).view(index.shape + x.shape[2:])

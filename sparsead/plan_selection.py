@@ -66,7 +66,6 @@ def plan_collisions(
     return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
 
 
-
 def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: RescoreConfig = RescoreConfig()) -> Tensor:
     """Rescored logits (B, K) from the learned ones and `plan_collisions` (B, K, P).
 
