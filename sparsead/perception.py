@@ -244,6 +244,13 @@ class ObstaclePerception(nn.Module):
 
 
 @functools.lru_cache(maxsize=8)  # a pure function of a frozen config: built once, not at every act
+def apply_basis(basis: Tensor, points: Tensor) -> Tensor:
+    """(B, N, S, K) weights and (B, N, K, 2) points -> (B, N, S, 2), each row's weighted sums of its own
+    points. A broadcast multiply and sum: B * N products of (S x K) @ (K x 2) are too small for a
+    batched matmul to pay on the CPU."""
+    return (basis[..., None] * points[:, :, None]).sum(-2)
+
+
 def class_bezier_bases(config: SparseADConfig, num_points: int) -> Tensor:
     """(NUM_MAP_CLASSES, num_points, Kc) piecewise Bezier basis of each map class (read-only: shared)."""
     return torch.stack([
@@ -303,9 +310,11 @@ class MapPointRefinement(nn.Module):
         keys = gather_rows(self.key(tokens.tokens), index).view(b, no * s, k, width) + rel
         values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
         content = (queries[:, :, None] + self.point_embed.weight[None, None]).reshape(b, no * s, c)
-        logits = torch.einsum("bpc,bpkc->bpk", self.query(content), keys) / math.sqrt(width)
+        # Broadcast multiply-and-sum over the k neighbours: as einsums these are thousands of 1 x k matrix
+        # products, which a batched matmul runs several times slower on the CPU.
+        logits = (self.query(content)[:, :, None] * keys).sum(-1) / math.sqrt(width)
         weights = torch.softmax(logits.masked_fill(near_padding, -1e9), dim=-1)
-        attended = torch.einsum("bpk,bpkc->bpc", weights, values)
+        attended = (weights[..., None] * values).sum(2)
         x = self.norm(content + self.out(attended))
         return torch.tanh(self.offset_head(x)).view(b, no, s, 2) * self.max_offset_m
 
@@ -358,7 +367,7 @@ class MapPerception(nn.Module):
         """Points (B, No, num_points, 2) evenly spaced in the curve parameter on each query's piecewise Bezier
         curve (control points (B, No, Kc, 2), classes (B, No) long): denser than the S used downstream."""
         basis = class_bezier_bases(self.config, num_points).to(control_points)
-        return torch.einsum("bnsk,bnkd->bnsd", basis[prior_class], control_points)
+        return apply_basis(basis[prior_class], control_points)
 
     def forward(self, tokens: SensorTokens, state: MemoryState) -> MapOutput:
         cfg = self.config
@@ -398,9 +407,9 @@ class MapPerception(nn.Module):
             x = layer(x, query_pos, pad, mem_q, mem_pos, mem_pad, tokens)
             ctrl = torch.sigmoid(ctrl_logits + self.ctrl_head(x).view(b, -1, kc, 2)) * 2.0 * r - r
             if i < len(self.refinements):  # move the sampled points onto the tokens near them
-                offsets = self.refinements[i](x, torch.einsum("bnsk,bnkd->bnsd", basis, ctrl).detach(), tokens)
-                ctrl = ctrl + torch.einsum("bnks,bnsd->bnkd", pinv, offsets)
-            points = torch.einsum("bnsk,bnkd->bnsd", basis, ctrl)
+                offsets = self.refinements[i](x, apply_basis(basis, ctrl).detach(), tokens)
+                ctrl = ctrl + apply_basis(pinv, offsets)
+            points = apply_basis(basis, ctrl)
             logits = self.cls_head(x)
             layers.append((logits, points))
             ctrl_logits = inverse_sigmoid(normalize_xy(ctrl.detach(), r))

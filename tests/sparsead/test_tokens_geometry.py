@@ -112,3 +112,15 @@ def test_map_curves_are_exactly_determined_by_their_sampled_points():
             if n_ctrl == cfg.map_sample_points:  # square: the points move exactly as asked
                 torch.testing.assert_close(basis @ ctrl[:n_ctrl], moved, atol=1e-4, rtol=1e-4)
             assert torch.all(ctrl[n_ctrl:] == 0)  # unused control points stay unused
+
+
+def test_apply_basis_is_each_rows_weighted_sum_of_its_own_points():
+    from sparsead.perception import apply_basis
+
+    # hand case: two rows, the first halfway between its two points, the second at its second point
+    basis = torch.tensor([[[[0.5, 0.5]], [[0.0, 1.0]]]])  # (B=1, N=2, S=1, K=2)
+    points = torch.tensor([[[[0.0, 0.0], [2.0, 4.0]], [[1.0, 1.0], [-3.0, 5.0]]]])  # (1, 2, K=2, 2)
+    torch.testing.assert_close(apply_basis(basis, points), torch.tensor([[[[1.0, 2.0]], [[-3.0, 5.0]]]]))
+    g = torch.Generator().manual_seed(0)
+    basis, points = torch.rand(3, 5, 10, 7, generator=g), torch.randn(3, 5, 7, 2, generator=g)
+    torch.testing.assert_close(apply_basis(basis, points), basis @ points)  # the batched matmul it replaces
