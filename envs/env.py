@@ -22,13 +22,14 @@ from envs.backend import AutopilotBackend, SimulatorBackend
 from envs.controller import ControllerConfig, TrajectoryController
 from envs.episode_log import EpisodeLog, EpisodeRecorder, route_goal_m
 from envs.factory import make_backend
-from envs.geometry import boxes_overlap_near
+from envs.geometry import boxes_overlap_near, ego_to_world, world_to_ego
 from envs.lanes import LaneLocator, RouteTracker
 from envs.observation import ObservationConfig, encode_observation, observation_space
+from envs.render import BevRenderer
 from envs.replay import LoggedAgents
 from envs.scene import AgentsSnapshot, SceneFrame
 from envs.scene_builder import HistoryBuffer, SceneBuilder
-from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_STEPS, InvalidActionError, real_array, validate_waypoints
+from envs.trajectory import MAX_WAYPOINT_DISTANCE_M, PLAN_DT_S, PLAN_STEPS, InvalidActionError, real_array, validate_waypoints
 from scenarios.spec import ScenarioSpec
 
 ACTION_MODES = ("trajectory", "control")
@@ -45,10 +46,16 @@ class EnvConfig:
 
 
 class ClosedLoopEnv(gym.Env):
-    metadata = {"render_modes": []}
+    # One frame per planning step. "rgb_array": an ego-centred bird's-eye view (`envs.render`).
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(round(1.0 / PLAN_DT_S))}
 
-    def __init__(self, scenario: str | ScenarioSpec, config: EnvConfig | None = None, **config_overrides):
+    def __init__(self, scenario: str | ScenarioSpec, config: EnvConfig | None = None, render_mode: str | None = None,
+                 **config_overrides):
         from scenarios.catalog import get_scenario
+
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
 
         self.spec_scenario = scenario if isinstance(scenario, ScenarioSpec) else get_scenario(scenario)
         config = config or EnvConfig()
@@ -70,6 +77,8 @@ class ClosedLoopEnv(gym.Env):
         self._scene: SceneFrame | None = None
         self._autopilot = False
         self._replay: LoggedAgents | None = None
+        self._renderer: BevRenderer | None = None
+        self._plan_world_m: np.ndarray | None = None  # the last plan, world frame (for render)
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -110,6 +119,7 @@ class ClosedLoopEnv(gym.Env):
         self.backend.set_traffic_enabled(self._replay is None)
         self.backend.reset(self.seed_value)
         self._tick = 0
+        self._renderer, self._plan_world_m = None, None
         static_map, route = self.backend.static_map(), self.backend.route()
         obs_cfg = self.config.observation
         self._builder = SceneBuilder(static_map, route, obs_cfg.perception_range_m, obs_cfg.points_per_element)
@@ -136,6 +146,7 @@ class ClosedLoopEnv(gym.Env):
         action = self._check_action(action)
         if self.config.action_mode == "trajectory":
             self.controller.set_plan(action, self._scene.ego, self._time_s)
+            self._plan_world_m = ego_to_world(action, self._scene.ego.xy, self._scene.ego.yaw_rad)
         progress_before = self._tracker.progress_m
         collided_now = route_done = False
         for _ in range(self.spec_scenario.ticks_per_plan):
@@ -200,12 +211,32 @@ class ClosedLoopEnv(gym.Env):
     def _make_observation(self) -> dict[str, np.ndarray]:
         self._scene = self._builder.build(self._time_s, self._ego, self._agents, self._history, self._tracker.progress_m,
                                           self._speed_limit, self.backend.traffic_lights())
-        return encode_observation(self._scene, self.config.observation)
+        obs = encode_observation(self._scene, self.config.observation)
+        if self.config.observation.bev_raster:
+            obs["bev_raster"] = self._bev_renderer().raster(self._scene)
+        return obs
+
+    def _bev_renderer(self) -> BevRenderer:
+        if self._renderer is None:  # one per episode's map (reset forgets it)
+            self._renderer = BevRenderer(self.backend.static_map(), self.config.observation.raster)
+        return self._renderer
 
     def _info(self) -> dict:
         return {"time_s": self._time_s, "route_progress_m": self._tracker.progress_m, "collided": self._collided,
                 "command": int(self._scene.command) if self._scene else None, "seed": self.seed_value,
                 "agents": self.agents_mode}
+
+    def render(self) -> np.ndarray | None:
+        """The current scene as an (H, W, 3) uint8 bird's-eye view with the ego's last plan (`envs.render`);
+        None (with Gymnasium's warning) when the env was made without `render_mode="rgb_array"`."""
+        if self.render_mode is None:
+            gym.logger.warn('render() called without a render mode: make the env with render_mode="rgb_array"')
+            return None
+        if self._scene is None:
+            raise RuntimeError("call reset() before render()")
+        ego = self._scene.ego
+        plan = None if self._plan_world_m is None else world_to_ego(self._plan_world_m, ego.xy, ego.yaw_rad)
+        return self._bev_renderer().rgb(self._scene, plan)
 
     def close(self) -> None:
         self.backend.close()

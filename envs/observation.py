@@ -21,18 +21,20 @@ the ego box centre); yaw in radians relative to the ego heading; velocities in m
 | map_types           | (M,)                      | MapElementType id                                 |
 | map_traffic_lights  | (M,)                      | TrafficLight id (0 none)                          |
 | map_mask            | (M,)                      | nearest first                                     |
+| bev_raster          | (C, S, S) uint8, optional | ego-centred BEV raster, channels `envs.render.RASTER_CHANNELS` (only with `ObservationConfig.bev_raster`) |
 
-H = `envs.scene.HISTORY_FRAMES`; A, M, P, R from `ObservationConfig`.
+H = `envs.scene.HISTORY_FRAMES`; A, M, P, R from `ObservationConfig`; C, S from `envs.render`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 
 from envs.geometry import polyline_arclength, vectors_world_to_ego, world_to_ego, wrap_angle
+from envs.render import RASTER_CHANNELS, RasterConfig
 from envs.scene import HISTORY_FRAMES, SceneFrame
 
 AGENT_FEATURES = ("x_m", "y_m", "yaw_rad", "length_m", "width_m", "vx_mps", "vy_mps", "class_id")
@@ -51,6 +53,8 @@ class ObservationConfig:
     route_points: int = 20
     route_spacing_m: float = 2.5
     perception_range_m: float = 51.2
+    bev_raster: bool = False  # add the `bev_raster` key (rasters are large: off unless a policy reads them)
+    raster: RasterConfig = field(default_factory=RasterConfig)
 
 
 def observation_space(config: ObservationConfig) -> gym.spaces.Dict:
@@ -79,6 +83,9 @@ def observation_space(config: ObservationConfig) -> gym.spaces.Dict:
             "map_types": gym.spaces.Box(0.0, 3.0, shape=(m,), dtype=np.float32),
             "map_traffic_lights": gym.spaces.Box(0.0, 3.0, shape=(m,), dtype=np.float32),
             "map_mask": mask(m),
+            **({"bev_raster": gym.spaces.Box(0, 255, shape=(len(RASTER_CHANNELS), config.raster.size_px,
+                                                            config.raster.size_px), dtype=np.uint8)}
+               if config.bev_raster else {}),
         }
     )
 
