@@ -19,7 +19,9 @@ Rules, per channel (uint8, `RASTER_CHANNELS`):
   128 yellow, 255 red);
 - `drivable_area`: a pixel whose centre lies in the static map's drivable area, looked up in a world
   bitmap of the area made once per map (`AreaBitmap`, 0.2 m: the edge is exact to about 0.2 m).
-Later channels never overwrite earlier ones: each has its own plane.
+Later channels never overwrite earlier ones: each has its own plane. With `RasterConfig.visibility` on
+(off by default), every channel is cleared where an agent's box hides the ground from a sensor at the
+ego's centre (`BevRenderer.occluded`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 import shapely
 from PIL import Image, ImageDraw
 
-from envs.geometry import world_to_ego
+from envs.geometry import box_corners, world_to_ego
 from envs.scene import AgentClass, MapElementType, SceneFrame, StaticMap, TrafficLight
 
 RASTER_CHANNELS = ("vehicle", "vehicle_heading", "other_agents", "centerline", "divider", "boundary", "crossing",
@@ -49,6 +51,7 @@ class RasterConfig:
 
     range_m: float = 51.2
     resolution_m_per_px: float = 0.8
+    visibility: bool = False  # True: leave out what a vehicle hides from a sensor at the ego (`occluded`)
 
     def __post_init__(self) -> None:
         if not (self.range_m > 0 and self.resolution_m_per_px > 0):
@@ -137,7 +140,42 @@ class BevRenderer:
         self._draw_map(out, scene, ego.xy, ego.yaw_rad)
         if self._drivable is not None:
             self._draw_drivable(out[RASTER_CHANNELS.index("drivable_area")], ego.xy, ego.yaw_rad)
+        if self.config.visibility:
+            out[:, self.occluded(scene)] = 0
         return out
+
+    def occluded(self, scene: SceneFrame) -> np.ndarray:
+        """(H, W) bool: the pixels a sensor at the ego's centre cannot see because an agent's box stands
+        between them (2-D ray casting: the pixel centre lies behind the box, in the wedge its silhouette
+        corners span and beyond the chord between them, and not inside the box itself). A box the ego stands
+        in, or one wider than half the view from it, casts no shadow."""
+        n = self.config.size_px
+        hidden = np.zeros((n, n), dtype=bool)
+        boxes = np.asarray(scene.agents.boxes, dtype=np.float64)
+        if not len(boxes):
+            return hidden
+        ego = scene.ego
+        local = boxes.copy()
+        local[:, 0:2] = world_to_ego(boxes[:, 0:2], ego.xy, ego.yaw_rad)
+        local[:, 2] = boxes[:, 2] - ego.yaw_rad
+        corners = box_corners(local)  # (N, 4, 2) ego frame
+        px, py = self._grid_x, self._grid_y
+        for (cx, cy, yaw, length, width), quad in zip(local, corners):
+            c, s = math.cos(yaw), math.sin(yaw)
+            if abs(c * cx + s * cy) <= 0.5 * length and abs(-s * cx + c * cy) <= 0.5 * width:
+                continue  # the sensor is inside this box
+            # corner angles about the direction of the box centre: the extreme two are the silhouette
+            base = math.atan2(cy, cx)
+            rel = _wrap(np.arctan2(quad[:, 1], quad[:, 0]) - base)
+            if rel.max() - rel.min() >= math.pi:
+                continue
+            a, b = quad[int(np.argmin(rel))], quad[int(np.argmax(rel))]  # right-hand, then left-hand silhouette
+            in_wedge = (a[0] * py - a[1] * px >= 0) & (px * b[1] - py * b[0] >= 0)
+            beyond = (b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0]) < 0  # not on the sensor's side
+            lon, lat = c * (px - cx) + s * (py - cy), -s * (px - cx) + c * (py - cy)
+            inside = (np.abs(lon) <= 0.5 * length) & (np.abs(lat) <= 0.5 * width)
+            hidden |= in_wedge & beyond & ~inside
+        return hidden
 
     def _draw_agents(self, out: np.ndarray, scene: SceneFrame, ego_xy: np.ndarray, ego_yaw: float) -> None:
         boxes = np.asarray(scene.agents.boxes, dtype=np.float64)

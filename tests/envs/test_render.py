@@ -155,3 +155,25 @@ def test_the_bev_raster_observation_key_is_there_only_when_asked_for():
     np.testing.assert_array_equal(raster, BevRenderer(env.backend.static_map()).raster(env.scene))
     vehicles = channel(raster, "vehicle") > 0
     assert vehicles.any() and channel(raster, "drivable_area")[vehicles].all()  # highway traffic is on the road
+
+
+def test_visibility_leaves_out_what_a_vehicle_hides_and_nothing_else():
+    # ahead: A at x = 10 (silhouette corners (8, +-1): a wedge of +-0.124 rad beyond x = 8) hides B at x = 25
+    # (+-1 m wide, inside the wedge's +-3.1 m there); C at x = 25, y = 10 is beside the wedge and stays
+    config = RasterConfig(range_m=32.0, resolution_m_per_px=1.0, visibility=True)
+    a, b, c = world(10.0, 0.0), world(25.0, 0.0), world(25.0, 10.0)
+    frame = scene([[*a, EGO_YAW, 4.0, 2.0], [*b, EGO_YAW, 4.0, 2.0], [*c, EGO_YAW, 4.0, 2.0]], [AgentClass.VEHICLE] * 3,
+                  lines=[[world(-30.0, 0.0), world(30.0, 0.0)]], line_types=[MapElementType.CENTERLINE])
+    seen = BevRenderer(None, config).raster(frame)
+    full = BevRenderer(None, RasterConfig(range_m=32.0, resolution_m_per_px=1.0)).raster(frame)
+    x_of_row = 32.0 - (np.arange(64) + 0.5)
+    rows = lambda img: set(x_of_row[np.nonzero(img)[0]])  # noqa: E731  (ego-frame x of the lit pixels)
+    assert rows(channel(full, "vehicle")) == set(np.arange(8.5, 12.0)) | set(np.arange(23.5, 27.0))
+    lit = channel(seen, "vehicle") > 0
+    assert set(x_of_row[np.nonzero(lit)[0]]) == set(np.arange(8.5, 12.0)) | set(np.arange(23.5, 27.0))  # A and C
+    assert not lit[:, 32 - 1 : 32 + 1][x_of_row > 20].any()  # B is gone
+    assert lit[:, 32 - 10 - 1 : 32 - 10 + 1].any()  # C stands where it was (y = +10: column 21 or 22)
+    line = channel(seen, "centerline") > 0  # the centreline along y = 0: hidden beyond A, seen before and behind
+    assert line[x_of_row < 7.5].any() and not line[(x_of_row > 12.5)].any()
+    hidden = BevRenderer(None, config).occluded(frame)
+    assert not hidden[x_of_row < 8.0].any()  # nothing between the ego and A, nor behind the ego
