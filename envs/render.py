@@ -34,7 +34,20 @@ import shapely
 from PIL import Image, ImageDraw
 
 from envs.geometry import box_corners, world_to_ego
-from envs.scene import AgentClass, MapElementType, SceneFrame, StaticMap, TrafficLight
+from envs.episode_log import EpisodeLog
+from envs.scene import (
+    HISTORY_FRAMES,
+    AgentClass,
+    AgentsInRange,
+    AgentsSnapshot,
+    Command,
+    EgoState,
+    MapElementType,
+    Route,
+    SceneFrame,
+    StaticMap,
+    TrafficLight,
+)
 
 RASTER_CHANNELS = ("vehicle", "vehicle_heading", "other_agents", "centerline", "divider", "boundary", "crossing",
                    "drivable_area", "traffic_light")
@@ -113,6 +126,30 @@ class AreaBitmap:
         out = np.zeros(x.shape, dtype=bool)
         out[ok] = self.mask[row[ok], col[ok]]
         return out
+
+
+def scene_at_tick(log: EpisodeLog, tick: int, static_map: StaticMap, range_m: float = 51.2,
+                  points_per_element: int = 20) -> SceneFrame:
+    """What a renderer needs of one logged tick, as a `SceneFrame`: the ego, the agents within `range_m`
+    (per axis, the ego's frame) and the map elements clipped to it as the env clips them. An episode log
+    keeps no traffic-light states, no history and no command: those fields are empty or neutral."""
+    from envs.scene_builder import SceneBuilder
+
+    box = log.ego_boxes[tick]
+    ego = EgoState(float(box[0]), float(box[1]), float(box[2]), float(log.ego_speed_mps[tick]),
+                   float(log.ego_acceleration_mps2[tick]), float(log.ego_yaw_rate_radps[tick]), float(box[3]), float(box[4]))
+    valid = np.asarray(log.agent_valid[tick], dtype=bool)
+    boxes = np.asarray(log.agent_boxes[tick], dtype=np.float64)
+    near = valid & (np.abs(world_to_ego(boxes[:, 0:2], ego.xy, ego.yaw_rad)) <= range_m).all(axis=1)
+    n, h = int(near.sum()), HISTORY_FRAMES
+    agents = AgentsInRange(log.agent_ids[near], log.agent_classes[near], boxes[near],
+                           np.asarray(log.agent_velocities_xy_mps[tick], dtype=np.float64)[near],
+                           np.zeros((n, h, 5)), np.zeros((n, h), dtype=bool))
+    route = Route(np.zeros((2, 2)), 0.0)
+    elements = SceneBuilder(static_map, route, range_m, points_per_element).map_in_range(ego, {})
+    return SceneFrame(float(log.time_s[tick]), ego, np.zeros((h, 5)), np.zeros(h), np.zeros(h, dtype=bool), agents,
+                      elements, route, float(log.route_progress_m[tick]), Command.STRAIGHT,
+                      float(log.speed_limit_mps[tick]), range_m, AgentsSnapshot.empty())
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:

@@ -13,6 +13,9 @@ log's own clock). Entity layout (world frame, metres, z up; boxes are 1.5 m tall
     world/predictions                                 LineStrips3D per planning step, one strip
                                                       per agent and mode, alpha = mode score
     world/collisions                                  Points3D: red markers, cumulative
+    bev                                               EncodedImage (JPEG) per planning step: the
+                                                      ego-centred bird's-eye view (`envs.render`)
+                                                      with the plan
     events                                            TextLog: collision and red-light onsets
     episode                                           TextDocument, static: a short summary
     metrics/speed/{ego,limit}_mps, metrics/accel/{lon,lat}_mps2, metrics/jerk_mps3,
@@ -43,6 +46,7 @@ import shapely
 
 from envs.episode_log import EpisodeLog
 from envs.geometry import box_corners, ego_to_world
+from envs.render import BevRenderer, scene_at_tick
 from envs.scene import AgentClass, MapElementType, StaticMap
 from envs.trajectory import PlannedTrajectory
 from eval.metrics.closed_loop.comfort import Comfort
@@ -54,6 +58,8 @@ TIMELINE = "time"  # duration timeline, seconds
 BOX_HEIGHT_M = 1.5
 DRAW_Z_M = 0.2  # plans and predictions float this high, above the map lines
 DEFAULT_PLAN_PERIOD_S = 0.5  # the scenarios' default plan_hz = 2; pass plan_times_s otherwise
+BEV_SCALE = 2  # the bird's-eye view at 2 x 128 pixels
+BEV_JPEG_QUALITY = 85
 
 _MAP_STYLE: dict[MapElementType, tuple[tuple[int, int, int], float]] = {  # colour, line radius m
     MapElementType.CENTERLINE: ((80, 110, 150), 0.05),
@@ -123,6 +129,7 @@ def record_episode(
         _log_static(rec, log, static_map, title)
         _log_ticks(rec, log)
         _log_plans(rec, log, plans, times)
+        _log_bev(rec, log, static_map, plans, times)
         rec.flush()
         rec.disconnect()  # closes the file and writes its footer
         if not tmp.is_file() or tmp.stat().st_size == 0:
@@ -171,8 +178,9 @@ def _blueprint() -> rrb.Blueprint:
     ]
     scene = rrb.Spatial3DView(origin="world", name="scene",
                               eye_controls=rrb.EyeControls3D(tracking_entity="world/ego"))
-    return rrb.Blueprint(rrb.Horizontal(scene, rrb.Vertical(*plots), column_shares=[3, 2]),
-                         collapse_panels=True)
+    bev = rrb.Spatial2DView(origin="bev", name="bird's-eye view (ego up)")
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, bev, row_shares=[3, 2]), rrb.Vertical(*plots),
+                                        column_shares=[3, 2]), collapse_panels=True)
 
 
 def _log_static(rec: rr.RecordingStream, log: EpisodeLog, static_map: StaticMap, title: str) -> None:
@@ -317,6 +325,21 @@ def _log_plans(rec: rr.RecordingStream, log: EpisodeLog, plans: list[PlannedTraj
         rec.send_columns("world/predictions", time_col, rr.LineStrips3D.columns(
             strips=pred_strips, colors=np.concatenate(pred_colours), radii=np.full(len(pred_strips), 0.06, np.float32),
         ).partition(pred_counts))
+
+
+def _log_bev(rec: rr.RecordingStream, log: EpisodeLog, static_map: StaticMap, plans: list[PlannedTrajectory],
+             times: np.ndarray) -> None:
+    """The bird's-eye view at every planning step (every `DEFAULT_PLAN_PERIOD_S` without plans), JPEG-compressed:
+    a 128 x 128 picture per step, tens of kB per episode."""
+    if not len(times):
+        times = np.arange(log.time_s[0], log.time_s[-1] + 1e-9, DEFAULT_PLAN_PERIOD_S)
+    renderer = BevRenderer(static_map)
+    ticks = np.abs(log.time_s[None, :] - np.asarray(times)[:, None]).argmin(axis=1)
+    for k, (t, tick) in enumerate(zip(times, ticks)):
+        plan = plans[k].waypoints_xy_m if k < len(plans) else None
+        picture = renderer.rgb(scene_at_tick(log, int(tick), static_map), plan, scale=BEV_SCALE)
+        rec.set_time(TIMELINE, duration=float(t))
+        rec.log("bev", rr.Image(picture).compress(jpeg_quality=BEV_JPEG_QUALITY))
 
 
 def _box_columns(boxes: np.ndarray) -> dict[str, np.ndarray]:

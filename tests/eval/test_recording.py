@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import dataclasses
 
 import numpy as np
@@ -103,6 +105,14 @@ def test_expert_episode_reads_back_with_every_tick(expert_episode, tmp_path):
     assert [len(row) for row in labels] == log.agent_valid.sum(axis=1).tolist()
     assert set(sum(labels, [])) == {str(i) for i in log.agent_ids[log.agent_valid.any(axis=0)]}
     assert "world/collisions" not in e and s["events"] == []
+    # The bird's-eye view, one JPEG per planning step, decodes to the renderer's picture size.
+    assert e["bev"]["frames"] == len(result.plans)
+    blobs = column(path, "bev", "EncodedImage:blob")
+    assert len(blobs) == len(result.plans)
+    from PIL import Image
+
+    picture = Image.open(io.BytesIO(bytes(np.asarray(blobs[0]).astype(np.uint8).ravel())))
+    assert picture.format == "JPEG" and picture.size == (256, 256)
 
 
 def test_collision_is_marked_with_an_event_and_a_red_marker(tmp_path):
