@@ -243,7 +243,6 @@ class ObstaclePerception(nn.Module):
         )
 
 
-@functools.lru_cache(maxsize=8)  # a pure function of a frozen config: built once, not at every act
 def apply_basis(basis: Tensor, points: Tensor) -> Tensor:
     """(B, N, S, K) weights and (B, N, K, 2) points -> (B, N, S, 2), each row's weighted sums of its own
     points. A broadcast multiply and sum: B * N products of (S x K) @ (K x 2) are too small for a
@@ -251,6 +250,7 @@ def apply_basis(basis: Tensor, points: Tensor) -> Tensor:
     return (basis[..., None] * points[:, :, None]).sum(-2)
 
 
+@functools.lru_cache(maxsize=8)  # a pure function of a frozen config: built once, not at every act
 def class_bezier_bases(config: SparseADConfig, num_points: int) -> Tensor:
     """(NUM_MAP_CLASSES, num_points, Kc) piecewise Bezier basis of each map class (read-only: shared)."""
     return torch.stack([
