@@ -34,6 +34,7 @@ import shapely
 from PIL import Image, ImageDraw
 
 from envs.geometry import box_corners, world_to_ego
+from envs.scene_builder import SceneBuilder
 from envs.episode_log import EpisodeLog
 from envs.scene import (
     HISTORY_FRAMES,
@@ -128,13 +129,11 @@ class AreaBitmap:
         return out
 
 
-def scene_at_tick(log: EpisodeLog, tick: int, static_map: StaticMap, range_m: float = 51.2,
+def scene_at_tick(log: EpisodeLog, tick: int, static_map: StaticMap, range_m: float = RasterConfig.range_m,
                   points_per_element: int = 20) -> SceneFrame:
     """What a renderer needs of one logged tick, as a `SceneFrame`: the ego, the agents within `range_m`
     (per axis, the ego's frame) and the map elements clipped to it as the env clips them. An episode log
     keeps no traffic-light states, no history and no command: those fields are empty or neutral."""
-    from envs.scene_builder import SceneBuilder
-
     box = log.ego_boxes[tick]
     ego = EgoState(float(box[0]), float(box[1]), float(box[2]), float(log.ego_speed_mps[tick]),
                    float(log.ego_acceleration_mps2[tick]), float(log.ego_yaw_rate_radps[tick]), float(box[3]), float(box[4]))
