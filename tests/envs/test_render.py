@@ -177,3 +177,29 @@ def test_visibility_leaves_out_what_a_vehicle_hides_and_nothing_else():
     assert line[x_of_row < 7.5].any() and not line[(x_of_row > 12.5)].any()
     hidden = BevRenderer(None, config).occluded(frame)
     assert not hidden[x_of_row < 8.0].any()  # nothing between the ego and A, nor behind the ego
+
+
+def test_the_shadows_are_the_pixels_whose_line_of_sight_crosses_a_box():
+    # against the definition, pixel by pixel: the segment from the ego's centre to the pixel centre meets a
+    # box that does not hold the pixel (shapely), on random scenes of boxes around the ego
+    from envs.geometry import box_corners
+
+    config = RasterConfig(range_m=16.0, resolution_m_per_px=1.0, visibility=True)
+    renderer = BevRenderer(None, config)
+    xs = 16.0 - (np.arange(32) + 0.5)
+    px, py = np.meshgrid(xs, xs, indexing="ij")
+    sight = shapely.linestrings(np.stack([np.zeros_like(px), np.zeros_like(py), px, py], -1).reshape(-1, 2, 2))
+    centres = shapely.points(px.ravel(), py.ravel())
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        n = int(rng.integers(1, 7))
+        radius, bearing = rng.uniform(4.0, 15.0, n), rng.uniform(-math.pi, math.pi, n)
+        local = np.column_stack([radius * np.cos(bearing), radius * np.sin(bearing), rng.uniform(-math.pi, math.pi, n),
+                                 rng.uniform(2.0, 6.0, n), rng.uniform(1.0, 2.5, n)])
+        expected = np.zeros(32 * 32, dtype=bool)
+        for quad in box_corners(local):
+            box = shapely.Polygon(quad)
+            expected |= shapely.intersects(sight, box) & ~shapely.covers(box, centres)
+        world_boxes = [[*world(x, y), EGO_YAW + yaw, length, width] for x, y, yaw, length, width in local]
+        got = renderer.occluded(scene(world_boxes, [AgentClass.VEHICLE] * n))
+        np.testing.assert_array_equal(got.ravel(), expected)
