@@ -146,7 +146,8 @@ class ClosedLoopEnv(gym.Env):
         action = self._check_action(action)
         if self.config.action_mode == "trajectory":
             self.controller.set_plan(action, self._scene.ego, self._time_s)
-            self._plan_world_m = ego_to_world(action, self._scene.ego.xy, self._scene.ego.yaw_rad)
+            if self.render_mode is not None:  # kept only for render(): nothing added to the step otherwise
+                self._plan_world_m = ego_to_world(action, self._scene.ego.xy, self._scene.ego.yaw_rad)
         progress_before = self._tracker.progress_m
         collided_now = route_done = False
         for _ in range(self.spec_scenario.ticks_per_plan):

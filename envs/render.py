@@ -27,13 +27,14 @@ ego's centre (`BevRenderer.occluded`).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 from PIL import Image, ImageDraw
 
-from envs.geometry import box_corners, world_to_ego
+from envs.geometry import box_corners, world_to_ego, wrap_angle
 from envs.scene_builder import SceneBuilder
 from envs.episode_log import EpisodeLog
 from envs.scene import (
@@ -129,30 +130,36 @@ class AreaBitmap:
         return out
 
 
-def scene_at_tick(log: EpisodeLog, tick: int, static_map: StaticMap, range_m: float = RasterConfig.range_m,
-                  points_per_element: int = 20) -> SceneFrame:
-    """What a renderer needs of one logged tick, as a `SceneFrame`: the ego, the agents within `range_m`
-    (per axis, the ego's frame) and the map elements clipped to it as the env clips them. An episode log
-    keeps no traffic-light states, no history and no command: those fields are empty or neutral."""
-    box = log.ego_boxes[tick]
-    ego = EgoState(float(box[0]), float(box[1]), float(box[2]), float(log.ego_speed_mps[tick]),
-                   float(log.ego_acceleration_mps2[tick]), float(log.ego_yaw_rate_radps[tick]), float(box[3]), float(box[4]))
-    valid = np.asarray(log.agent_valid[tick], dtype=bool)
-    boxes = np.asarray(log.agent_boxes[tick], dtype=np.float64)
-    near = valid & (np.abs(world_to_ego(boxes[:, 0:2], ego.xy, ego.yaw_rad)) <= range_m).all(axis=1)
-    n, h = int(near.sum()), HISTORY_FRAMES
-    agents = AgentsInRange(log.agent_ids[near], log.agent_classes[near], boxes[near],
-                           np.asarray(log.agent_velocities_xy_mps[tick], dtype=np.float64)[near],
-                           np.zeros((n, h, 5)), np.zeros((n, h), dtype=bool))
+def scenes_at_ticks(log: EpisodeLog, ticks: Iterable[int], static_map: StaticMap,
+                    range_m: float = RasterConfig.range_m, points_per_element: int = 20) -> Iterator[SceneFrame]:
+    """What a renderer needs of logged ticks, as `SceneFrame`s: the ego, the agents within `range_m` (per
+    axis, the ego's frame) and the map elements clipped to it as the env clips them (the map's geometry is
+    prepared once for all the ticks). An episode log keeps no traffic-light states, no history and no
+    command: those fields are empty or neutral."""
     route = Route(np.zeros((2, 2)), 0.0)
-    elements = SceneBuilder(static_map, route, range_m, points_per_element).map_in_range(ego, {})
-    return SceneFrame(float(log.time_s[tick]), ego, np.zeros((h, 5)), np.zeros(h), np.zeros(h, dtype=bool), agents,
-                      elements, route, float(log.route_progress_m[tick]), Command.STRAIGHT,
-                      float(log.speed_limit_mps[tick]), range_m, AgentsSnapshot.empty())
+    builder = SceneBuilder(static_map, route, range_m, points_per_element)
+    h = HISTORY_FRAMES
+    for tick in ticks:
+        box = log.ego_boxes[tick]
+        ego = EgoState(float(box[0]), float(box[1]), float(box[2]), float(log.ego_speed_mps[tick]),
+                       float(log.ego_acceleration_mps2[tick]), float(log.ego_yaw_rate_radps[tick]), float(box[3]),
+                       float(box[4]))
+        valid = np.asarray(log.agent_valid[tick], dtype=bool)
+        boxes = np.asarray(log.agent_boxes[tick], dtype=np.float64)
+        near = valid & (np.abs(world_to_ego(boxes[:, 0:2], ego.xy, ego.yaw_rad)) <= range_m).all(axis=1)
+        n = int(near.sum())
+        agents = AgentsInRange(log.agent_ids[near], log.agent_classes[near], boxes[near],
+                               np.asarray(log.agent_velocities_xy_mps[tick], dtype=np.float64)[near],
+                               np.zeros((n, h, 5)), np.zeros((n, h), dtype=bool))
+        yield SceneFrame(float(log.time_s[tick]), ego, np.zeros((h, 5)), np.zeros(h), np.zeros(h, dtype=bool), agents,
+                         builder.map_in_range(ego, {}), route, float(log.route_progress_m[tick]), Command.STRAIGHT,
+                         float(log.speed_limit_mps[tick]), range_m, AgentsSnapshot.empty())
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+def _in_box(dx: np.ndarray, dy: np.ndarray, yaw: float, length: float, width: float) -> np.ndarray:
+    """Whether offsets (dx, dy) from a box's centre (same frame) lie inside the box or on its edge."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (np.abs(c * dx + s * dy) <= 0.5 * length + 1e-9) & (np.abs(-s * dx + c * dy) <= 0.5 * width + 1e-9)
 
 
 class BevRenderer:
@@ -197,20 +204,17 @@ class BevRenderer:
         corners = box_corners(local)  # (N, 4, 2) ego frame
         px, py = self._grid_x, self._grid_y
         for (cx, cy, yaw, length, width), quad in zip(local, corners):
-            c, s = math.cos(yaw), math.sin(yaw)
-            if abs(c * cx + s * cy) <= 0.5 * length and abs(-s * cx + c * cy) <= 0.5 * width:
+            if _in_box(np.array(-cx), np.array(-cy), yaw, length, width):
                 continue  # the sensor is inside this box
             # corner angles about the direction of the box centre: the extreme two are the silhouette
             base = math.atan2(cy, cx)
-            rel = _wrap(np.arctan2(quad[:, 1], quad[:, 0]) - base)
+            rel = wrap_angle(np.arctan2(quad[:, 1], quad[:, 0]) - base)
             if rel.max() - rel.min() >= math.pi:
                 continue
             a, b = quad[int(np.argmin(rel))], quad[int(np.argmax(rel))]  # right-hand, then left-hand silhouette
             in_wedge = (a[0] * py - a[1] * px >= 0) & (px * b[1] - py * b[0] >= 0)
             beyond = (b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0]) < 0  # not on the sensor's side
-            lon, lat = c * (px - cx) + s * (py - cy), -s * (px - cx) + c * (py - cy)
-            inside = (np.abs(lon) <= 0.5 * length) & (np.abs(lat) <= 0.5 * width)
-            hidden |= in_wedge & beyond & ~inside
+            hidden |= in_wedge & beyond & ~_in_box(px - cx, py - cy, yaw, length, width)
         return hidden
 
     def _draw_agents(self, out: np.ndarray, scene: SceneFrame, ego_xy: np.ndarray, ego_yaw: float) -> None:
@@ -218,7 +222,7 @@ class BevRenderer:
         if not len(boxes):
             return
         centres = world_to_ego(boxes[:, 0:2], ego_xy, ego_yaw)
-        yaws = _wrap(boxes[:, 2] - ego_yaw)
+        yaws = wrap_angle(boxes[:, 2] - ego_yaw)
         n = self.config.size_px
         vehicle, heading = out[RASTER_CHANNELS.index("vehicle")], out[RASTER_CHANNELS.index("vehicle_heading")]
         other = out[RASTER_CHANNELS.index("other_agents")]
@@ -231,11 +235,7 @@ class BevRenderer:
             cols = np.arange(max(0, math.floor(c0)), min(n, math.ceil(c1)))
             if not len(rows) or not len(cols):
                 continue
-            dx = self._row_x[rows][:, None] - cx
-            dy = self._col_y[cols][None, :] - cy
-            c, s = math.cos(yaw), math.sin(yaw)
-            lon, lat = c * dx + s * dy, -s * dx + c * dy
-            inside = (np.abs(lon) <= 0.5 * length + 1e-9) & (np.abs(lat) <= 0.5 * width + 1e-9)
+            inside = _in_box(self._row_x[rows][:, None] - cx, self._col_y[cols][None, :] - cy, yaw, length, width)
             rr, cc = np.nonzero(inside)
             rr, cc = rows[rr], cols[cc]
             if int(cls) == AgentClass.VEHICLE:

@@ -46,7 +46,7 @@ import shapely
 
 from envs.episode_log import EpisodeLog
 from envs.geometry import box_corners, ego_to_world
-from envs.render import BevRenderer, scene_at_tick
+from envs.render import BevRenderer, scenes_at_ticks
 from envs.scene import AgentClass, MapElementType, StaticMap
 from envs.trajectory import PlannedTrajectory
 from eval.metrics.closed_loop.comfort import Comfort
@@ -335,9 +335,9 @@ def _log_bev(rec: rr.RecordingStream, log: EpisodeLog, static_map: StaticMap, pl
         times = np.arange(log.time_s[0], log.time_s[-1] + 1e-9, DEFAULT_PLAN_PERIOD_S)
     renderer = BevRenderer(static_map)
     ticks = np.abs(log.time_s[None, :] - np.asarray(times)[:, None]).argmin(axis=1)
-    for k, (t, tick) in enumerate(zip(times, ticks)):
+    for k, (t, scene) in enumerate(zip(times, scenes_at_ticks(log, ticks.tolist(), static_map))):
         plan = plans[k].waypoints_xy_m if k < len(plans) else None
-        picture = renderer.rgb(scene_at_tick(log, int(tick), static_map), plan, scale=BEV_SCALE)
+        picture = renderer.rgb(scene, plan, scale=BEV_SCALE)
         rec.set_time(TIMELINE, duration=float(t))
         rec.log("bev", rr.Image(picture).compress(jpeg_quality=BEV_JPEG_QUALITY))
 
