@@ -13,6 +13,7 @@ An episode shorter than polyorder + 1 ticks has no derivatives and is comfortabl
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import ClassVar
 
 import numpy as np
@@ -22,6 +23,7 @@ from envs.episode_log import EpisodeLog
 
 SAVGOL_WINDOW_TICKS = 15
 SAVGOL_POLYORDER = 2
+SAVGOL_MATRIX_MAX_TICKS = 128  # series this short (pseudo-simulated stretches) use a cached filter matrix
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,13 @@ class ComfortResult:
     series: dict[str, np.ndarray]  # name -> (T,) values (empty if too short)
 
 
+@lru_cache(maxsize=64)
+def _savgol_matrix(num_ticks: int, window: int, polyorder: int, dt_s: float) -> np.ndarray:
+    """(T, T): the Savitzky-Golay first derivative of any (T,) series, which is linear in it (its edges
+    too), as one matrix: the same values to float rounding, without refitting for every short series."""
+    return savgol_filter(np.eye(num_ticks), window_length=window, polyorder=polyorder, deriv=1, delta=dt_s, axis=0)
+
+
 def _window_ticks(num_ticks: int, preferred: int) -> int:
     window = min(preferred, num_ticks)
     return window if window % 2 == 1 else window - 1
@@ -58,18 +67,29 @@ class Comfort:
 
     def kinematics(self, log: EpisodeLog) -> dict[str, np.ndarray]:
         """name -> (T,) smoothed series; empty arrays when the episode is too short to fit."""
-        window = _window_ticks(log.num_ticks, self.window_ticks)
+        return self.ego_kinematics(log.ego_speed_mps, log.ego_boxes[:, 2], log.dt_s)
+
+    def ego_kinematics(self, speed_mps: np.ndarray, yaw_rad: np.ndarray, dt_s: float) -> dict[str, np.ndarray]:
+        """`kinematics` of any ego series (T,) ticks `dt_s` apart: signed speed m/s and box yaw rad."""
+        window = _window_ticks(len(speed_mps), self.window_ticks)
         names = ("lon_acceleration", "lat_acceleration", "jerk", "lon_jerk", "yaw_rate", "yaw_acceleration")
         if window <= self.polyorder:
             return {name: np.zeros(0) for name in names}
 
-        def derivative(y: np.ndarray) -> np.ndarray:
-            return savgol_filter(y, window_length=window, polyorder=self.polyorder, deriv=1, delta=log.dt_s)
+        if len(speed_mps) <= SAVGOL_MATRIX_MAX_TICKS:
+            matrix = _savgol_matrix(len(speed_mps), window, self.polyorder, float(dt_s))
 
-        yaw = np.unwrap(log.ego_boxes[:, 2])
-        lon_acc = derivative(log.ego_speed_mps)
+            def derivative(y: np.ndarray) -> np.ndarray:
+                return matrix @ y
+        else:
+            def derivative(y: np.ndarray) -> np.ndarray:
+                return savgol_filter(y, window_length=window, polyorder=self.polyorder, deriv=1, delta=dt_s)
+
+        speed = np.asarray(speed_mps, dtype=np.float64)
+        yaw = np.unwrap(np.asarray(yaw_rad, dtype=np.float64))
+        lon_acc = derivative(speed)
         yaw_rate = derivative(yaw)
-        lat_acc = log.ego_speed_mps * yaw_rate
+        lat_acc = speed * yaw_rate
         return dict(
             zip(
                 names,
@@ -85,7 +105,10 @@ class Comfort:
         )
 
     def compute(self, log: EpisodeLog) -> ComfortResult:
-        s = self.kinematics(log)
+        return self.within_bounds(self.kinematics(log))
+
+    def within_bounds(self, s: dict[str, np.ndarray]) -> ComfortResult:
+        """The verdict on `kinematics` series."""
         b = self.bounds
         within = {
             "lon_acceleration": np.all(

@@ -56,3 +56,19 @@ def test_rising_lateral_acceleration_fails_only_the_jerk_bound():
     result = Comfort().compute(make_log(np.zeros((6, 2)), 10.0, 0.45 * t**2))
     np.testing.assert_allclose(result.series["jerk"], 9.0, atol=1e-9)
     assert result.failed_bounds == ("jerk",)
+
+
+@pytest.mark.parametrize("ticks", [5, 14, 46, 128])
+def test_the_cached_filter_matrix_of_short_series_is_scipy_filter(ticks):
+    from scipy.signal import savgol_filter
+
+    from eval.metrics.closed_loop.comfort import SAVGOL_MATRIX_MAX_TICKS
+
+    assert ticks <= SAVGOL_MATRIX_MAX_TICKS  # these take the matrix path
+    rng = np.random.default_rng(ticks)
+    speed, yaw = 10.0 + rng.normal(size=ticks), rng.normal(size=ticks) * 0.1
+    series = Comfort().ego_kinematics(speed, yaw, DT_S)
+    window = min(15, ticks) - (min(15, ticks) % 2 == 0)
+    expected = savgol_filter(speed, window, 2, deriv=1, delta=DT_S)
+    np.testing.assert_allclose(series["lon_acceleration"], expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(series["yaw_rate"], savgol_filter(yaw, window, 2, deriv=1, delta=DT_S), rtol=0, atol=1e-9)
