@@ -49,9 +49,13 @@ KEY_PAIRS = (  # the correlations printed in the terminal; every pair is in comp
     ("obj_box_col_avg__running_mean", "collisions_at_fault"), ("sparse_col_avg__running_mean", "collisions_at_fault"),
     ("l2_avg__running_mean", "collisions_at_fault"), ("obj_box_col_avg__running_mean", "episode_score"),
     ("pdms", "episode_score"), ("pdms", "collisions_at_fault"),
+    ("epdms", "episode_score"), ("epdms", "collisions_at_fault"),
 )
 PSEUDO_SIM_TABLE = (("pdms", "PDMS"), ("pdms_nc", "NC"), ("pdms_dac", "DAC"), ("pdms_ttc", "TTC"),
                     ("pdms_ep", "EP"), ("pdms_comfort", "C"))
+EPDMS_TABLE = (("epdms", "EPDMS"), ("epdms_unfiltered", "no filter"), ("epdms_nc", "NC"), ("epdms_dac", "DAC"),
+               ("epdms_ddc", "DDC"), ("epdms_tlc", "TLC"), ("epdms_ep", "EP"), ("epdms_ttc", "TTC"),
+               ("epdms_lk", "LK"), ("epdms_hc", "HC"), ("epdms_ec", "EC"))
 PERCEPTION_TABLE_WIDTH = 200  # characters: the perception table's 17 columns unsqueezed
 CONVENTIONS_BOOTSTRAP = 1000  # resamples of episodes for the interval of ours - published
 CONVENTIONS_CONFIDENCE = 0.95
@@ -400,7 +404,7 @@ def pseudo_sim_means(records: list[dict]) -> dict[str, dict[str, float]]:
         scored = [r for r in rows if (r.get("pdms_frames") or 0) > 0]
         if not scored:
             continue
-        out[policy] = {m: episode_mean(scored, m) for m, _ in PSEUDO_SIM_TABLE}
+        out[policy] = {m: episode_mean(scored, m) for m, _ in PSEUDO_SIM_TABLE + EPDMS_TABLE}
         out[policy].update(episodes=len(scored), frames=int(sum(r["pdms_frames"] for r in scored)))
     return out
 
@@ -413,13 +417,19 @@ def print_pseudo_sim_table(records: list[dict], console) -> None:
     means = pseudo_sim_means(records)
     if not means:
         return
-    table = Table(title=f"Pseudo-simulation on the expert logs: NAVSIM v1 PDM score of each open-loop plan executed "
-                        f"non-reactively over its {PLAN_HORIZON_S:g} s (NAVSIM: 4 s); means over episodes")
-    for col in ("policy", "episodes", "frames", *(title for _, title in PSEUDO_SIM_TABLE)):
-        table.add_column(col, justify="left" if col == "policy" else "right")
-    for policy, m in means.items():
-        table.add_row(policy, str(m["episodes"]), str(m["frames"]), *[_cell(k, m[k]) for k, _ in PSEUDO_SIM_TABLE])
-    _wide(console).print(table)
+    titles = {
+        PSEUDO_SIM_TABLE: "NAVSIM v1 PDM score",
+        EPDMS_TABLE: "NAVSIM v2 extended PDM score (EPDMS, human filter on; 'no filter': without it; EC over "
+                     "consecutive frames)",
+    }
+    for columns, name in titles.items():
+        table = Table(title=f"Pseudo-simulation on the expert logs: {name} of each open-loop plan executed "
+                            f"non-reactively over its {PLAN_HORIZON_S:g} s (NAVSIM: 4 s); means over episodes")
+        for col in ("policy", "episodes", "frames", *(title for _, title in columns)):
+            table.add_column(col, justify="left" if col == "policy" else "right")
+        for policy, m in means.items():
+            table.add_row(policy, str(m["episodes"]), str(m["frames"]), *[_cell(k, m[k]) for k, _ in columns])
+        _wide(console).print(table)
 
 
 def print_headline(best: list[dict], console) -> None:

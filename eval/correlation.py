@@ -45,7 +45,7 @@ DEFAULT_OPEN_METRICS = (
     "obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "obj_box_col_avg__per_step",
     "sparse_col_avg__running_mean", "sparse_col_avg__per_step", "sparse_col_unmasked_avg__running_mean",
     "min_ade_m", "min_fde_m", "miss_rate", "epa",
-    "pdms",  # pseudo-simulation (eval.pseudo_sim), carried by the open-loop records
+    "pdms", "epdms",  # pseudo-simulation (eval.pseudo_sim, eval.epdms), carried by the open-loop records
 )
 DEFAULT_CLOSED_METRICS = (
     "episode_score", "driving_score", "collisions_at_fault", "collisions_total", "no_at_fault_collision",
@@ -284,8 +284,8 @@ HEADLINE_CLOSED_METRICS = ("episode_score", "collisions_at_fault")
 
 
 def tier_of(metric: str) -> str:
-    """Which tier a predictor belongs to: the pseudo-simulation's PDMS columns, or open loop."""
-    return "pseudo-simulation" if metric.startswith("pdms") else "open loop"
+    """Which tier a predictor belongs to: the pseudo-simulation's PDMS and EPDMS columns, or open loop."""
+    return "pseudo-simulation" if metric.startswith(("pdms", "epdms")) else "open loop"
 
 
 def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLINE_CLOSED_METRICS,

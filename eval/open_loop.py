@@ -78,6 +78,7 @@ import time
 import numpy as np
 
 from envs.scene import AgentClass
+from eval.epdms import frame_maps
 from eval.pseudo_sim import PSEUDO_SIM_CHOICES, PSEUDO_SIM_COLUMNS, pseudo_sim_columns
 from eval.pseudo_sim import score_plans as score_pseudo_plans
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, validate_waypoints
@@ -389,7 +390,8 @@ def evaluate_open_loop(episode, policy) -> dict:
 
 
 def _pseudo_simulation(episode, plans: np.ndarray) -> dict[str, float]:
-    """The same plans executed non-reactively over their horizon and PDM-scored (`eval.pseudo_sim`)."""
+    """The same plans executed non-reactively over their horizon and PDM-scored (`eval.pseudo_sim`), EPDMS on
+    the map the logged observations show (`eval.epdms`)."""
     from envs.factory import ego_vehicle_model
     from scenarios.catalog import get_scenario
 
@@ -398,7 +400,8 @@ def _pseudo_simulation(episode, plans: np.ndarray) -> dict[str, float]:
     except KeyError:  # a scenario no longer shipped: its ego model is unknown
         return pseudo_sim_columns([])
     ticks = np.asarray(episode.labels["frame_tick"], dtype=np.int64)
-    return pseudo_sim_columns(score_pseudo_plans(episode.log, ticks, plans, vehicle))
+    maps = frame_maps(episode.obs, episode.log.ego_boxes[ticks, :3])
+    return pseudo_sim_columns(score_pseudo_plans(episode.log, ticks, plans, vehicle, maps))
 
 
 def audit_sums(episode) -> dict[str, dict[str, HorizonSums]]:

@@ -46,6 +46,7 @@ from envs.factory import EgoVehicleModel
 from envs.geometry import boxes_overlap, polyline_arclength, project_on_polyline
 from envs.scene import EgoState
 from envs.sumo.kinematics import BicycleState, bicycle_step
+from eval.epdms import EPDMS_CHOICES, EPDMS_COLUMNS, ExtendedScore, FrameMap, epdms_columns, score_extended
 from eval.metrics.closed_loop import Comfort, DrivableAreaCompliance, NoAtFaultCollisions, TimeToCollision
 
 PLAN_HORIZON_S = 3.0
@@ -54,7 +55,7 @@ NEAR_AGENT_M = 100.0  # agents never this close to the simulated ego are left ou
 PATH_HORIZONS = 2  # progress is measured along the expert's path over this many horizons from the frame on
 WEIGHTS = {"ttc": 5.0, "ep": 5.0, "comfort": 2.0}  # NAVSIM v1 (METRICS.md)
 PDMS_TERMS = ("nc", "dac", "ttc", "ep", "comfort")
-PSEUDO_SIM_COLUMNS = ("pdms", *(f"pdms_{t}" for t in PDMS_TERMS), "pdms_frames")
+PSEUDO_SIM_COLUMNS = ("pdms", *(f"pdms_{t}" for t in PDMS_TERMS), "pdms_frames", *EPDMS_COLUMNS)
 
 PSEUDO_SIM_CHOICES = {
     "formula": "PDMS = NC * DAC * (5 TTC + 5 EP + 2 C) / 12 per frame (NAVSIM v1), the episode's mean over its "
@@ -71,6 +72,7 @@ PSEUDO_SIM_CHOICES = {
     "nc_lateral": "a lateral strike is at fault when an ego corner is off the drivable area (no lane assignment for "
                   "the simulated ego); agents overlapping the ego at the frame's tick are ignored",
     "units": "NC, DAC, TTC and comfort by the closed-loop metric units on the simulated stretch",
+    "epdms": EPDMS_CHOICES,
 }
 
 
@@ -86,6 +88,7 @@ class FrameScore:
     pdms: float
     progress_m: float  # the simulated ego's progress along the expert's path
     reference_progress_m: float  # the expert's over the same horizon
+    extended: ExtendedScore | None = None  # NAVSIM v2's EPDMS of the same stretch (`eval.epdms`), with a map
 
 
 def pdm_score(nc: float, dac: float, ttc: float, ep: float, comfort: float) -> float:
@@ -127,17 +130,36 @@ def simulate_plan(log: EpisodeLog, tick: int, plan_xy_ego_m: np.ndarray, vehicle
         state = bicycle_step(state, accel, steer, log.dt_s, vehicle.wheelbase_m, vehicle.max_speed_mps)
         states.append(state)
     boxes = np.array([[s.x_m, s.y_m, s.yaw_rad, length, width] for s in states])
-    n = len(states)
+    return _stretch(log, tick, end, boxes, np.array([s.speed_mps for s in states]),
+                    np.array([s.acceleration_mps2 for s in states]), np.array([s.yaw_rate_radps for s in states]))
+
+
+def logged_stretch(log: EpisodeLog, tick: int, horizon_ticks: int) -> EpisodeLog:
+    """The log's own ticks tick .. tick + horizon_ticks as `simulate_plan` cuts them: the logged ego (the
+    expert's drive, NAVSIM's human trajectory), the same agents."""
+    end = tick + horizon_ticks + 1
+    if end > log.num_ticks:
+        raise ValueError(f"tick {tick} + {horizon_ticks} ticks runs past the log's {log.num_ticks} ticks")
+    sl = slice(tick, end)
+    return _stretch(log, tick, end, log.ego_boxes[sl], log.ego_speed_mps[sl], log.ego_acceleration_mps2[sl],
+                    log.ego_yaw_rate_radps[sl])
+
+
+def _stretch(log: EpisodeLog, tick: int, end: int, boxes: np.ndarray, speed_mps: np.ndarray,
+             acceleration_mps2: np.ndarray, yaw_rate_radps: np.ndarray) -> EpisodeLog:
+    """Ticks tick .. end - 1 of `log` with this ego (T, 5) and its kinematics (T,): time from 0, no lane
+    assignment, agents near the ego and not overlapping the logged ego at `tick`."""
+    n = end - tick
     sl = slice(tick, end)
     valid = _without_initial_overlaps(log, tick, sl)
     near = np.linalg.norm(log.agent_boxes[sl, :, :2] - boxes[:, None, :2], axis=-1) <= NEAR_AGENT_M
     keep = (valid & near).any(0)  # the others can neither touch the ego nor enter its TTC projection
     return replace(
-        log, time_s=log.time_s[sl] - t0, ego_boxes=boxes,
+        log, time_s=log.time_s[sl] - float(log.time_s[tick]), ego_boxes=np.asarray(boxes, dtype=np.float64),
         agent_ids=log.agent_ids[keep], agent_classes=log.agent_classes[keep],
-        ego_speed_mps=np.array([s.speed_mps for s in states]),
-        ego_acceleration_mps2=np.array([s.acceleration_mps2 for s in states]),
-        ego_yaw_rate_radps=np.array([s.yaw_rate_radps for s in states]),
+        ego_speed_mps=np.asarray(speed_mps, dtype=np.float64),
+        ego_acceleration_mps2=np.asarray(acceleration_mps2, dtype=np.float64),
+        ego_yaw_rate_radps=np.asarray(yaw_rate_radps, dtype=np.float64),
         ego_lane_heading_rad=np.full(n, math.nan), ego_in_multiple_lanes=np.zeros(n, dtype=bool),
         speed_limit_mps=log.speed_limit_mps[sl], route_progress_m=np.zeros(n),
         agent_boxes=log.agent_boxes[sl][:, keep], agent_velocities_xy_mps=log.agent_velocities_xy_mps[sl][:, keep],
@@ -169,29 +191,46 @@ def score_stretch(stretch: EpisodeLog, expert_path_xy: np.ndarray, reference_pro
     return FrameScore(nc, dac, ttc, ep, comfort, pdm_score(nc, dac, ttc, ep, comfort), progress, reference_progress_m)
 
 
-def score_plans(log: EpisodeLog, frame_ticks: np.ndarray, plans_xy_ego_m: np.ndarray,
-                vehicle: EgoVehicleModel) -> list[FrameScore | None]:
+def score_plans(log: EpisodeLog, frame_ticks: np.ndarray, plans_xy_ego_m: np.ndarray, vehicle: EgoVehicleModel,
+                maps: list[FrameMap] | None = None) -> list[FrameScore | None]:
     """Per frame (tick `frame_ticks[f]`, plan `plans_xy_ego_m[f]` (6, 2)), its score; None for a frame without
-    `PLAN_HORIZON_S` of log after it."""
+    `PLAN_HORIZON_S` of log after it. With `maps` (one `eval.epdms.FrameMap` per frame) each score carries
+    its EPDMS too."""
     horizon = int(round(PLAN_HORIZON_S / log.dt_s))
+    frame_ticks = np.asarray(frame_ticks, dtype=np.int64)
     out: list[FrameScore | None] = []
-    for tick, plan in zip(np.asarray(frame_ticks, dtype=np.int64), plans_xy_ego_m):
+    previous: tuple[int, EpisodeLog] | None = None  # the last scored frame's tick and stretch
+    for tick, plan in zip(frame_ticks, plans_xy_ego_m):
         tick = int(tick)
         if tick + horizon >= log.num_ticks:
             out.append(None)
+            previous = None
             continue
         path = log.ego_boxes[tick : tick + PATH_HORIZONS * horizon + 1, :2]
         reference = float(polyline_arclength(path[: horizon + 1])[-1])
         stretch = simulate_plan(log, tick, plan, vehicle, horizon)
-        out.append(score_stretch(stretch, path, reference))
+        score = score_stretch(stretch, path, reference)
+        if maps is not None:
+            # each tick reads the map of the last frame at or before it
+            frames = np.searchsorted(frame_ticks, np.arange(tick, tick + horizon + 1), side="right") - 1
+            tick_maps = [maps[max(int(f), 0)] for f in frames]
+            prev_tick, prev_stretch = previous if previous is not None else (tick, None)
+            score = replace(score, extended=score_extended(
+                log, tick, stretch, logged_stretch(log, tick, horizon), tick_maps, score.progress_m, reference,
+                prev_stretch, tick - prev_tick, known={"nc": score.nc, "dac": score.dac, "ttc": score.ttc}))
+        out.append(score)
+        previous = (tick, stretch)
     return out
 
 
 def pseudo_sim_columns(scores: list[FrameScore | None]) -> dict[str, float]:
-    """The episode's PSEUDO_SIM_COLUMNS: means over its scored frames (NaN with none)."""
+    """The episode's PSEUDO_SIM_COLUMNS: means over its scored frames (NaN with none; the EPDMS ones NaN
+    without a map)."""
     scored = [s for s in scores if s is not None]
     out: dict[str, float] = {"pdms_frames": float(len(scored))}
     for name in ("pdms", *PDMS_TERMS):
         column = "pdms" if name == "pdms" else f"pdms_{name}"
         out[column] = float(np.mean([getattr(s, name) for s in scored])) if scored else math.nan
+    extended = [s.extended for s in scored if s.extended is not None]
+    out.update(epdms_columns(extended) if extended else dict.fromkeys(EPDMS_COLUMNS, math.nan))
     return out

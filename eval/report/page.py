@@ -6,7 +6,7 @@ import datetime as _dt
 from pathlib import Path
 from typing import Sequence
 
-from eval.compare import perception_pooled, pseudo_sim_means
+from eval.compare import EPDMS_TABLE, perception_pooled, pseudo_sim_means
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, best_predictors, correlation_table
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
 from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
@@ -100,7 +100,15 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "controller and vehicle model, the other agents as logged; PDMS = NC &middot; DAC &middot; (5 TTC + "
                  "5 EP + 2 C) / 12 per frame, means over episodes. EP's reference is the expert's own drive. The "
                  "choices are under Metric choices (open-loop harness, <code>pseudo_simulation</code>).</p>")
-    parts.append(_pseudo_sim(pseudo_sim_means(records), policies))
+    pseudo_means = pseudo_sim_means(records)
+    parts.append(_pseudo_sim(pseudo_means, policies))
+    parts.append("<p class='note'>NAVSIM v2's extended PDM score on the same stretches: EPDMS = NC &middot; DAC "
+                 "&middot; DDC &middot; TLC &middot; (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16 (EC undefined on an "
+                 "episode's first frame: / 14), with the human filter (a term the expert's logged drive also fails "
+                 "is dropped; <i>no filter</i>: the score without it). Lanes, lights and the route come from the "
+                 "logged observations. The choices are under Metric choices (<code>pseudo_simulation.epdms</code>)."
+                 "</p>")
+    parts.append(_pseudo_sim(pseudo_means, policies, EPDMS_TABLE))
 
     parts.append("<h2 id='scatter'>Open loop against closed loop</h2><p class='note'>One point per (policy, scenario): "
                  "mean over seeds. Titles: Spearman ρ and Kendall τ-b at this level with paired-bootstrap 95 % "

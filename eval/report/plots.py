@@ -14,7 +14,7 @@ from eval.report.markup import DASH, MODE_TITLES, _e, _fmt, _isnan, _num, _ok, _
 
 
 DEFAULT_SCATTER_OPEN = ("l2_avg__running_mean", "l2_avg__per_step", "obj_box_col_avg__running_mean",
-                        "sparse_col_avg__running_mean", "pdms")
+                        "sparse_col_avg__running_mean", "pdms", "epdms")
 
 
 DEFAULT_SCATTER_CLOSED = ("episode_score", "collisions_at_fault", "progress")

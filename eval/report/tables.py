@@ -386,19 +386,21 @@ def _seed_pairs(pairs: list[dict], modes: list[str]) -> str:
     return f"<div class='scroll'><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></div>"
 
 
-def _pseudo_sim(means: dict[str, dict[str, float]], policies: list[str]) -> str:
-    """Per policy, the PDM score and its terms (`eval.compare.pseudo_sim_means`)."""
+def _pseudo_sim(means: dict[str, dict[str, float]], policies: list[str], columns=None) -> str:
+    """Per policy, a pseudo-simulation score and its terms (`eval.compare.pseudo_sim_means`); `columns`:
+    (key, title) pairs, default PDMS's (`eval.compare.PSEUDO_SIM_TABLE`)."""
     from eval.compare import PSEUDO_SIM_TABLE
 
+    columns = PSEUDO_SIM_TABLE if columns is None else columns
     shown = [p for p in policies if p in means]
     if not shown:
         return "<p class='note'>No pseudo-simulated frames in this run (it needs open-loop episodes).</p>"
     head = "<th class='name'>policy</th><th>episodes</th><th>frames</th>" + "".join(
-        f"<th>{_e(title)}</th>" for _, title in PSEUDO_SIM_TABLE)
+        f"<th>{_e(title)}</th>" for _, title in columns)
     rows = []
     for p in shown:
         m = means[p]
-        cells = "".join(f"<td class='num'{_heat(m[k])}>{_fmt(m[k], 3)}</td>" for k, _ in PSEUDO_SIM_TABLE)
+        cells = "".join(f"<td class='num'{_heat(m[k])}>{_fmt(m[k], 3)}</td>" for k, _ in columns)
         rows.append(f"<tr><td class='name'>{_e(p)}</td><td class='num'>{_e(m['episodes'])}</td>"
                     f"<td class='num'>{_e(m['frames'])}</td>{cells}</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"

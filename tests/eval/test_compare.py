@@ -90,6 +90,9 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert pdms["brake"]["pdms_ep"] < pdms["constant-velocity"]["pdms_ep"]  # braking makes no progress
     assert "ep_reference" in saved["pseudo_simulation"]["choices"]
     assert any(c["open_metric"] == "pdms" and c["n"] for c in saved["correlations"])
+    assert all(0.0 <= m["epdms"] <= 1.0 for m in pdms.values()) and "extended PDM score" in text
+    assert "epdms" in saved["pseudo_simulation"]["choices"] and "EPDMS" in html
+    assert any(c["open_metric"] == "epdms" and c["n"] for c in saved["correlations"])
     assert "Which tier predicts closed loop best here" in text
     assert {(b["agents"], b["closed_metric"]) for b in saved["best_predictors"]} <= {
         (m, c) for m in ("reactive", "non-reactive") for c in ("episode_score", "collisions_at_fault")}

@@ -34,7 +34,8 @@ PUBLISHED_PLAN = {f"{k}__published" for k in OURS_PLAN}
 EXPECTED_COLUMNS = OURS_PLAN | PUBLISHED_PLAN | set(MOTION) | {f"{m}__published" for m in MOTION} | set(
     PERCEPTION_COLUMNS) | {"perception_frames", "frames", "act_time_s", "motion_matching", "open_loop_accum",
                            "perception_accum"} | {"pdms", "pdms_nc", "pdms_dac", "pdms_ttc", "pdms_ep", "pdms_comfort",
-                                                  "pdms_frames"}
+                                                  "pdms_frames"} | {"epdms", "epdms_unfiltered"} | {
+    f"epdms_{t}" for t in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")}
 AUDIT_OURS = {f"gt_{m}_{h}__{c}" for c in CONVS for h in HS for m in ("obj_col", "obj_box_col", "sparse_col")}
 AUDIT_COLUMNS = AUDIT_OURS | {f"{k}__published" for k in AUDIT_OURS}
 
@@ -187,6 +188,9 @@ def test_columns_are_exactly_the_documented_ones(episode):
     # the same frames pseudo-simulated: constant velocity on a clean expert log scores, each term in [0, 1]
     assert record["pdms_frames"] > 0 and 0.0 <= record["pdms"] <= 1.0
     assert all(0.0 <= record[f"pdms_{t}"] <= 1.0 for t in ("nc", "dac", "ttc", "ep", "comfort"))
+    # ... and NAVSIM v2's EPDMS of the same stretches, on the map the logged observations show
+    assert 0.0 <= record["epdms_unfiltered"] <= record["epdms"] <= 1.0  # the human filter only drops penalties
+    assert all(0.0 <= record[f"epdms_{t}"] <= 1.0 for t in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec"))
     assert OPEN_LOOP_CHOICES["reduction"]["used"] == "pooled_over_frames"
     assert EPISODE_MEAN in OPEN_LOOP_CHOICES["reduction"]["alternatives"]
     assert {"gt_mask_denominator", "obj_col_gt_mask", "partial_future", "occupancy_raster", "sparse_box_centre",
