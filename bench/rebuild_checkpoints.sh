@@ -7,15 +7,23 @@
 #   2. train a first SparseAD `small` on them (a shorter schedule: it only has to drive stage 3);
 #   3. DAgger: that model drives the training seeds of both simulators, the expert labels every state it
 #      visits (our planner on SUMO);
-#   4. train the shipped SparseAD `small` from scratch on expert + DART + DAgger;
-#   5. train the ego-status MLP on the same frames.
-# Same seeds, code and thread count -> the same validation numbers.
+#   4. train SparseAD `small` from scratch on expert + DART + DAgger (the base model);
+#   5. DAgger fine-tune, round 1: a fresh dataset of expert, DART and DAgger episodes where the base model
+#      drives, and 700 steps from the base model on it;
+#   6. round 2: the round-1 model drives the training seeds (DAgger, tagged round2, into the same dataset),
+#      and 700 steps from the round-1 model on all of it: the shipped SparseAD `small`;
+#   7. train the ego-status MLP on the expert and DART frames of stage 1.
+# Same seeds, code and thread count -> the same validation numbers. On 2 cores, stage 5 took 33 min of
+# collection and 31 min of training, stage 6 20 and 38 min (measured), on top of stages 1-4.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/rebuild}
+DATA_FT=${DATA_FT:-data/rebuild-finetune}
 OUT=${OUT:-runs/rebuild}
 ROUND1_STEPS=${ROUND1_STEPS:-600}
 FINAL_STEPS=${FINAL_STEPS:-}  # empty: TrainConfig's default schedule
+FINETUNE_STEPS=${FINETUNE_STEPS:-700}
+FINETUNE_LR=${FINETUNE_LR:-7.5e-4}
 SPARSEAD=.venv/bin/sparsead
 
 stage() {  # stage NAME COMMAND...: run it, then print its wall time
@@ -33,8 +41,19 @@ stage train-round1 $SPARSEAD train --config small --data "$DATA" --sources exper
 stage dagger $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 --sources dagger \
     --driver sparsead --driver-checkpoint "$OUT/round1/sparsead_small.safetensors" --planner-labels-on-sumo \
     --out "$DATA"
+BASE="$OUT/sparsead-small/sparsead_small.safetensors"
+ROUND1="$OUT/finetune-1/sparsead_small.safetensors"
 stage train $SPARSEAD train --config small --data "$DATA" --sources expert,dart,dagger ${FINAL_STEPS:+--steps "$FINAL_STEPS"} \
-    --threads 2 --seed 0 --out "$OUT/sparsead-small" --checkpoint sparsead/checkpoints/sparsead_small.safetensors
+    --threads 2 --seed 0 --out "$OUT/sparsead-small" --checkpoint "$BASE"
+stage collect-finetune $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
+    --sources expert,dart,dagger --driver sparsead --driver-checkpoint "$BASE" --planner-labels-on-sumo --out "$DATA_FT"
+stage finetune-1 $SPARSEAD train --config small --data "$DATA_FT" --sources expert,dart,dagger --init-from "$BASE" \
+    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-1" --checkpoint "$ROUND1"
+stage dagger-round2 $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 --sources dagger \
+    --driver sparsead --driver-checkpoint "$ROUND1" --planner-labels-on-sumo --tag round2 --out "$DATA_FT"
+stage finetune-2 $SPARSEAD train --config small --data "$DATA_FT" --sources expert,dart,dagger --init-from "$ROUND1" \
+    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-2" \
+    --checkpoint sparsead/checkpoints/sparsead_small.safetensors
 stage train-ego-mlp env OMP_NUM_THREADS=1 $SPARSEAD train --model ego-mlp --data "$DATA" --sources expert,dart \
     --epochs 60 --seed 0 --out "$OUT/ego-mlp" --checkpoint sparsead/checkpoints/ego_mlp.safetensors
 echo "== rebuild took $(( SECONDS / 60 )) min $(( SECONDS % 60 )) s"
