@@ -7,7 +7,7 @@ d34764b9). Where EC is undefined (the episode's first scored frame, or one after
 weight are left out, so the sum is divided by 14, as NAVSIM does with a NaN EC.
 
 The terms, on the stretch `eval.pseudo_sim.simulate_plan` makes of a plan (our choices in `EPDMS_CHOICES`):
-- NC, DAC, TTC: the closed-loop units, exactly as in PDMS;
+- NC, DAC, TTC: the closed-loop units, exactly as in PDMS (NAVSIM v2's NC and TTC differ slightly: `EPDMS_CHOICES`);
 - DDC: the closed-loop driving-direction unit (distance against the lane's direction in any 1 s window:
   <= 2 m -> 1, <= 6 m -> 0.5, else 0) with the lane under the simulated ego taken from the map below;
 - TLC: 0 when the ego's front crosses a stop line on red: the end of the route's centreline lit red at that
@@ -76,6 +76,10 @@ EPDMS_CHOICES = {
                     "filter reached only the reported sub-scores); EP, HC and EC never filtered; epdms_unfiltered "
                     "without it",
     "horizon_s": "the plan's 3 s at the simulator rate (NAVSIM 4 s at 0.1 s)",
+    "nc_ttc": "as PDMS's: the closed-loop units on the whole stretch, agents overlapping the ego at the frame's tick "
+              "ignored; NAVSIM v2 no longer ignores them (its collided-track list is reset when the observation is "
+              "rebuilt) and checks TTC only at its steps 0-31 of 40 (its projection looks 0.9 s ahead, "
+              "40 - 9 steps)",
     "map": "from the logged observations: each tick reads the frame at or before it (centrelines, light states, "
            "route ahead) in the world frame; lanes are their centreline +- "
            f"{LANE_HALF_WIDTH_M:g} m (the observation has no widths)",
