@@ -46,12 +46,12 @@ def cost(data: str, every: int) -> None:
         ticks = np.asarray(ep.labels["frame_tick"], dtype=np.int64)
         vehicle = ego_vehicle_model(get_scenario(ep.meta.scenario))
         plans = constant_velocity_plans(ep)
-        maps = frame_maps(ep.obs, ep.log.ego_boxes[ticks, :3])
         start = time.perf_counter()
         score_plans(ep.log, ticks, plans, vehicle)
         pdms_s += time.perf_counter() - start
         start = time.perf_counter()
-        scores = score_plans(ep.log, ticks, plans, vehicle, frame_maps(ep.obs, ep.log.ego_boxes[ticks, :3]))
+        maps = frame_maps(ep.obs, ep.log.ego_boxes[ticks, :3])  # timed: part of EPDMS's cost
+        scores = score_plans(ep.log, ticks, plans, vehicle, maps)
         both_s += time.perf_counter() - start
         frames += sum(s is not None for s in scores)
         own = [s for s in score_plans(ep.log, ticks, np.asarray(ep.labels["ego_future_xy_m"])[:, :6], vehicle, maps)

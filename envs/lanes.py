@@ -68,17 +68,34 @@ class LaneLocator:
         on_segment |= (along >= length) & self._last[sel] & (along < length + 1e-6)
         return on_segment & (lateral <= self._width[sel] / 2.0), lateral, along
 
+    def _best_segments(self, inside: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """(Q,) index of the segment each point lies on (`_inside`'s (Q, S) mask), -1 where none: among lanes
+        under a point (overlaps in junctions), the one best matching the heading `yaws` (Q,), a lane not
+        opposing it first."""
+        cols = np.flatnonzero(inside.any(0))  # only segments holding some point (a few of the map's)
+        if not len(cols):
+            return np.full(len(inside), -1)
+        diff = np.abs(wrap_angle(self._heading[cols][None] - np.asarray(yaws, dtype=np.float64)[:, None]))
+        rank = np.where(inside[:, cols], diff + np.where(diff <= LANE_HEADING_TOLERANCE_RAD, 0.0, 2.0 * np.pi), np.inf)
+        best = rank.argmin(-1)  # (Q,) the lowest index among equals, as before
+        return np.where(np.isfinite(rank[np.arange(len(best)), best]), cols[best], -1)
+
+    def headings(self, points: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """(Q,) driving direction of the lane under each point (Q, 2) for a vehicle heading `yaws` (Q,), as
+        `query` picks it; NaN where no lane holds the point."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if len(self._a) == 0:
+            return np.full(len(points), np.nan)
+        best = self._best_segments(self._inside(points)[0], yaws)
+        return np.where(best >= 0, self._heading[best], np.nan)
+
     def query(self, ego_box: np.ndarray) -> LaneQuery:
         if len(self._a) == 0:
             return LaneQuery(float("nan"), False, float("nan"))
         centre = np.asarray(ego_box[:2], dtype=np.float64)[None]
         inside, lateral, along = self._inside(centre)
-        candidates = np.flatnonzero(inside[0])
-        if len(candidates):
-            # Among lanes under the ego (overlaps in junctions), the one best matching its heading.
-            aligned = np.abs(wrap_angle(self._heading[candidates] - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
-            prefer = candidates[aligned] if aligned.any() else candidates
-            best = prefer[np.argmin(np.abs(wrap_angle(self._heading[prefer] - ego_box[2])))]
+        best = int(self._best_segments(inside, np.array([ego_box[2]]))[0])
+        if best >= 0:
             heading = float(self._heading[best])
             limit = float(self._limits[self._lane[best]])
         else:

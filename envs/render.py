@@ -289,6 +289,6 @@ class BevRenderer:
             for p in pts[1:]:
                 draw.ellipse([p[0] - scale, p[1] - scale, p[0] + scale, p[1] + scale], fill=(255, 80, 200))
         ego = scene.ego  # over the plan
-        corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [0.5 * ego.length_m, 0.5 * ego.width_m]
+        corners = box_corners(np.array([0.0, 0.0, 0.0, ego.length_m, ego.width_m]))  # the ego frame's origin
         draw.polygon([tuple(p) for p in ego_to_pixel(corners, self.config) * scale], fill=(60, 220, 120))
         return np.asarray(big)

@@ -38,12 +38,13 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
+import shapely
 
 from envs.episode_log import EpisodeLog
-from envs.geometry import ego_to_world, wrap_angle
-from envs.lanes import LANE_HEADING_TOLERANCE_RAD  # a lane opposing the ego is taken only if no other holds it
+from envs.geometry import ego_to_world, polyline_arclength, wrap_angle
+from envs.lanes import LaneLocator
 from envs.observation import ObservationConfig
-from envs.scene import MapElementType, TrafficLight
+from envs.scene import MapElementType, MapPolyline, StaticMap, TrafficLight
 from eval.metrics.closed_loop import Comfort, DrivableAreaCompliance, NoAtFaultCollisions, TimeToCollision
 from eval.metrics.closed_loop.driving_direction import DrivingDirectionCompliance
 
@@ -114,8 +115,11 @@ class FrameMap:
 
     # geometry derived once per map, however many ticks and plans read it
     @cached_property
-    def segments(self) -> _Segments:
-        return _segments(self.centerlines)
+    def lanes(self) -> LaneLocator:
+        """The closed-loop lane locator on these centrelines, each LANE_HALF_WIDTH_M either side."""
+        lines = tuple(MapPolyline(MapElementType.CENTERLINE, line, f"lane{k}", lane_width_m=2.0 * LANE_HALF_WIDTH_M)
+                      for k, line in enumerate(self.centerlines))
+        return LaneLocator(StaticMap(lines, shapely.Polygon()))
 
     @cached_property
     def red_stop_lines(self) -> _StopLines:
@@ -172,23 +176,6 @@ def ego_progress_v2(progress_m: float, reference_progress_m: float, multipliers:
 
 
 # ---------------------------------------------------------------------------------------------- map queries
-@dataclass(frozen=True, eq=False)
-class _Segments:
-    start: np.ndarray  # (S, 2)
-    vector: np.ndarray  # (S, 2)
-    length: np.ndarray  # (S,)
-    heading: np.ndarray  # (S,)
-
-
-def _segments(lines: np.ndarray) -> _Segments:
-    """The non-degenerate segments of polylines (L, P, 2)."""
-    a = lines[:, :-1].reshape(-1, 2)
-    ab = (lines[:, 1:] - lines[:, :-1]).reshape(-1, 2)
-    length = np.linalg.norm(ab, axis=1)
-    real = length > 1e-6
-    return _Segments(a[real], ab[real], length[real], np.arctan2(ab[real, 1], ab[real, 0]))
-
-
 def _by_map(maps: list[FrameMap]) -> dict[int, tuple[FrameMap, np.ndarray]]:
     """The ticks (indices) that read each distinct map, so each map's geometry is queried once for all of them."""
     groups: dict[int, tuple[FrameMap, list[int]]] = {}
@@ -198,25 +185,11 @@ def _by_map(maps: list[FrameMap]) -> dict[int, tuple[FrameMap, np.ndarray]]:
 
 
 def lane_headings(centres: np.ndarray, yaws: np.ndarray, maps: list[FrameMap]) -> np.ndarray:
-    """(T,) driving direction of the lane under each centre (T, 2) (`maps[t]`'s centrelines), NaN where none.
-
-    As `envs.lanes.LaneLocator`: among the lanes whose strip holds the centre, the one best matching the ego's
-    heading, a lane not opposing it first."""
+    """(T,) driving direction of the lane under each centre (T, 2) (`maps[t]`'s centrelines), NaN where none,
+    picked as in closed loop (`envs.lanes.LaneLocator.headings`)."""
     out = np.full(len(centres), np.nan)
     for m, ticks in _by_map(maps).values():
-        seg = m.segments
-        if not len(seg.length):
-            continue
-        rel = centres[ticks, None, :] - seg.start[None]  # (Q, S, 2)
-        along = (rel * seg.vector).sum(-1) / seg.length
-        lateral = np.abs(seg.vector[:, 0] * rel[..., 1] - seg.vector[:, 1] * rel[..., 0]) / seg.length
-        inside = (along >= 0.0) & (along <= seg.length) & (lateral <= LANE_HALF_WIDTH_M)  # (Q, S)
-        diff = np.abs(wrap_angle(seg.heading[None] - yaws[ticks, None]))  # (Q, S)
-        # a lane opposing the ego ranks after every other that holds it (as LaneLocator)
-        rank = np.where(inside, diff + np.where(diff <= LANE_HEADING_TOLERANCE_RAD, 0.0, 2.0 * np.pi), np.inf)
-        best = rank.argmin(-1)
-        held = np.isfinite(rank[np.arange(len(ticks)), best])
-        out[ticks[held]] = seg.heading[best[held]]
+        out[ticks] = m.lanes.headings(centres[ticks], yaws[ticks])
     return out
 
 
@@ -242,7 +215,7 @@ def route_distances(centres: np.ndarray, maps: list[FrameMap]) -> np.ndarray:
 
 def _point_before_end(line: np.ndarray, distance_m: float) -> np.ndarray:
     """The point `distance_m` before a polyline's end along it (its start if shorter)."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    s = polyline_arclength(line)
     target = max(s[-1] - distance_m, 0.0)
     return np.array([np.interp(target, s, line[:, 0]), np.interp(target, s, line[:, 1])])
 
