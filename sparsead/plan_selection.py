@@ -1,5 +1,6 @@
 """Choosing the executed plan among a command's modes: the learned score, or the learned score after a
-collision-aware rescore against the model's own perception and motion prediction.
+collision-aware rescore against the model's own perception and motion prediction, optionally followed
+by a lane-keeping cost against the model's own decoded map (`lane-aware`).
 
 The rescore follows SparseDrive's hierarchical planning selection (Sun et al. 2024, `use_rescore`): a
 plan mode whose box overlaps, at any planned step, the box of a confident decoded agent moved along
@@ -26,7 +27,7 @@ from sparsead.geometry import trajectory_headings
 from sparsead.layers import gather_rows
 from sparsead.motion_planner import most_likely_trajectories
 
-PLAN_SELECTIONS = ("learned", "collision-aware")
+PLAN_SELECTIONS = ("learned", "collision-aware", "lane-aware")
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,70 @@ class RescoreConfig:
     ego_dim_scale: float = 1.1  # the ego box is scaled by this (SparseDrive 1.1)
     static_displacement_m: float = 0.5  # an agent moving less over the horizon keeps its box heading
     collision_penalty: float = 999.0  # subtracted from a colliding mode's logit (SparseDrive -999)
+
+
+@dataclass(frozen=True)
+class LaneAwareConfig:
+    """`lane-aware` selection: after the collision-aware rescore, a mode's logit loses
+    - `lane_weight_per_m` times its lane departure: along its path (not its timed waypoints, so the
+      cost does not depend on the mode's speed), at every `path_spacing_m` up to `path_horizon_m`
+      (a path shorter than that goes on along its last direction), the mean of how far each point lies
+      beyond `lane_tolerance_m` from the nearest decoded centerline (SparseAD's own map head, score at
+      or above `centerline_score_threshold`; never the observed map). The horizon stays inside the
+      51.2 m perception range, where the decoded lines end.
+    Not in SparseAD or SparseDrive: our addition, tuned on validation seeds only."""
+
+    centerline_score_threshold: float = 0.5
+    lane_tolerance_m: float = 0.5  # a car 1.8 m wide on a 3.2 m SUMO lane has 0.7 m either side of the centre
+    lane_weight_per_m: float = 5.0  # logit per metre of mean departure: 0.2 m costs a factor e in probability
+    path_spacing_m: float = 5.0
+    path_horizon_m: float = 40.0
+
+    def path_arclengths_m(self) -> Tensor:
+        """(S,) where along each mode's path the departure is measured, m."""
+        return torch.arange(1, int(self.path_horizon_m / self.path_spacing_m) + 1, dtype=torch.float64) * self.path_spacing_m
+
+
+def path_points_at(plans: Tensor, arclengths_m: Tensor, min_segment_m: float = 0.05) -> Tensor:
+    """Points along each plan's path (the ego origin, then its waypoints) at the given arclengths.
+
+    plans (B, K, P, 2) ego frame; arclengths_m (S,) -> (B, K, S, 2). Past the path's end the path goes
+    on along its last segment of at least `min_segment_m` (the ego's heading, +x, if it has none)."""
+    b, k, p, _ = plans.shape
+    path = torch.cat([plans.new_zeros(b, k, 1, 2), plans], 2)  # (B, K, P+1, 2)
+    seg = path[:, :, 1:] - path[:, :, :-1]  # (B, K, P, 2)
+    seg_len = seg.norm(dim=-1)
+    s = torch.cat([seg_len.new_zeros(b, k, 1), seg_len.cumsum(-1)], -1)  # (B, K, P+1)
+    target = arclengths_m.to(plans)[None, None].expand(b, k, -1).contiguous()  # (B, K, S)
+    j = torch.searchsorted(s.contiguous(), target, right=True).clamp(1, p)
+    s0, s1 = s.gather(-1, j - 1), s.gather(-1, j)
+    p0 = path.gather(2, (j - 1)[..., None].expand(-1, -1, -1, 2))
+    p1 = path.gather(2, j[..., None].expand(-1, -1, -1, 2))
+    inside = p0 + ((target - s0) / (s1 - s0).clamp_min(1e-9)).clamp(0.0, 1.0)[..., None] * (p1 - p0)
+    steps = torch.arange(p, device=plans.device).expand(b, k, p)
+    last = torch.where(seg_len >= min_segment_m, steps, torch.full_like(steps, -1)).max(-1).values  # (B, K)
+    direction = seg.gather(2, last.clamp_min(0)[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    direction = direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    direction = torch.where((last >= 0)[..., None], direction, torch.tensor([1.0, 0.0]).to(plans))
+    beyond = path[:, :, -1:] + direction[:, :, None] * (target - s[..., -1:])[..., None]
+    return torch.where((target > s[..., -1:])[..., None], beyond, inside)
+
+
+def lane_departures(
+    points: Tensor,  # (B, K, S, 2) points of each mode, ego frame
+    centerlines: Tensor,  # (B, M, V, 2) decoded centerline points, ego frame
+    centerline_valid: Tensor,  # (B, M) bool
+    tolerance_m: float,
+) -> Tensor:
+    """(B, K) mean over each mode's S points of max(0, distance to the nearest valid centerline -
+    tolerance), metres; 0 for a batch element without a valid centerline."""
+    from sparsead.losses import point_to_polyline_distance
+
+    b, k, n, _ = points.shape
+    dist, _ = point_to_polyline_distance(points.reshape(b, k * n, 2), centerlines, centerline_valid)
+    excess = (dist - tolerance_m).clamp_min(0.0).view(b, k, n)
+    has_line = centerline_valid.any(-1)[:, None, None]
+    return torch.where(has_line, excess, torch.zeros_like(excess)).mean(-1)
 
 
 def plan_collisions(
@@ -83,11 +148,14 @@ def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: Resc
     return plan_logits - penalty
 
 
-def rescore_output(out, ego_size: Tensor, config: RescoreConfig = RescoreConfig()) -> tuple[Tensor, Tensor, Tensor]:
+def rescore_output(
+    out, ego_size: Tensor, config: RescoreConfig = RescoreConfig(), lane_aware: LaneAwareConfig | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
     """Collision-aware choice on a `SparseADOutput`: (plan (B, P, 2), mode (B,), rescored logits (B, Kp)).
 
     Agents are the motion planner's instances (every confident detection, nearest first), each moved
-    along its most likely predicted mode; ego_size (B, 2) length_m, width_m."""
+    along its most likely predicted mode; ego_size (B, 2) length_m, width_m. With `lane_aware`, the
+    rescored logits then lose each mode's lane-departure cost (`LaneAwareConfig`)."""
     det, index = out.detections, out.motion_index
     futures = most_likely_trajectories(out.instance_trajs, out.instance_mode_logits)  # (B, N, T, 2)
     valid = (gather_rows(det.scores, index) >= config.agent_score_threshold) & ~gather_rows(det.padding, index)
@@ -95,6 +163,15 @@ def rescore_output(out, ego_size: Tensor, config: RescoreConfig = RescoreConfig(
     ar = torch.arange(index.shape[0], device=index.device)
     logits = out.plan_logits[ar, out.command]  # (B, Kp) the learned scores of the command's modes
     rescored = collision_aware_scores(logits, collisions, config)
+    if lane_aware is not None:
+        from envs.scene import MapElementType
+
+        m = out.map
+        centerline = (m.labels == int(MapElementType.CENTERLINE)) & ~m.padding
+        valid = centerline & (m.scores >= lane_aware.centerline_score_threshold)
+        along = path_points_at(out.command_plans, lane_aware.path_arclengths_m())
+        departure = lane_departures(along, m.points, valid, lane_aware.lane_tolerance_m)
+        rescored = rescored - lane_aware.lane_weight_per_m * departure
     mode = rescored.argmax(-1)
     plan = out.command_plans[ar, mode]
     return plan, mode, rescored

@@ -27,7 +27,7 @@ from sparsead.checkpoint import CheckpointMismatchError, check_config, load_into
 from sparsead.config import SparseADConfig, get_config
 from sparsead.memory import MemoryBank
 from sparsead.model import SparseAD, SparseADOutput
-from sparsead.plan_selection import PLAN_SELECTIONS, RescoreConfig, rescore_output
+from sparsead.plan_selection import PLAN_SELECTIONS, LaneAwareConfig, RescoreConfig, rescore_output
 
 __all__ = ["SparseADPolicy", "save_checkpoint", "CheckpointMismatchError"]
 
@@ -46,14 +46,18 @@ class SparseADPolicy:
         num_threads: int | None = None,
         detection_score_threshold: float = 0.3,
         map_score_threshold: float = 0.3,
-        plan_selection: Literal["learned", "collision-aware"] = "collision-aware",
+        plan_selection: Literal["learned", "collision-aware", "lane-aware"] = "collision-aware",
         track_birth_score: float | None = None,
+        lane_weight_per_m: float = LaneAwareConfig.lane_weight_per_m,
+        lane_tolerance_m: float = LaneAwareConfig.lane_tolerance_m,
     ):
         """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
         against SparseAD's own detections and predictions first (`collision-aware`, SparseDrive's
-        rescore; see `sparsead.plan_selection`). `track_birth_score`: the detection score above which a
+        rescore; see `sparsead.plan_selection`), or after that rescore also penalise modes that leave
+        SparseAD's own decoded centerlines (`lane-aware`). `track_birth_score`: the detection score above which a
         new track is born, in (0, 1) (None: the checkpoint config's), an inference threshold to
-        calibrate on validation seeds."""
+        calibrate on validation seeds. `lane_weight_per_m`, `lane_tolerance_m`: the `lane-aware` cost
+        (`sparsead.plan_selection.LaneAwareConfig`)."""
         if track_birth_score is not None:
             if not 0.0 < track_birth_score < 1.0:
                 raise ValueError(f"track_birth_score must be in (0, 1), got {track_birth_score}")
@@ -73,6 +77,11 @@ class SparseADPolicy:
             raise ValueError(f"plan_selection must be one of {PLAN_SELECTIONS}, not {plan_selection!r}")
         self.plan_selection = plan_selection
         self.rescore_config = RescoreConfig()
+        costs = dict(lane_weight_per_m=lane_weight_per_m, lane_tolerance_m=lane_tolerance_m)
+        negative = {k: v for k, v in costs.items() if not v >= 0.0}
+        if negative:
+            raise ValueError(f"lane-aware costs must be >= 0, got {negative}")
+        self.lane_aware_config = LaneAwareConfig(**{k: float(v) for k, v in costs.items()})
         self.memory = MemoryBank(cfg)
         self.last_output: SparseADOutput | None = None
 
@@ -114,10 +123,11 @@ class SparseADPolicy:
         batch = observation_to_batch(observation, self.device)
         with torch.inference_mode():
             out = self.model(batch, self.memory.get(1, self.device))
-            if self.plan_selection == "collision-aware":
+            if self.plan_selection != "learned":
                 # the ego's footprint only: its speed, acceleration and yaw rate are never read
                 ego_size = batch["ego_status"][:, 3:5].float()
-                plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config)
+                lanes = self.lane_aware_config if self.plan_selection == "lane-aware" else None
+                plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config, lanes)
                 out = dataclasses.replace(out, plan=plan_t, plan_mode=mode)
         plan = out.plan[0].double().cpu().numpy()
         if not np.isfinite(plan).all():  # never hand the harness a NaN; forget a poisoned memory

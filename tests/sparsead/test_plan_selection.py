@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from sparsead.plan_selection import RescoreConfig, collision_aware_scores, plan_collisions
+from sparsead.plan_selection import (
+    RescoreConfig,
+    collision_aware_scores,
+    lane_departures,
+    path_points_at,
+    plan_collisions,
+)
 
 
 def straight_plans(speeds_mps, steps=6, dt=0.5):
@@ -70,6 +76,50 @@ def test_when_every_mode_collides_the_latest_collision_wins_then_the_learned_sco
     assert collision_aware_scores(logits, hit).argmax(-1).item() == 3
 
 
+def test_lane_departure_is_the_mean_excess_beyond_the_tolerance_from_the_nearest_valid_centerline():
+    # two centerlines along x at y = 0 and y = 3.5 m; the second is invalid in the first case
+    lines = torch.zeros(1, 2, 3, 2, dtype=torch.float64)
+    lines[0, :, :, 0] = torch.tensor([0.0, 20.0, 40.0])
+    lines[0, 1, :, 1] = 3.5
+    points = torch.zeros(1, 2, 4, 2, dtype=torch.float64)
+    points[0, :, :, 0] = torch.tensor([5.0, 10.0, 15.0, 20.0])
+    points[0, 1, :, 1] = torch.tensor([0.0, 1.0, 2.0, 3.0])  # drifting left
+    only_first = lane_departures(points, lines, torch.tensor([[True, False]]), tolerance_m=0.5)
+    # mode 1: distances 0, 1, 2, 3 -> excess 0, 0.5, 1.5, 2.5 -> mean 1.125 m
+    assert torch.allclose(only_first, torch.tensor([[0.0, 1.125]], dtype=torch.float64))
+    both = lane_departures(points, lines, torch.tensor([[True, True]]), tolerance_m=0.5)
+    # with y = 3.5 m valid the last two points are 1.5 and 0.5 m from it -> excess 0, 0.5, 1.0, 0 -> 0.375
+    assert torch.allclose(both, torch.tensor([[0.0, 0.375]], dtype=torch.float64))
+    # behind the line's end the distance is to its end point: (45, 0) is 5 m from (40, 0)
+    beyond = lane_departures(torch.tensor([[[[45.0, 0.0]]]], dtype=torch.float64), lines, torch.tensor([[True, False]]), 0.5)
+    assert torch.allclose(beyond, torch.tensor([[4.5]], dtype=torch.float64))
+
+
+def test_lane_departure_is_zero_without_a_valid_centerline():
+    points = straight_plans([10.0, 5.0])
+    none = lane_departures(points, torch.zeros(1, 3, 4, 2, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.bool), 0.5)
+    assert none.shape == (1, 2) and not none.any()
+
+
+def test_path_points_do_not_depend_on_the_speed_and_go_on_past_the_path_end():
+    at = torch.tensor([5.0, 10.0, 20.0], dtype=torch.float64)
+    # 10 m/s and 2 m/s straight ahead (30 m and 6 m long), at rest, and a 45-degree path 3 * 5 m long
+    # that then stands still
+    plans = torch.cat([straight_plans([10.0, 2.0, 0.0]), torch.zeros(1, 1, 6, 2, dtype=torch.float64)], 1)
+    diagonal = torch.tensor([1.0, 1.0], dtype=torch.float64) / 2**0.5
+    plans[0, 3] = torch.stack([diagonal * min(5.0 * (k + 1), 15.0) for k in range(6)])
+    pts = path_points_at(plans, at)
+    straight = torch.stack([at, torch.zeros(3, dtype=torch.float64)], -1)
+    assert torch.allclose(pts[0, 0], straight) and torch.allclose(pts[0, 1], straight)  # the same path
+    assert torch.allclose(pts[0, 2], straight)  # no direction of its own: the ego's heading
+    assert torch.allclose(pts[0, 3], at[:, None] * diagonal)  # on along its last direction past 15 m
+    # a right-angle path: 10 m ahead then 10 m to the left; at 15 m it is 5 m up the second leg
+    corner = torch.tensor([[[[5.0, 0.0], [10.0, 0.0], [10.0, 5.0], [10.0, 10.0], [10.0, 10.0], [10.0, 10.0]]]],
+                          dtype=torch.float64)
+    assert torch.allclose(path_points_at(corner, torch.tensor([15.0, 25.0], dtype=torch.float64))[0, 0],
+                          torch.tensor([[10.0, 5.0], [10.0, 15.0]], dtype=torch.float64))
+
+
 def test_policy_option_switches_the_selection_and_rejects_an_unknown_one():
     from envs.env import ClosedLoopEnv
     from eval.policies import make_policy
@@ -79,7 +129,9 @@ def test_policy_option_switches_the_selection_and_rejects_an_unknown_one():
     env.close()
     with pytest.raises(ValueError, match="plan_selection"):
         make_policy("sparsead", plan_selection="safest")
-    for selection in ("learned", "collision-aware"):
+    with pytest.raises(ValueError, match="lane-aware costs"):
+        make_policy("sparsead", plan_selection="lane-aware", lane_weight_per_m=-1.0)
+    for selection in ("learned", "collision-aware", "lane-aware"):
         policy = make_policy("sparsead", plan_selection=selection)
         policy.reset(0)
         plan = policy.act(obs).waypoints_xy_m
