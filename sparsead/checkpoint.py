@@ -53,9 +53,10 @@ def read_config(path: str | Path) -> SparseADConfig:
     return SparseADConfig.from_json(meta[CONFIG_KEY])
 
 
-def check_config(expected: SparseADConfig, found: SparseADConfig, source: str | Path) -> None:
-    """Raise `CheckpointMismatchError` naming every differing field."""
-    diff = expected.diff(found)
+def check_config(expected: SparseADConfig, found: SparseADConfig, source: str | Path,
+                 ignore: frozenset[str] = frozenset()) -> None:
+    """Raise `CheckpointMismatchError` naming every differing field not in `ignore`."""
+    diff = {k: v for k, v in expected.diff(found).items() if k not in ignore}
     if diff:
         fields = ", ".join(f"{k} (model {a!r}, checkpoint {b!r})" for k, (a, b) in sorted(diff.items()))
         raise CheckpointMismatchError(f"{source}: checkpoint config differs from the model's in: {fields}")

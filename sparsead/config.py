@@ -118,6 +118,7 @@ class SparseADConfig:
     w_motion_cls: float = 0.2
     w_plan_reg: float = 1.0
     w_plan_cls: float = 0.5
+    plan_lateral_weight: float = 1.0  # the plan L1's lateral (ego-frame y) term relative to the longitudinal
     w_ear: float = 0.5
     ear_focal_alpha: float = 0.25  # the paper's alpha_i (same for every class here)
     w_kinematic: float = 0.2
@@ -255,6 +256,12 @@ BASE = SparseADConfig(
 )
 
 CONFIGS: dict[str, SparseADConfig] = {c.name: c for c in (TINY, SMALL, BASE)}
+
+
+def loss_fields() -> frozenset[str]:
+    """Config fields that only weight the training loss (`w_*`, `plan_lateral_weight`): a fine-tune may
+    change them, as they leave the architecture and the checkpoint's weights as they are."""
+    return frozenset(f.name for f in fields(SparseADConfig) if f.name.startswith("w_")) | {"plan_lateral_weight"}
 
 
 def get_config(name: str, **overrides: Any) -> SparseADConfig:

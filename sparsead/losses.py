@@ -71,11 +71,13 @@ def winner_takes_all(pred: Tensor, gt: Tensor, valid: Tensor) -> tuple[Tensor, T
     return ade.argmin(dim=1), ade
 
 
-def multimodal_regression_loss(pred: Tensor, logits: Tensor, gt: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+def multimodal_regression_loss(pred: Tensor, logits: Tensor, gt: Tensor, valid: Tensor,
+                               lateral_weight: float = 1.0) -> tuple[Tensor, Tensor]:
     """WTA over modes on ADE: L1 on the winner + cross-entropy of the mode score.
 
     pred (N, K, T, 2), logits (N, K), gt (N, T, 2), valid (N, T) bool -> (reg, cls) means over the
-    N rows with at least one valid step (zeros if none).
+    N rows with at least one valid step (zeros if none). `lateral_weight` multiplies the L1 of the y
+    coordinate (lateral in the ego frame); the winner is still chosen on unweighted ADE.
     """
     rows = valid.any(-1)
     if not bool(rows.any()):
@@ -85,7 +87,8 @@ def multimodal_regression_loss(pred: Tensor, logits: Tensor, gt: Tensor, valid: 
     winner, _ = winner_takes_all(pred.detach(), gt, valid)
     best = pred[torch.arange(len(winner)), winner]  # (N, T, 2)
     v = valid[..., None].to(pred.dtype)
-    reg = ((best - gt).abs() * v).sum((-1, -2)) / (2.0 * v.sum((-1, -2))).clamp_min(1.0)
+    axis = torch.tensor([1.0, lateral_weight], dtype=pred.dtype, device=pred.device)
+    reg = ((best - gt).abs() * axis * v).sum((-1, -2)) / (2.0 * v.sum((-1, -2))).clamp_min(1.0)
     cls = F.cross_entropy(logits, winner, reduction="none")
     return reg.mean(), cls.mean()
 
@@ -288,10 +291,12 @@ def planning_loss(
     command: Tensor,  # (B,) long
     gt_plan: Tensor,  # (B, P, 2)
     gt_valid: Tensor,  # (B, P) bool
+    lateral_weight: float = 1.0,
 ) -> tuple[Tensor, Tensor]:
-    """L1 on the command's winning mode (WTA on ADE) + cross-entropy of its mode score."""
+    """L1 on the command's winning mode (WTA on ADE; the lateral coordinate's L1 times
+    `lateral_weight`) + cross-entropy of its mode score."""
     ar = torch.arange(plans.shape[0], device=plans.device)
-    return multimodal_regression_loss(plans[ar, command], plan_logits[ar, command], gt_plan, gt_valid)
+    return multimodal_regression_loss(plans[ar, command], plan_logits[ar, command], gt_plan, gt_valid, lateral_weight)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -592,7 +597,8 @@ class SparseADLoss(nn.Module):
         reg, mcls = multimodal_regression_loss(out.ego_trajs[:, :, :t_ego], out.ego_mode_logits, tgt.ego_future, tgt.ego_future_valid)
         terms["ego_motion_reg"], terms["ego_motion_cls"] = cfg.w_motion_reg * reg, cfg.w_motion_cls * mcls
 
-        reg, pcls = planning_loss(out.plans, out.plan_logits, tgt.command, tgt.ego_future, tgt.ego_future_valid)
+        reg, pcls = planning_loss(out.plans, out.plan_logits, tgt.command, tgt.ego_future, tgt.ego_future_valid,
+                                  cfg.plan_lateral_weight)
         terms["plan_reg"], terms["plan_cls"] = cfg.w_plan_reg * reg, cfg.w_plan_cls * pcls
 
         bi, ni, gi = _pair_index(pairs, out.instance_ear_logits.device)

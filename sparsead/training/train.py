@@ -27,7 +27,7 @@ import torch
 
 from envs.provenance import git_commit
 from sparsead.checkpoint import load_into, read_config, read_metadata
-from sparsead.config import get_config
+from sparsead.config import get_config, loss_fields
 from envs.shards import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
@@ -185,9 +185,11 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
     if cfg.init_checkpoint is not None:
         model_cfg = read_config(cfg.init_checkpoint)
-        if cfg.model_overrides or model_cfg.name != cfg.model:
+        structural = sorted(set(cfg.model_overrides) - loss_fields())
+        if structural or model_cfg.name != cfg.model:
             raise ValueError(f"{cfg.init_checkpoint}: a fine-tune keeps the checkpoint's config "
-                             f"({model_cfg.name!r}); give no model or model options of its own")
+                             f"({model_cfg.name!r}); give no model of its own and model options only "
+                             f"for loss weights (not {structural})")
     else:
         model_cfg = get_config(cfg.model, **cfg.model_overrides)
     add_ear_labels(train_table, model_cfg)
@@ -195,6 +197,9 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     model.reseed(cfg.seed)
     if cfg.init_checkpoint is not None:
         load_into(model, cfg.init_checkpoint)  # its anchors too: the modes it was trained with
+        # loss weights changed for the fine-tune only now, so the loaded config matched the checkpoint's;
+        # the saved checkpoint records them
+        model_cfg = model.config = dataclasses.replace(model_cfg, **cfg.model_overrides)
         anchors = {**json.loads(read_metadata(cfg.init_checkpoint).get("training", "{}")).get("anchors", {}),
                    "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
                    "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}

@@ -42,6 +42,15 @@ def test_round_trip_keeps_weights_buffers_and_outputs(tmp_path, rng):
     assert (a.waypoints_xy_m == b.waypoints_xy_m).all()
 
 
+def test_a_checkpoint_fine_tuned_with_other_loss_weights_still_matches_its_config(tmp_path):
+    path = tmp_path / "tuned.safetensors"
+    save_checkpoint(SparseAD(dataclasses.replace(get_config("tiny"), plan_lateral_weight=4.0, w_collision=2.0)), path)
+    loaded = SparseADPolicy.from_checkpoint(path, expected_config="tiny")
+    assert loaded.config.plan_lateral_weight == 4.0  # what it was trained with stays recorded
+    with pytest.raises(CheckpointMismatchError, match="embed_dim"):
+        SparseADPolicy.from_checkpoint(path, expected_config="small")
+
+
 def test_mismatched_config_is_refused_naming_fields(tmp_path):
     path = tmp_path / "tiny.safetensors"
     save_checkpoint(SparseADPolicy.untrained("tiny").model, path)

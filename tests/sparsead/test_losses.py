@@ -18,6 +18,7 @@ from sparsead.losses import (
     match_detections,
     match_map,
     motion_loss,
+    multimodal_regression_loss,
     planning_loss,
     sigmoid_focal_loss,
 )
@@ -102,6 +103,16 @@ def test_motion_and_planning_losses_zero_when_a_mode_matches():
     # the other commands' modes are not supervised
     plans[:, 1] = 1e3
     assert planning_loss(plans, plan_logits, command, gt_plan, torch.ones(2, p, dtype=torch.bool))[0] == 0.0
+
+
+def test_the_lateral_weight_scales_only_the_lateral_l1():
+    # one mode, 2 steps: errors (1, 0) and (0, 2) m -> L1 (1 + 0 + 0 + 2) / 4 = 0.75; lateral x3 -> (1 + 6) / 4
+    pred = torch.tensor([[[[1.0, 0.0], [2.0, 2.0]]]])
+    gt = torch.tensor([[[0.0, 0.0], [2.0, 0.0]]])
+    valid = torch.ones(1, 2, dtype=torch.bool)
+    logits = torch.zeros(1, 1)
+    assert torch.isclose(multimodal_regression_loss(pred, logits, gt, valid)[0], torch.tensor(0.75))
+    assert torch.isclose(multimodal_regression_loss(pred, logits, gt, valid, lateral_weight=3.0)[0], torch.tensor(1.75))
 
 
 def test_ear_and_kinematic_losses():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -163,3 +165,6 @@ def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors
     assert record["init_checkpoint_sha256"] and record["anchors"]["plan_frames_per_command"] is not None
     with pytest.raises(ValueError, match="keeps the checkpoint's config"):
         train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"ego_history_query": False}}), plan_metric=l2_errors)
+    # a loss weight may change: the weights load, and the new checkpoint records the weight it was tuned with
+    reweighted = train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"plan_lateral_weight": 4.0}}), plan_metric=l2_errors)
+    assert reweighted.model.config == dataclasses.replace(base.model.config, plan_lateral_weight=4.0)
