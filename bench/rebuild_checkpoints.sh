@@ -11,10 +11,12 @@
 #   5. DAgger fine-tune, round 1: a fresh dataset of expert, DART and DAgger episodes where the base model
 #      drives, and 700 steps from the base model on it;
 #   6. round 2: the round-1 model drives the training seeds (DAgger, tagged round2, into the same dataset),
-#      and 700 steps from the round-1 model on all of it: the shipped SparseAD `small`;
-#   7. train the ego-status MLP on the expert and DART frames of stage 1.
+#      and 700 steps from the round-1 model on all of it;
+#   7. 700 more steps from the round-2 model on the same data with the plan loss's lateral term weighted
+#      4x (`plan_lateral_weight`): the shipped SparseAD `small`;
+#   8. train the ego-status MLP on the expert and DART frames of stage 1.
 # Same seeds, code and thread count -> the same validation numbers. On 2 cores, stage 5 took 33 min of
-# collection and 31 min of training, stage 6 20 and 38 min (measured), on top of stages 1-4.
+# collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min (measured), on top of stages 1-4.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/rebuild}
@@ -43,6 +45,7 @@ stage dagger $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds
     --out "$DATA"
 BASE="$OUT/sparsead-small/sparsead_small.safetensors"
 ROUND1="$OUT/finetune-1/sparsead_small.safetensors"
+ROUND2="$OUT/finetune-2/sparsead_small.safetensors"
 stage train $SPARSEAD train --config small --data "$DATA" --sources expert,dart,dagger ${FINAL_STEPS:+--steps "$FINAL_STEPS"} \
     --threads 2 --seed 0 --out "$OUT/sparsead-small" --checkpoint "$BASE"
 stage collect-finetune $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
@@ -52,8 +55,10 @@ stage finetune-1 $SPARSEAD train --config small --data "$DATA_FT" --sources expe
 stage dagger-round2 $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 --sources dagger \
     --driver sparsead --driver-checkpoint "$ROUND1" --planner-labels-on-sumo --tag round2 --out "$DATA_FT"
 stage finetune-2 $SPARSEAD train --config small --data "$DATA_FT" --sources expert,dart,dagger --init-from "$ROUND1" \
-    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-2" \
-    --checkpoint sparsead/checkpoints/sparsead_small.safetensors
+    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-2" --checkpoint "$ROUND2"
+stage finetune-lateral $SPARSEAD train --config small --data "$DATA_FT" --sources expert,dart,dagger --init-from "$ROUND2" \
+    --model-option plan_lateral_weight=4 --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 \
+    --out "$OUT/finetune-lateral" --checkpoint sparsead/checkpoints/sparsead_small.safetensors
 stage train-ego-mlp env OMP_NUM_THREADS=1 $SPARSEAD train --model ego-mlp --data "$DATA" --sources expert,dart \
     --epochs 60 --seed 0 --out "$OUT/ego-mlp" --checkpoint sparsead/checkpoints/ego_mlp.safetensors
 echo "== rebuild took $(( SECONDS / 60 )) min $(( SECONDS % 60 )) s"
