@@ -133,3 +133,30 @@ def trajectory_headings(traj: Tensor, origin: Tensor | None = None, min_step_m: 
     gathered = torch.gather(yaw, -1, last.clamp_min(0))
     yaw = torch.where(last >= 0, gathered, torch.zeros_like(yaw))
     return yaw, valid
+
+
+def point_to_polyline_distance(points: Tensor, lines: Tensor, line_valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Distance from points to the nearest segment of a set of polylines.
+
+    points (B, N, 2), lines (B, L, V, 2), line_valid (B, L) bool ->
+    (distance (B, N), direction (B, N, 2) unit vector of the nearest segment); inf if no line.
+    """
+    # keep only as many line slots as the fullest batch element has valid lines
+    n_keep = max(int(line_valid.sum(1).max()), 1) if line_valid.numel() else 1
+    order = torch.argsort((~line_valid).to(torch.int8), dim=1, stable=True)[:, :n_keep]
+    lines = torch.gather(lines, 1, order[:, :, None, None].expand(-1, -1, lines.shape[2], 2))
+    line_valid = torch.gather(line_valid, 1, order)
+    a, bb = lines[:, :, :-1], lines[:, :, 1:]  # (B, L, V-1, 2)
+    seg = bb - a
+    seg_len2 = (seg**2).sum(-1).clamp_min(1e-9)
+    pt = points[:, :, None, None]  # (B, N, 1, 1, 2)
+    tt = (((pt - a[:, None]) * seg[:, None]).sum(-1) / seg_len2[:, None]).clamp(0.0, 1.0)
+    proj = a[:, None] + tt[..., None] * seg[:, None]
+    d = (pt - proj).norm(dim=-1)  # (B, N, L, V-1)
+    real_seg = (seg_len2 > 1e-8) & line_valid[..., None]
+    d = d.masked_fill(~real_seg[:, None], float("inf"))
+    flat = d.flatten(2)
+    dist, j = flat.min(-1)
+    dirs = (seg / seg_len2.sqrt()[..., None]).flatten(1, 2)  # (B, L*(V-1), 2)
+    direction = torch.gather(dirs, 1, j[..., None].expand(-1, -1, 2))
+    return dist, direction

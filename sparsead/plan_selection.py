@@ -23,7 +23,8 @@ import torch
 from torch import Tensor
 
 from envs.geometry import boxes_overlap_near
-from sparsead.geometry import trajectory_headings
+from envs.scene import MapElementType
+from sparsead.geometry import point_to_polyline_distance, trajectory_headings
 from sparsead.layers import gather_rows
 from sparsead.motion_planner import most_likely_trajectories
 
@@ -93,8 +94,6 @@ def lane_departures(
 ) -> Tensor:
     """(B, K) mean over each mode's S points of max(0, distance to the nearest valid centerline -
     tolerance), metres; 0 for a batch element without a valid centerline."""
-    from sparsead.losses import point_to_polyline_distance
-
     b, k, n, _ = points.shape
     dist, _ = point_to_polyline_distance(points.reshape(b, k * n, 2), centerlines, centerline_valid)
     excess = (dist - tolerance_m).clamp_min(0.0).view(b, k, n)
@@ -164,8 +163,6 @@ def rescore_output(
     logits = out.plan_logits[ar, out.command]  # (B, Kp) the learned scores of the command's modes
     rescored = collision_aware_scores(logits, collisions, config)
     if lane_aware is not None:
-        from envs.scene import MapElementType
-
         m = out.map
         centerline = (m.labels == int(MapElementType.CENTERLINE)) & ~m.padding
         valid = centerline & (m.scores >= lane_aware.centerline_score_threshold)
