@@ -61,6 +61,23 @@ def route_goal_m(route_length_m: float, ego_length_m: float) -> float:
     return route_length_m - ego_length_m / 2.0 - ROUTE_END_MARGIN_M
 
 
+@dataclass(frozen=True, eq=False)
+class _TickRecord:
+    """One recorded tick, world frame; `slots` are the agents' slots in the log (first sight order)."""
+
+    time_s: float
+    ego: EgoState
+    slots: np.ndarray  # (n,) int64
+    agent_boxes: np.ndarray  # (n, 5)
+    agent_velocities_xy_mps: np.ndarray  # (n, 2)
+    lane_heading_rad: float
+    in_multiple_lanes: bool
+    speed_limit_mps: float
+    route_progress_m: float
+    simulator_collision: bool
+    ran_red_light: bool
+
+
 class EpisodeRecorder:
     """Collects ticks and builds an `EpisodeLog`; agents get a slot on first sight."""
 
@@ -68,7 +85,7 @@ class EpisodeRecorder:
         self._dt_s = dt_s
         self._route_length_m = route_length_m
         self._drivable_area = drivable_area
-        self._rows: list[tuple] = []
+        self._ticks: list[_TickRecord] = []
         self._slot_of: dict[int, int] = {}
         self._classes: list[int] = []
 
@@ -89,44 +106,50 @@ class EpisodeRecorder:
                 self._slot_of[agent_id] = len(self._slot_of)
                 self._classes.append(agent_class)
         slots = np.array([self._slot_of[i] for i in agents.ids.tolist()], dtype=np.int64)
-        self._rows.append(
-            (time_s, ego, slots, agents.boxes.copy(), agents.velocities_xy_mps.copy(), lane_heading_rad,
-             in_multiple_lanes, speed_limit_mps, route_progress_m, simulator_collision, ran_red_light)
-        )
+        self._ticks.append(_TickRecord(
+            time_s=time_s, ego=ego, slots=slots, agent_boxes=agents.boxes.copy(),
+            agent_velocities_xy_mps=agents.velocities_xy_mps.copy(), lane_heading_rad=lane_heading_rad,
+            in_multiple_lanes=in_multiple_lanes, speed_limit_mps=speed_limit_mps, route_progress_m=route_progress_m,
+            simulator_collision=simulator_collision, ran_red_light=ran_red_light,
+        ))
 
     def finish(self) -> EpisodeLog:
-        t, n = len(self._rows), len(self._slot_of)
+        ticks = self._ticks
+        t, n = len(ticks), len(self._slot_of)
         boxes = np.zeros((t, n, 5))
         velocities = np.zeros((t, n, 2))
         valid = np.zeros((t, n), dtype=bool)
-        for k, row in enumerate(self._rows):
-            slots = row[2]
-            boxes[k, slots] = row[3]
-            velocities[k, slots] = row[4]
-            valid[k, slots] = True
-        egos = [row[1] for row in self._rows]
+        for k, tick in enumerate(ticks):
+            boxes[k, tick.slots] = tick.agent_boxes
+            velocities[k, tick.slots] = tick.agent_velocities_xy_mps
+            valid[k, tick.slots] = True
+        egos = [tick.ego for tick in ticks]
         ids = np.zeros(n, dtype=np.int64)
         for agent_id, slot in self._slot_of.items():
             ids[slot] = agent_id
+
+        def series(name: str, dtype=np.float64) -> np.ndarray:
+            return np.array([getattr(tick, name) for tick in ticks], dtype=dtype)
+
         return EpisodeLog(
             dt_s=self._dt_s,
-            time_s=np.array([row[0] for row in self._rows], dtype=np.float64),
+            time_s=series("time_s"),
             ego_boxes=np.array([e.box for e in egos]).reshape(t, 5),
             ego_speed_mps=np.array([e.speed_mps for e in egos], dtype=np.float64),
             ego_acceleration_mps2=np.array([e.acceleration_mps2 for e in egos], dtype=np.float64),
             ego_yaw_rate_radps=np.array([e.yaw_rate_radps for e in egos], dtype=np.float64),
-            ego_lane_heading_rad=np.array([row[5] for row in self._rows], dtype=np.float64),
-            ego_in_multiple_lanes=np.array([row[6] for row in self._rows], dtype=bool),
-            speed_limit_mps=np.array([row[7] for row in self._rows], dtype=np.float64),
-            route_progress_m=np.array([row[8] for row in self._rows], dtype=np.float64),
+            ego_lane_heading_rad=series("lane_heading_rad"),
+            ego_in_multiple_lanes=series("in_multiple_lanes", bool),
+            speed_limit_mps=series("speed_limit_mps"),
+            route_progress_m=series("route_progress_m"),
             route_length_m=float(self._route_length_m),
             agent_ids=ids,
             agent_classes=np.array(self._classes, dtype=np.int64),
             agent_boxes=boxes,
             agent_velocities_xy_mps=velocities,
             agent_valid=valid,
-            simulator_collision=np.array([row[9] for row in self._rows], dtype=bool),
-            ran_red_light=np.array([row[10] for row in self._rows], dtype=bool),
+            simulator_collision=series("simulator_collision", bool),
+            ran_red_light=series("ran_red_light", bool),
             drivable_area=self._drivable_area,
         )
 

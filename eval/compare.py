@@ -23,27 +23,18 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.metrics.catalogue import COMPARE_EPDMS, COMPARE_OPEN_LOOP, COMPARE_PDMS, COMPARE_PERCEPTION, format_value
+
 AUDIT_METRICS = ("obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "sparse_col_avg__running_mean",
                  "obj_col_avg__per_step", "obj_box_col_avg__per_step", "sparse_col_avg__per_step")
-OPEN_LOOP_TABLE = (
-    ("l2_avg__running_mean", "L2 avg (running_mean) m"), ("l2_avg__per_step", "L2 avg (per_step) m"),
-    ("l2_3s__per_step", "L2 3s (per_step) m"), ("obj_box_col_avg__running_mean", "obj_box_col avg % (rm)"),
-    ("sparse_col_avg__running_mean", "sparse col avg % (rm)"), ("min_ade_m", "minADE m"),
-    ("miss_rate", "MR"), ("epa", "EPA"),
-)
-PERCENT = ("obj_box_col_avg__running_mean", "sparse_col_avg__running_mean")
+OPEN_LOOP_TABLE = tuple((c.key, c.header) for c in COMPARE_OPEN_LOOP)  # (key, title) from the catalogue
 # Ours beside the published code's, in the conventions table and compare.json.
 CONVENTION_METRICS = (
     "l2_avg__running_mean", "l2_avg__per_step", "l2_3s__per_step", "obj_col_avg__running_mean",
     "obj_box_col_avg__running_mean", "obj_box_col_avg__per_step", "sparse_col_avg__running_mean",
     "sparse_col_unmasked_avg__running_mean", "min_ade_m", "min_fde_m", "miss_rate", "epa",
 )
-PERCEPTION_TABLE = (
-    ("det_map", "mAP"), ("det_nds", "NDS*"), ("det_mate_m", "mATE m"), ("det_mase", "mASE"),
-    ("det_maoe_rad", "mAOE rad"), ("det_mave_mps", "mAVE m/s"), ("trk_amota", "AMOTA"), ("trk_amotp_m", "AMOTP m"),
-    ("trk_id_switches", "IDS"), ("map_mean_ap", "map AP"), ("map_ap_divider", "divider"),
-    ("map_ap_crossing", "crossing"), ("map_ap_boundary", "boundary"), ("map_ap_centerline", "centerline"),
-)
+PERCEPTION_TABLE = tuple((c.key, c.header) for c in COMPARE_PERCEPTION)
 KEY_PAIRS = (  # the correlations printed in the terminal; every pair is in compare.json and the report
     ("l2_avg__running_mean", "episode_score"), ("l2_avg__per_step", "episode_score"),
     ("obj_box_col_avg__running_mean", "collisions_at_fault"), ("sparse_col_avg__running_mean", "collisions_at_fault"),
@@ -51,11 +42,8 @@ KEY_PAIRS = (  # the correlations printed in the terminal; every pair is in comp
     ("pdms", "episode_score"), ("pdms", "collisions_at_fault"),
     ("epdms", "episode_score"), ("epdms", "collisions_at_fault"),
 )
-PSEUDO_SIM_TABLE = (("pdms", "PDMS"), ("pdms_nc", "NC"), ("pdms_dac", "DAC"), ("pdms_ttc", "TTC"),
-                    ("pdms_ep", "EP"), ("pdms_comfort", "C"))
-EPDMS_TABLE = (("epdms", "EPDMS"), ("epdms_unfiltered", "no filter"), ("epdms_nc", "NC"), ("epdms_dac", "DAC"),
-               ("epdms_ddc", "DDC"), ("epdms_tlc", "TLC"), ("epdms_ep", "EP"), ("epdms_ttc", "TTC"),
-               ("epdms_lk", "LK"), ("epdms_hc", "HC"), ("epdms_ec", "EC"))
+PSEUDO_SIM_TABLE = tuple((c.key, c.title) for c in COMPARE_PDMS)
+EPDMS_TABLE = tuple((c.key, c.title) for c in COMPARE_EPDMS)
 PERCEPTION_TABLE_WIDTH = 200  # characters: the perception table's 17 columns unsqueezed
 CONVENTIONS_BOOTSTRAP = 1000  # resamples of episodes for the interval of ours - published
 CONVENTIONS_CONFIDENCE = 0.95
@@ -317,12 +305,7 @@ def _wide(console, width: int = 160):
 
 
 def _cell(metric: str, v: float) -> str:
-    if _isnan(v):
-        return "-"
-    base = metric[: -len(_PUBLISHED)] if metric.endswith(_PUBLISHED) else metric
-    if base in PERCENT or ("col_" in base and not base.startswith("l2")):
-        return f"{100 * v:.2f}"
-    return f"{v:.3f}"
+    return format_value(metric, v)
 
 
 def print_open_loop_table(records: list[dict], console, reduction: str | None = None) -> None:
@@ -389,8 +372,7 @@ def print_perception_table(records: list[dict], console) -> None:
     for col in ("policy", "episodes", "frames", *[t for _, t in PERCEPTION_TABLE]):
         table.add_column(col, justify="left" if col == "policy" else "right")
     for policy, m in pooled.items():
-        cells = ["-" if _isnan(m[c]) else (f"{int(m[c])}" if c == "trk_id_switches" else f"{m[c]:.3f}")
-                 for c, _ in PERCEPTION_TABLE]
+        cells = [format_value(c, m[c]) for c, _ in PERCEPTION_TABLE]
         table.add_row(policy, str(m["episodes"]), str(m["frames"]), *cells)
     wide.print(table)
     wide.print(f"* {NDS_NOTE}")

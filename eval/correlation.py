@@ -35,22 +35,16 @@ from typing import Iterable, Sequence
 import numpy as np
 from scipy import stats
 
+from eval.metrics.catalogue import CORRELATION_CLOSED, CORRELATION_OPEN, find_column
+from eval.metrics.catalogue import tier_of as catalogue_tier
+
 OPEN_LOOP = "open-loop"
 CLOSED_LOOP_MODES = ("reactive", "non-reactive")
 LEVELS = ("policy", "policy_scenario")
 
-# A sensible default selection for reports and `sparsead compare` (all names exist in the records).
-DEFAULT_OPEN_METRICS = (
-    "l2_avg__running_mean", "l2_avg__per_step",
-    "obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "obj_box_col_avg__per_step",
-    "sparse_col_avg__running_mean", "sparse_col_avg__per_step", "sparse_col_unmasked_avg__running_mean",
-    "min_ade_m", "min_fde_m", "miss_rate", "epa",
-    "pdms", "epdms",  # pseudo-simulation (eval.pseudo_sim, eval.epdms), carried by the open-loop records
-)
-DEFAULT_CLOSED_METRICS = (
-    "episode_score", "driving_score", "collisions_at_fault", "collisions_total", "no_at_fault_collision",
-    "progress", "route_completion", "ttc_within_bound", "comfort",
-)
+# The default selection for reports and `sparsead compare` (eval.metrics.catalogue's correlation views).
+DEFAULT_OPEN_METRICS = tuple(c.key for c in CORRELATION_OPEN)
+DEFAULT_CLOSED_METRICS = tuple(c.key for c in CORRELATION_CLOSED)
 
 _NAN_CI = (math.nan, math.nan)
 _MATRIX_MAX_N = 3000  # above this many pairs the bootstrap loops over replicates instead
@@ -284,8 +278,10 @@ HEADLINE_CLOSED_METRICS = ("episode_score", "collisions_at_fault")
 
 
 def tier_of(metric: str) -> str:
-    """Which tier a predictor belongs to: the pseudo-simulation's PDMS and EPDMS columns, or open loop."""
-    return "pseudo-simulation" if metric.startswith(("pdms", "epdms")) else "open loop"
+    """Which tier a predictor belongs to, as the headline prints it: its catalogue tier (pseudo-simulation,
+    or open loop for the open-loop and perception columns and any undeclared one)."""
+    col = find_column(metric)
+    return "pseudo-simulation" if col is not None and catalogue_tier(metric) == "pseudo_simulation" else "open loop"
 
 
 def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLINE_CLOSED_METRICS,

@@ -47,12 +47,12 @@ from envs.observation import ObservationConfig
 from envs.scene import MapElementType, MapPolyline, StaticMap, TrafficLight
 from eval.metrics.closed_loop import Comfort, DrivableAreaCompliance, NoAtFaultCollisions, TimeToCollision
 from eval.metrics.closed_loop.driving_direction import DrivingDirectionCompliance
+from eval.metrics.spec import Column, MetricSpec
 
 MULTIPLIERS = ("nc", "dac", "ddc", "tlc")
 WEIGHTS = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}  # NAVSIM v2 (pdm_scorer.yaml)
 EPDMS_TERMS = (*MULTIPLIERS, *WEIGHTS)
 HUMAN_FILTERED = ("nc", "dac", "ddc", "tlc", "ttc", "lk")  # the terms the human can score 0 on
-EPDMS_COLUMNS = ("epdms", "epdms_unfiltered", *(f"epdms_{t}" for t in EPDMS_TERMS))
 
 PROGRESS_DISTANCE_THRESHOLD_M = 5.0  # NAVSIM's small-progress rule
 LANE_HALF_WIDTH_M = 1.75  # the observation carries no lane widths: a lane's strip is its centreline +- this
@@ -102,6 +102,18 @@ EPDMS_CHOICES = {
           "unit's acceleration magnitude, jerk, yaw rate and yaw acceleration, each slice filtered on its own; "
           "bounds 0.7 / 0.5 / 0.1 / 0.1 (NAVSIM's; its filter windows differ)",
 }
+
+TERM_TITLES = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "tlc": "TLC", "ep": "EP", "ttc": "TTC", "lk": "LK", "hc": "HC",
+               "ec": "EC"}
+SPEC = MetricSpec(
+    name="epdms",
+    tier="pseudo_simulation",
+    columns=(Column("epdms", "EPDMS"), Column("epdms_unfiltered", "no filter"),
+             *(Column(f"epdms_{t}", TERM_TITLES[t]) for t in EPDMS_TERMS)),
+    depends_on=("plan", "expert log", "observation map"),
+    choices=EPDMS_CHOICES,
+)
+EPDMS_COLUMNS = tuple(c.key for c in SPEC.columns)
 
 
 @dataclass(frozen=True, eq=False)

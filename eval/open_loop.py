@@ -83,6 +83,8 @@ from eval.pseudo_sim import PSEUDO_SIM_CHOICES, PSEUDO_SIM_COLUMNS, pseudo_sim_c
 from eval.pseudo_sim import score_plans as score_pseudo_plans
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, validate_waypoints
 from eval.metrics.open_loop import (
+    MOTION_SPEC,
+    PLAN_SPECS,
     CONVENTION_CHOICES,
     MOTION_CONVENTION_CHOICES,
     MOTION_MATCHING,
@@ -99,7 +101,8 @@ from eval.metrics.open_loop import (
     occupancy_collision_sums,
     sparse_collision_flags,
 )
-from eval.metrics.open_loop.common import PER_STEP, RUNNING_MEAN
+from eval.metrics.open_loop.common import HORIZON_CONVENTIONS as CONVENTIONS
+from eval.metrics.open_loop.common import HORIZONS, PUBLISHED_SUFFIX
 from eval.metrics.open_loop.conventions import gt_masked, sample_valid
 from eval.metrics.perception import (
     PERCEPTION_COLUMNS,
@@ -111,20 +114,18 @@ from eval.metrics.perception import (
 )
 
 OPEN_LOOP_AGENTS = "open-loop"  # the `agents` field of an open-loop record (closed loop: reactive / replay)
-CONVENTIONS = (PER_STEP, RUNNING_MEAN)
-HORIZONS = ("1s", "2s", "3s", "avg")
 OCCUPANCY_CLASSES = (AgentClass.VEHICLE, AgentClass.PEDESTRIAN, AgentClass.CYCLIST)
 REPLAYABLE_SOURCES = ("expert",)
 
-_PLAN_METRICS = ("l2", "obj_col", "obj_box_col", "sparse_col", "sparse_col_unmasked")
+_PLAN_METRICS = tuple(spec.name for spec in PLAN_SPECS)
 _AUDIT_METRICS = ("obj_col", "obj_box_col", "sparse_col")
-MOTION_COLUMNS = ("min_ade_m", "min_fde_m", "miss_rate", "epa")
-PUBLISHED_SUFFIX = "__published"  # column suffix of the published code's convention
+MOTION_COLUMNS = tuple(c.key for c in MOTION_SPEC.columns if not c.key.endswith(PUBLISHED_SUFFIX))
 PLAN_CONVENTIONS = {"": OURS, PUBLISHED_SUFFIX: PUBLISHED}  # column suffix -> planning convention
 MOTION_CONVENTIONS_BY_SUFFIX = {"": MOTION_OURS, PUBLISHED_SUFFIX: MOTION_PUBLISHED}
 
 
 def _columns(metrics, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
+    """Every metric's `horizon_column_keys`, convention by convention (the records' column order)."""
     return tuple(f"{prefix}{m}_{h}__{c}{suffix}" for c in CONVENTIONS for m in metrics for h in HORIZONS)
 
 

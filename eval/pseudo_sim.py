@@ -48,6 +48,7 @@ from envs.scene import EgoState
 from envs.sumo.kinematics import BicycleState, bicycle_step
 from eval.epdms import EPDMS_CHOICES, EPDMS_COLUMNS, ExtendedScore, FrameMap, epdms_columns, score_extended
 from eval.metrics.closed_loop import Comfort, DrivableAreaCompliance, NoAtFaultCollisions, TimeToCollision
+from eval.metrics.spec import Column, MetricSpec
 
 PLAN_HORIZON_S = 3.0
 PROGRESS_DISTANCE_THRESHOLD_M = 5.0  # NAVSIM's small-progress rule
@@ -55,9 +56,8 @@ NEAR_AGENT_M = 100.0  # agents never this close to the simulated ego are left ou
 PATH_HORIZONS = 2  # progress is measured along the expert's path over this many horizons from the frame on
 WEIGHTS = {"ttc": 5.0, "ep": 5.0, "comfort": 2.0}  # NAVSIM v1 (METRICS.md)
 PDMS_TERMS = ("nc", "dac", "ttc", "ep", "comfort")
-PSEUDO_SIM_COLUMNS = ("pdms", *(f"pdms_{t}" for t in PDMS_TERMS), "pdms_frames", *EPDMS_COLUMNS)
 
-PSEUDO_SIM_CHOICES = {
+PDMS_CHOICES = {
     "formula": "PDMS = NC * DAC * (5 TTC + 5 EP + 2 C) / 12 per frame (NAVSIM v1), the episode's mean over its "
                "scored frames; the terms' columns are their means",
     "horizon_s": f"{PLAN_HORIZON_S:g} (the plan's own; NAVSIM 4 s; frames without {PLAN_HORIZON_S:g} s of log after "
@@ -72,8 +72,18 @@ PSEUDO_SIM_CHOICES = {
     "nc_lateral": "a lateral strike is at fault when an ego corner is off the drivable area (no lane assignment for "
                   "the simulated ego); agents overlapping the ego at the frame's tick are ignored",
     "units": "NC, DAC, TTC and comfort by the closed-loop metric units on the simulated stretch",
-    "epdms": EPDMS_CHOICES,
 }
+PDMS_TERM_TITLES = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C"}
+SPEC = MetricSpec(
+    name="pdms",
+    tier="pseudo_simulation",
+    columns=(Column("pdms", "PDMS"), *(Column(f"pdms_{t}", PDMS_TERM_TITLES[t]) for t in PDMS_TERMS),
+             Column("pdms_frames", "frames", unit="count", aggregation="sum")),
+    depends_on=("plan", "expert log"),
+    choices=PDMS_CHOICES,
+)
+PSEUDO_SIM_COLUMNS = (*(c.key for c in SPEC.columns), *EPDMS_COLUMNS)
+PSEUDO_SIM_CHOICES = {**PDMS_CHOICES, "epdms": EPDMS_CHOICES}  # written into compare.json
 
 
 @dataclass(frozen=True)

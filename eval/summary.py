@@ -8,20 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.metrics.catalogue import SUMMARY_TABLE, aggregated
 from eval.store import atomic_write_text
 
-# Closed-loop metric columns averaged in summaries (names as in METRICS.md / eval.metrics).
-MEAN_METRICS = (
-    "episode_score", "no_at_fault_collision", "drivable_area_compliance", "driving_direction_compliance",
-    "making_progress", "progress", "ttc_within_bound", "speed_limit_compliance", "comfort",
-    "route_completion", "driving_score", "collisions_per_km",
-)
-SUM_METRICS = ("collisions_total", "collisions_at_fault", "red_light_violations")
-TABLE_COLUMNS = (
-    ("episode_score", "score"), ("collisions_at_fault", "at-fault"), ("collisions_total", "coll."),
-    ("progress", "progress"), ("route_completion", "route"), ("driving_score", "drive"),
-    ("comfort", "comfort"), ("ttc_within_bound", "TTC"), ("drivable_area_compliance", "drivable"),
-)
+# Closed-loop columns by their declared aggregation (eval.metrics.catalogue).
+MEAN_METRICS = aggregated("mean")
+SUM_METRICS = aggregated("sum")
 
 
 def _aggregate(records: list[dict]) -> dict:
@@ -100,21 +92,16 @@ def print_table(summary: dict, policies: list[str], console=None, agents: str = 
     table.add_column("family")
     table.add_column("n", justify="right")
     table.add_column("failed", justify="right")
-    for _, title in TABLE_COLUMNS:
-        table.add_column(title, justify="right")
+    for col in SUMMARY_TABLE:
+        table.add_column(col.title, justify="right")
     for policy in policies:
         if policy not in summary["per_policy"]:
             continue
         rows = list(summary["per_family"][policy].items()) + [("ALL", summary["per_policy"][policy])]
         for family, agg in rows:
-            cells = [_fmt(agg[name], name) for name, _ in TABLE_COLUMNS]
+            cells = [col.format(agg[col.key]) for col in SUMMARY_TABLE]
             style = "bold" if family == "ALL" else None
             table.add_row(policy, family, str(agg["episodes"]), str(agg["failed"]), *cells, style=style)
         table.add_section()
     console.print(table)
 
-
-def _fmt(value: float, name: str) -> str:
-    if value is None or _isnan(value):
-        return "-"
-    return f"{int(value)}" if name in SUM_METRICS else f"{value:.3f}"

@@ -9,6 +9,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP
+from eval.metrics.catalogue import find_column
 
 
 MODE_TITLES = {"reactive": "reactive agents", "non-reactive": "non-reactive agents (log replay)",
@@ -68,14 +69,10 @@ def _isnan(value: Any) -> bool:
 
 
 def _scale(metric: str) -> tuple[float, str]:
-    """Display factor and unit of a metric (open-loop collision rates in %, as papers print them)."""
-    if "col_" in metric and not metric.startswith("collisions"):
-        return 100.0, "%"
-    if metric.startswith("l2_") or metric.endswith("_m"):
-        return 1.0, "m"
-    if metric.endswith("_s"):
-        return 1.0, "s"
-    return 1.0, ""
+    """Display factor and unit of a metric, as its catalogue column declares them (open-loop collision rates
+    in %, as papers print them); an undeclared key has neither."""
+    col = find_column(metric)
+    return (col.display_factor, col.unit) if col is not None else (1.0, "")
 
 
 def _fmt(value: Any, digits: int = 3, factor: float = 1.0) -> str:

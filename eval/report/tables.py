@@ -6,6 +6,7 @@ import math
 
 from eval.compare import convention_rows, parse_accum, pooled_value
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP
+from eval.metrics.catalogue import REPORT_PERCEPTION, column, format_value
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _fmt, _heat, _isnan, _kv_table, _mean, _meta_value, _metric_header, _num, _ok, _p, _scale, _short, _wrap
 
 
@@ -16,11 +17,10 @@ OPEN_COLUMNS = (
 )
 
 
-CLOSED_COLUMNS = (
-    ("episode_score", "score", "mean"), ("collisions_at_fault", "at-fault", "coll. / ep"),
-    ("progress", "progress", "vs expert"), ("route_completion", "route", "completion"),
-    ("driving_score", "driving", "score"),
-)
+CLOSED_COLUMNS = tuple((c.key, c.title, sub) for c, sub in zip(
+    (column("episode_score"), column("collisions_at_fault"), column("progress"), column("route_completion"),
+     column("driving_score")),
+    ("mean", "coll. / ep", "vs expert", "completion", "score")))
 
 
 # The open-loop detail tables, one per L2 / collision convention: (prefix, header) x horizons.
@@ -38,18 +38,11 @@ CONVENTIONS = (("per_step", "UniAD: the error at exactly 1, 2, 3 s"),
                ("running_mean", "ST-P3 / VAD / SparseDrive: the mean over the waypoints up to 1, 2, 3 s"))
 
 
-LEADERBOARD_PERCEPTION = (("det_map", "det mAP"), ("map_mean_ap", "map AP"))  # pooled per policy
+LEADERBOARD_PERCEPTION = tuple((c, f"det {column(c).title}" if c.startswith("det_") else column(c).title)
+                               for c in ("det_map", "map_mean_ap"))  # pooled per policy
 
 
-PERCEPTION_DETAIL = (
-    ("det_map", "mAP"), ("det_nds", "NDS*"), ("det_mate_m", "mATE m"), ("det_mase", "mASE"),
-    ("det_maoe_rad", "mAOE rad"), ("det_mave_mps", "mAVE m/s"), ("det_ap_vehicle", "AP vehicle"),
-    ("det_ap_pedestrian", "AP pedestrian"), ("det_ap_cyclist", "AP cyclist"), ("det_ap_static", "AP static"),
-    ("trk_amota", "AMOTA"), ("trk_amotp_m", "AMOTP m"), ("trk_id_switches", "IDS"), ("map_mean_ap", "map AP"),
-    ("map_ap_divider", "divider"), ("map_ap_crossing", "crossing"), ("map_ap_boundary", "boundary"),
-    ("map_ap_centerline", "centerline"), ("map_ap_0p5m", "AP 0.5 m"), ("map_ap_1p0m", "AP 1.0 m"),
-    ("map_ap_1p5m", "AP 1.5 m"),
-)
+PERCEPTION_DETAIL = tuple((c.key, c.header) for c in REPORT_PERCEPTION)
 
 
 CHOICE_KEYS = ("open_loop_choices", "perception_choices")  # meta keys shown in their own section
@@ -206,8 +199,7 @@ def _perception(perception: dict, policies: list[str]) -> str:
         m = perception[p]
         cells = [f"<td class='name'>{_e(p)}</td><td class='num'>{_e(m.get('episodes', 0))}</td>"
                  f"<td class='num'>{_e(m.get('frames', 0))}</td>"]
-        cells += [f"<td class='num'>{_fmt(m.get(c), 0 if c == 'trk_id_switches' else 3)}</td>"
-                  for c, _ in PERCEPTION_DETAIL]
+        cells += [f"<td class='num'>{format_value(c, m.get(c), DASH)}</td>" for c, _ in PERCEPTION_DETAIL]
         body.append("<tr>" + "".join(cells) + "</tr>")
     return (f"<p class='note'>* {_e(NDS_NOTE)}.</p><div class='scroll'><table><thead><tr>{head}</tr></thead>"
             f"<tbody>{''.join(body)}</tbody></table></div>")

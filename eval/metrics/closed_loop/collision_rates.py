@@ -9,6 +9,7 @@ import numpy as np
 
 from envs.episode_log import EpisodeLog
 from eval.metrics.closed_loop.collisions import CollisionsResult
+from eval.metrics.spec import Column, MetricSpec
 
 METRES_PER_KM = 1000.0
 
@@ -38,3 +39,19 @@ class CollisionRates:
         return CollisionRatesResult(
             distance_driven_m=driven_m, collisions_per_km=float(per_km), time_to_first_collision_s=float(first_s)
         )
+
+
+SPEC = MetricSpec(
+    name=CollisionRates.name,
+    tier="closed_loop",
+    columns=(
+        Column("collisions_per_km", "coll. / km", unit="1/km"),
+        Column("time_to_first_collision_s", "first coll.", unit="s", aggregation=None),
+        Column("distance_driven_m", "driven", unit="m", aggregation=None),
+    ),
+    depends_on=("ego_boxes", "time_s"),
+    choices={
+        "collisions_per_km": "all collision events / (ego centre path length / 1000); NaN if the ego did not move",
+        "time_to_first_collision": "seconds from the first tick to the first collision event; NaN without one",
+    },
+)

@@ -18,8 +18,9 @@ import numpy as np
 from envs.episode_log import EpisodeLog
 from envs.geometry import boxes_overlap
 from envs.scene import AgentClass
-from eval.metrics.closed_loop.common import STOPPED_SPEED_MPS, ego_agent_overlaps, is_behind
+from eval.metrics.closed_loop.common import COMMON_CHOICES, STOPPED_SPEED_MPS, ego_agent_overlaps, is_behind
 from eval.metrics.closed_loop.drivable_area import corner_outside_distance_m
+from eval.metrics.spec import Column, MetricSpec
 
 # nuPlan allowances: the multiplier is prod over groups of max(0, 1 - n_at_fault / (allowed + 1)).
 ALLOWED_AT_FAULT_VRU = 0  # pedestrians and cyclists: first one gives 0
@@ -134,3 +135,30 @@ class NoAtFaultCollisions:
             num_at_fault_static=num_static,
             no_at_fault_collision=multiplier,
         )
+
+
+SPEC = MetricSpec(
+    name=NoAtFaultCollisions.name,
+    tier="closed_loop",
+    columns=(
+        Column("no_at_fault_collision", "no at-fault coll."),
+        Column("collisions_total", "coll.", unit="count", aggregation="sum"),
+        Column("collisions_at_fault", "at-fault", unit="count", aggregation="sum"),
+    ),
+    depends_on=("ego_boxes", "ego_speed_mps", "ego_in_multiple_lanes", "agent_boxes", "agent_velocities_xy_mps",
+                "agent_valid", "agent_classes", "drivable_area"),
+    choices={
+        **COMMON_CHOICES,
+        "reversing_ego": "no mirroring for a reversing ego: its body front stays the front, so reversing into a "
+        "stopped agent is STOPPED_TRACK (at fault) and into a moving agent behind ACTIVE_REAR (not at fault), "
+        "as nuPlan classifies it",
+        "collision_event": "one event per agent per episode, at the first tick its box overlaps or touches the ego box",
+        "front_collision": "ego front edge = zero-length box from the front-left to the front-right corner, "
+        "tested with boxes_overlap (touching counts)",
+        "off_drivable_for_lateral": "a lateral strike is at fault if ego_in_multiple_lanes or any ego corner is "
+        "outside the drivable area (distance > 0) at that tick",
+        "static_at_fault": f"at-fault static collisions: max(0, 1 - n / {ALLOWED_AT_FAULT_STATIC + 1}), 0.5 for the "
+        "first, 0 from the second (nuPlan max_violation_threshold_object = 1)",
+        "cyclist_group": "cyclists count as vulnerable road users for the at-fault multiplier (nuPlan BICYCLE)",
+    },
+)

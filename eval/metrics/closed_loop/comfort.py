@@ -20,6 +20,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from envs.episode_log import EpisodeLog
+from eval.metrics.spec import Column, MetricSpec
 
 SAVGOL_WINDOW_TICKS = 15
 SAVGOL_POLYORDER = 2
@@ -123,3 +124,18 @@ class Comfort:
         }
         failed = tuple(name for name, ok in within.items() if not ok)
         return ComfortResult(comfort=float(not failed), failed_bounds=failed, series=s)
+
+
+SPEC = MetricSpec(
+    name=Comfort.name,
+    tier="closed_loop",
+    columns=(Column("comfort", "comfort"),),
+    depends_on=("ego_speed_mps", "ego_boxes", "dt_s"),
+    choices={
+        "comfort_derivatives": f"Savitzky-Golay polyorder {SAVGOL_POLYORDER}, window {SAVGOL_WINDOW_TICKS} ticks "
+        "(or the largest odd window <= T), deriv 1, delta dt; longitudinal acceleration from the signed speed, "
+        "yaw rate from the unwrapped box yaw, lateral acceleration = speed x yaw rate; yaw acceleration and "
+        "longitudinal jerk differentiate the smoothed series; jerk = |d/dt of the body-frame (lon, lat) "
+        "acceleration vector| (nuPlan: d|a|/dt); episodes under 3 ticks are comfortable by default",
+    },
+)

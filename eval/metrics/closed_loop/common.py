@@ -42,3 +42,13 @@ def ego_velocity_xy_mps(log: EpisodeLog) -> np.ndarray:
     """(T, 2) world-frame ego velocity: signed speed along the box heading."""
     yaw = log.ego_boxes[:, 2]
     return log.ego_speed_mps[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)
+
+
+COMMON_CHOICES: dict[str, str] = {  # the nuPlan conventions shared by the collision and TTC metrics
+    "stopped_threshold": f"ego and agents are stopped at |speed| <= {STOPPED_SPEED_MPS} m/s (nuPlan: 0.05 "
+    "for the ego, 0.005 for tracks); STATIC agents are always stopped; the signed ego speed is taken in "
+    "absolute value, so a reversing ego is moving",
+    "rear_axle": f"rear axle = box centre moved back by {REAR_AXLE_BACK_FRACTION:g} x length",
+    "agent_behind": "agent centre behind the ego when the ray rear axle -> agent centre is more than "
+    f"{np.degrees(BEHIND_MIN_ANGLE_RAD):.0f} deg off the ego heading (nuPlan is_agent_behind)",
+}

@@ -10,6 +10,7 @@ import shapely
 
 from envs.episode_log import EpisodeLog
 from envs.geometry import box_corners
+from eval.metrics.spec import Column, MetricSpec
 
 MAX_OUTSIDE_DRIVABLE_M = 0.3  # METRICS.md
 
@@ -43,3 +44,14 @@ class DrivableAreaCompliance:
             max_outside_m=worst_m,
             outside_m_per_tick=outside_m,
         )
+
+
+SPEC = MetricSpec(
+    name=DrivableAreaCompliance.name,
+    tier="closed_loop",
+    columns=(
+        Column("drivable_area_compliance", "drivable"),
+        Column("max_outside_drivable_m", "max outside", unit="m", aggregation=None),
+    ),
+    depends_on=("ego_boxes", "drivable_area"),
+)

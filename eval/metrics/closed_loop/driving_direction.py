@@ -8,6 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from envs.episode_log import EpisodeLog
+from eval.metrics.spec import Column, MetricSpec
 
 WINDOW_S = 1.0  # METRICS.md
 FULL_SCORE_MAX_WRONG_WAY_M = 2.0  # <= this in every window scores 1
@@ -55,3 +56,19 @@ class DrivingDirectionCompliance:
         else:
             score = 0.0
         return DrivingDirectionResult(compliance=score, max_wrong_way_m=worst_m, wrong_way_m_per_step=wrong_m)
+
+
+SPEC = MetricSpec(
+    name=DrivingDirectionCompliance.name,
+    tier="closed_loop",
+    columns=(
+        Column("driving_direction_compliance", "direction"),
+        Column("max_wrong_way_m_per_1s", "max wrong way", unit="m", aggregation=None),
+    ),
+    depends_on=("ego_boxes", "ego_lane_heading_rad", "dt_s"),
+    choices={
+        "driving_direction_window": f"a {WINDOW_S:g} s window = round(window / dt) tick-to-tick "
+        "steps; only the negative part of each step projected on the lane heading at its first tick counts "
+        f"(no lane: 0); <= {FULL_SCORE_MAX_WRONG_WAY_M:g} m -> 1, <= {HALF_SCORE_MAX_WRONG_WAY_M:g} m -> 0.5, else 0",
+    },
+)

@@ -8,6 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from envs.episode_log import EpisodeLog
+from eval.metrics.spec import Column, MetricSpec
 
 MIN_PROGRESS_M = 2.0  # both ego and expert progress are clamped up to this
 MAKING_PROGRESS_MIN_RATIO = 0.2  # METRICS.md
@@ -43,3 +44,23 @@ class Progress:
             making_progress=float(ratio >= self.making_progress_min_ratio),
             route_completion=completion,
         )
+
+
+SPEC = MetricSpec(
+    name=Progress.name,
+    tier="closed_loop",
+    columns=(
+        Column("making_progress", "making progress"),
+        Column("progress", "progress"),
+        Column("route_completion", "route"),
+        Column("ego_progress_m", "ego progress", unit="m", aggregation=None),
+    ),
+    depends_on=("route_progress_m", "route_length_m", "ego_boxes"),
+    choices={
+        "expert_progress_none": "expert_progress_m=None uses the ego's own progress, so progress = 1",
+        "progress_clamp": f"progress = min(1, max(ego, {MIN_PROGRESS_M:g} m) / max(expert, "
+        f"{MIN_PROGRESS_M:g} m)), ego = route_progress_m[-1] - route_progress_m[0]",
+        "route_completion": "clip(ego progress / (route goal - route_progress_m[0]), 0, 1), the goal being where the "
+        "ego's front is 1 m short of the route's end (where the episode ends); 1 if no route is left",
+    },
+)

@@ -11,16 +11,16 @@ from dataclasses import asdict, dataclass
 
 from envs.episode_log import EpisodeLog
 from envs.scene import AgentClass
-from eval.metrics.closed_loop import common, driving_direction, progress, speed_limit, ttc
 from eval.metrics.closed_loop.collision_rates import CollisionRates
-from eval.metrics.closed_loop.collisions import ALLOWED_AT_FAULT_STATIC, NoAtFaultCollisions
-from eval.metrics.closed_loop.comfort import SAVGOL_POLYORDER, SAVGOL_WINDOW_TICKS, Comfort
+from eval.metrics.closed_loop.collisions import NoAtFaultCollisions
+from eval.metrics.closed_loop.comfort import Comfort
 from eval.metrics.closed_loop.drivable_area import DrivableAreaCompliance
 from eval.metrics.closed_loop.driving_direction import DrivingDirectionCompliance
 from eval.metrics.closed_loop.progress import Progress
 from eval.metrics.closed_loop.red_light import RedLightViolations
 from eval.metrics.closed_loop.speed_limit import SpeedLimitCompliance
 from eval.metrics.closed_loop.ttc import TimeToCollision
+from eval.metrics.spec import Column, MetricSpec
 
 MULTIPLIERS = ("no_at_fault_collision", "drivable_area_compliance", "driving_direction_compliance", "making_progress")
 TERM_WEIGHTS = {"progress": 5.0, "ttc_within_bound": 5.0, "speed_limit_compliance": 4.0, "comfort": 2.0}
@@ -31,53 +31,6 @@ COLLISION_PENALTY = {  # CARLA leaderboard infraction coefficients
     AgentClass.STATIC: 0.65,
 }
 RED_LIGHT_PENALTY = 0.7
-
-METRIC_CHOICES: dict[str, str] = {
-    "stopped_threshold": f"ego and agents are stopped at |speed| <= {common.STOPPED_SPEED_MPS} m/s (nuPlan: 0.05 "
-    "for the ego, 0.005 for tracks); STATIC agents are always stopped; the signed ego speed is taken in "
-    "absolute value, so a reversing ego is moving",
-    "rear_axle": f"rear axle = box centre moved back by {common.REAR_AXLE_BACK_FRACTION:g} x length",
-    "agent_behind": "agent centre behind the ego when the ray rear axle -> agent centre is more than "
-    f"{math.degrees(common.BEHIND_MIN_ANGLE_RAD):.0f} deg off the ego heading (nuPlan is_agent_behind)",
-    "reversing_ego": "no mirroring for a reversing ego: its body front stays the front, so reversing into a "
-    "stopped agent is STOPPED_TRACK (at fault) and into a moving agent behind ACTIVE_REAR (not at fault), "
-    "as nuPlan classifies it",
-    "collision_event": "one event per agent per episode, at the first tick its box overlaps or touches the ego box",
-    "front_collision": "ego front edge = zero-length box from the front-left to the front-right corner, "
-    "tested with boxes_overlap (touching counts)",
-    "off_drivable_for_lateral": "a lateral strike is at fault if ego_in_multiple_lanes or any ego corner is "
-    "outside the drivable area (distance > 0) at that tick",
-    "static_at_fault": f"at-fault static collisions: max(0, 1 - n / {ALLOWED_AT_FAULT_STATIC + 1}), 0.5 for the "
-    "first, 0 from the second (nuPlan max_violation_threshold_object = 1)",
-    "cyclist_group": "cyclists count as vulnerable road users for the at-fault multiplier (nuPlan BICYCLE)",
-    "driving_direction_window": f"a {driving_direction.WINDOW_S:g} s window = round(window / dt) tick-to-tick "
-    "steps; only the negative part of each step projected on the lane heading at its first tick counts "
-    f"(no lane: 0); <= {driving_direction.FULL_SCORE_MAX_WRONG_WAY_M:g} m -> 1, "
-    f"<= {driving_direction.HALF_SCORE_MAX_WRONG_WAY_M:g} m -> 0.5, else 0",
-    "expert_progress_none": "expert_progress_m=None uses the ego's own progress, so progress = 1",
-    "progress_clamp": f"progress = min(1, max(ego, {progress.MIN_PROGRESS_M:g} m) / max(expert, "
-    f"{progress.MIN_PROGRESS_M:g} m)), ego = route_progress_m[-1] - route_progress_m[0]",
-    "route_completion": "clip(ego progress / (route goal - route_progress_m[0]), 0, 1), the goal being where the ego's "
-                        "front is 1 m short of the route's end (where the episode ends); 1 if no route is left",
-    "ttc_projection": f"steps {ttc.TTC_STEP_S:g} .. {ttc.TTC_HORIZON_S:g} s inclusive, at every tick; ego along "
-    "its heading at its signed speed, agents with their velocity vectors; skips ticks with a stopped ego, "
-    "agents overlapping the ego at the tick (no TTC = 0 at collisions) and agents behind; not restricted to "
-    "agents ahead; min_ttc_s = inf when nothing is projected to collide",
-    "speed_limit": "rectangle rule, each tick stands for dt, duration = T * dt; normaliser "
-    f"{speed_limit.OVERSPEED_NORMALISER_MPS} m/s; |speed| against the limit; a NaN limit never counts",
-    "comfort_derivatives": f"Savitzky-Golay polyorder {SAVGOL_POLYORDER}, window {SAVGOL_WINDOW_TICKS} ticks "
-    "(or the largest odd window <= T), deriv 1, delta dt; longitudinal acceleration from the signed speed, "
-    "yaw rate from the unwrapped box yaw, lateral acceleration = speed x yaw rate; yaw acceleration and "
-    "longitudinal jerk differentiate the smoothed series; jerk = |d/dt of the body-frame (lon, lat) "
-    "acceleration vector| (nuPlan: d|a|/dt); episodes under 3 ticks are comfortable by default",
-    "cyclist_penalty": "CARLA-style driving score: a cyclist collision takes the vehicle penalty "
-    f"{COLLISION_PENALTY[AgentClass.CYCLIST]:.2f}",
-    "driving_score_collisions": "every collision event multiplies the driving score, at fault or not",
-    "red_light": f"violations = rising edges of ran_red_light (set at the first tick counts), x{RED_LIGHT_PENALTY} "
-    "each in the driving score",
-    "collisions_per_km": "all collision events / (ego centre path length / 1000); NaN if the ego did not move",
-    "time_to_first_collision": "seconds from the first tick to the first collision event; NaN without one",
-}
 
 
 @dataclass(frozen=True)
@@ -155,6 +108,17 @@ def score_episode(log: EpisodeLog, expert_progress_m: float | None) -> EpisodeSc
     )
 
 
-def compute_closed_loop_metrics(log: EpisodeLog, expert_progress_m: float | None) -> dict[str, float]:
-    """Flat dict of `EpisodeScore`'s fields (the run summary's closed-loop columns)."""
-    return score_episode(log, expert_progress_m).as_dict()
+SPEC = MetricSpec(
+    name="episode_score",
+    tier="closed_loop",
+    columns=(Column("episode_score", "score"), Column("driving_score", "drive")),
+    depends_on=("the other closed-loop metrics' results",),
+    choices={
+        "episode_score": f"prod of {', '.join(MULTIPLIERS)} x the weighted mean of "
+        + ", ".join(f"{k} ({w:g})" for k, w in TERM_WEIGHTS.items()),
+        "cyclist_penalty": "CARLA-style driving score: a cyclist collision takes the vehicle penalty "
+        f"{COLLISION_PENALTY[AgentClass.CYCLIST]:.2f}",
+        "driving_score_collisions": "every collision event multiplies the driving score, at fault or not",
+        "driving_score_red_light": f"x{RED_LIGHT_PENALTY} per red-light violation in the driving score",
+    },
+)

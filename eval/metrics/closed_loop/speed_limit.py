@@ -8,6 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from envs.episode_log import EpisodeLog
+from eval.metrics.spec import Column, MetricSpec
 
 OVERSPEED_NORMALISER_MPS = 2.23  # METRICS.md (nuPlan's 5 mph)
 
@@ -33,3 +34,15 @@ class SpeedLimitCompliance:
         return SpeedLimitResult(
             compliance=score, overspeed_integral_m=integral_m, max_overspeed_mps=float(over_mps.max())
         )
+
+
+SPEC = MetricSpec(
+    name=SpeedLimitCompliance.name,
+    tier="closed_loop",
+    columns=(Column("speed_limit_compliance", "speed limit"),),
+    depends_on=("ego_speed_mps", "speed_limit_mps", "dt_s"),
+    choices={
+        "speed_limit": "rectangle rule, each tick stands for dt, duration = T * dt; normaliser "
+        f"{OVERSPEED_NORMALISER_MPS} m/s; |speed| against the limit; a NaN limit never counts",
+    },
+)

@@ -17,6 +17,7 @@ import numpy as np
 from envs.episode_log import EpisodeLog
 from envs.geometry import boxes_overlap
 from eval.metrics.closed_loop.common import STOPPED_SPEED_MPS, ego_agent_overlaps, ego_velocity_xy_mps, is_behind
+from eval.metrics.spec import Column, MetricSpec
 
 TTC_HORIZON_S = 3.0
 TTC_STEP_S = 0.1
@@ -85,3 +86,17 @@ class TimeToCollision:
         return TtcResult(
             ttc_within_bound=float(worst_s >= self.ttc_bound_s), min_ttc_s=worst_s, ttc_s_per_tick=ttc_per_tick
         )
+
+
+SPEC = MetricSpec(
+    name=TimeToCollision.name,
+    tier="closed_loop",
+    columns=(Column("ttc_within_bound", "TTC"), Column("min_ttc_s", "min TTC", unit="s", aggregation=None)),
+    depends_on=("ego_boxes", "ego_speed_mps", "agent_boxes", "agent_velocities_xy_mps", "agent_valid"),
+    choices={
+        "ttc_projection": f"steps {TTC_STEP_S:g} .. {TTC_HORIZON_S:g} s inclusive, at every tick; ego along "
+        "its heading at its signed speed, agents with their velocity vectors; skips ticks with a stopped ego, "
+        "agents overlapping the ego at the tick (no TTC = 0 at collisions) and agents behind; not restricted to "
+        "agents ahead; min_ttc_s = inf when nothing is projected to collide",
+    },
+)

@@ -45,7 +45,9 @@ from eval.metrics.open_loop.conventions import (
     PUBLISHED,
     PlanningConvention,
 )
+from eval.metrics.open_loop.l2 import SPEC as L2_SPEC
 from eval.metrics.open_loop.l2 import l2_errors, l2_sums
+from eval.metrics.open_loop.motion import SPEC as MOTION_SPEC
 from eval.metrics.open_loop.motion import (
     MOTION_CONVENTION_CHOICES,
     MOTION_CONVENTIONS,
@@ -64,6 +66,8 @@ from eval.metrics.open_loop.motion import (
     motion_totals,
 )
 from eval.metrics.open_loop.occupancy_collision import (
+    OBJ_BOX_COL_SPEC,
+    OBJ_COL_SPEC,
     BevGrid,
     OccupancyEgo,
     occupancy_collision_flags,
@@ -72,13 +76,22 @@ from eval.metrics.open_loop.occupancy_collision import (
     rasterise_boxes,
 )
 from eval.metrics.open_loop.sparse_collision import (
+    SPARSE_COL_SPEC,
+    SPARSE_COL_UNMASKED_SPEC,
     plan_headings,
     sparse_collision_flags,
     sparse_collision_sums,
     sparse_collisions,
 )
 
+# The planning metrics in the records' column order (eval.open_loop), then motion.
+PLAN_SPECS = (L2_SPEC, OBJ_COL_SPEC, OBJ_BOX_COL_SPEC, SPARSE_COL_SPEC, SPARSE_COL_UNMASKED_SPEC)
+OPEN_LOOP_SPECS = (*PLAN_SPECS, MOTION_SPEC)
+
 __all__ = [
+    "OPEN_LOOP_SPECS",
+    "PLAN_SPECS",
+    "MOTION_SPEC",
     "COMMAND_LATERAL_THRESHOLD_M",
     "CONVENTIONS",
     "CONVENTION_CHOICES",

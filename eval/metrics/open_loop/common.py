@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval.metrics.spec import Column
+
 NUM_WAYPOINTS = 6  # future ego waypoints
 WAYPOINT_DT_S = 0.5  # spacing of the waypoints, s
 HORIZONS_S = (1, 2, 3)  # reported horizons, s
@@ -33,6 +35,23 @@ EGO_WIDTH_M = 1.85
 
 PER_STEP = "per_step"
 RUNNING_MEAN = "running_mean"
+HORIZON_CONVENTIONS = (PER_STEP, RUNNING_MEAN)  # how a horizon's value reduces the waypoints up to it
+HORIZONS = ("1s", "2s", "3s", "avg")  # the record's horizon tags ("avg": the mean of the three)
+PUBLISHED_SUFFIX = "__published"  # column suffix of the published code's convention
+
+
+def horizon_column_keys(metric: str, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
+    """Record columns of a planning metric: '{prefix}{metric}_{horizon}__{convention}{suffix}'."""
+    return tuple(f"{prefix}{metric}_{h}__{c}{suffix}" for c in HORIZON_CONVENTIONS for h in HORIZONS)
+
+
+def horizon_columns(metric: str, title: str, unit: str) -> tuple[Column, ...]:
+    """The `Column`s of a planning metric at every horizon and convention, ours and the published code's."""
+    return tuple(
+        Column(key, f"{title} {h} ({c}{', published' if suffix else ''})", unit=unit, digits=2 if unit == "%" else 3)
+        for suffix in ("", PUBLISHED_SUFFIX)
+        for key, (c, h) in zip(horizon_column_keys(metric, suffix=suffix), ((c, h) for c in HORIZON_CONVENTIONS for h in HORIZONS))
+    )
 
 
 def horizon_index(horizon_s: float) -> int:

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from eval.metrics.open_loop.common import HorizonSums, check_plans, check_valid
+from eval.metrics.open_loop.common import HorizonSums, check_plans, check_valid, horizon_columns
 from eval.metrics.open_loop.conventions import OURS, PlanningConvention, sample_valid
+from eval.metrics.spec import MetricSpec
+
+SPEC = MetricSpec(name="l2", tier="open_loop", columns=horizon_columns("l2", "L2", "m"),
+                  depends_on=("plan", "ego_future_xy_m", "ego_future_valid"))
 
 
 def l2_sums(plans: np.ndarray, gt_plans: np.ndarray, gt_valid: np.ndarray | None = None,

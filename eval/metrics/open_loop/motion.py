@@ -54,6 +54,9 @@ from typing import Iterable
 
 import numpy as np
 
+from eval.metrics.open_loop.common import PUBLISHED_SUFFIX
+from eval.metrics.spec import Column, MetricSpec
+
 MOTION_MODES = 6  # modes per agent
 MOTION_STEPS = 12  # future steps per mode
 MOTION_DT_S = 0.5  # step spacing, s (6 s horizon)
@@ -349,3 +352,14 @@ def aggregate_motion(results: Iterable[MotionFrameResult]) -> dict[str, float]:
         raise ValueError(f"cannot aggregate results of different conventions {sorted(kinds)}; aggregate each apart")
     epa_clip = bool(results[0].epa_clip) if results else False
     return motion_from_totals(motion_totals(results), MotionConvention(epa_clip=epa_clip))
+
+
+_MOTION_COLUMNS = (Column("min_ade_m", "minADE", unit="m"), Column("min_fde_m", "minFDE", unit="m"),
+                   Column("miss_rate", "MR"), Column("epa", "EPA"))
+SPEC = MetricSpec(
+    name="motion",
+    tier="open_loop",
+    columns=(*_MOTION_COLUMNS, *(Column(c.key + PUBLISHED_SUFFIX, f"{c.title} (published)", unit=c.unit)
+                                 for c in _MOTION_COLUMNS)),
+    depends_on=("predictions", "agent_futures_xy_m", "agent_futures_valid", "agents_mask"),
+)

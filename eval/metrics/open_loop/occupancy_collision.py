@@ -38,6 +38,7 @@ from eval.metrics.open_loop.common import (
     check_agents,
     check_plans,
     check_valid,
+    horizon_columns,
 )
 from eval.metrics.open_loop.conventions import (
     BOX_TEST,
@@ -48,6 +49,13 @@ from eval.metrics.open_loop.conventions import (
     gt_masked,
     sample_valid,
 )
+from eval.metrics.spec import MetricSpec
+
+OBJ_COL_SPEC = MetricSpec(name="obj_col", tier="open_loop", columns=horizon_columns("obj_col", "obj_col", "%"),
+                          depends_on=("plan", "agent boxes at the future ticks", "ego_future_valid"))
+OBJ_BOX_COL_SPEC = MetricSpec(name="obj_box_col", tier="open_loop",
+                              columns=horizon_columns("obj_box_col", "obj_box_col", "%"),
+                              depends_on=("plan", "agent boxes at the future ticks", "ego_future_valid"))
 
 BEV_MIN_M = -50.0  # grid lower edge, x and y
 BEV_MAX_M = 50.0  # grid upper edge (exclusive)

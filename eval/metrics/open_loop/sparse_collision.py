@@ -28,6 +28,7 @@ from eval.metrics.open_loop.common import (
     check_agents,
     check_plans,
     check_valid,
+    horizon_columns,
 )
 from eval.metrics.open_loop.conventions import (
     AHEAD_ALONG_HEADING,
@@ -38,6 +39,13 @@ from eval.metrics.open_loop.conventions import (
     gt_masked,
     sample_valid,
 )
+from eval.metrics.spec import MetricSpec
+
+SPARSE_COL_SPEC = MetricSpec(name="sparse_col", tier="open_loop", columns=horizon_columns("sparse_col", "sparse_col", "%"),
+                             depends_on=("plan", "ego_status", "agent boxes at the future ticks", "ego_future_valid"))
+SPARSE_COL_UNMASKED_SPEC = MetricSpec(
+    name="sparse_col_unmasked", tier="open_loop", columns=horizon_columns("sparse_col_unmasked", "sparse_col unmasked", "%"),
+    depends_on=("plan", "ego_status", "agent boxes at the future ticks", "ego_future_valid"))
 
 MIN_HEADING_DISPLACEMENT_M = 0.5  # below this, the previous heading is kept (SparseDrive: the held heading)
 INITIAL_HEADING_RAD = 0.0  # ego forward (+x) in the ego frame

@@ -27,6 +27,7 @@ from eval.metrics.perception.detection import (
 )
 from eval.metrics.perception.map import MAP_THRESHOLDS_M, MapAccumulation, compute_map
 from eval.metrics.perception.tracking import TrackingSequence, compute_tracking
+from eval.metrics.spec import Column, MetricSpec
 
 ENCODING_PREFIX = "perception-npz-b64-v1:"  # the stored string's format tag
 
@@ -35,11 +36,37 @@ def _threshold_tag(th: float) -> str:
     return f"{th:.1f}".replace(".", "p") + "m"  # 0.5 -> "0p5m": a column-safe name
 
 
-DETECTION_COLUMNS = ("det_map", "det_nds", "det_mate_m", "det_mase", "det_maoe_rad", "det_mave_mps") + tuple(
-    f"det_ap_{class_name(c)}" for c in DETECTION_CLASSES)
-TRACKING_COLUMNS = ("trk_amota", "trk_amotp_m", "trk_id_switches")
-MAP_COLUMNS = ("map_mean_ap",) + tuple(f"map_ap_{class_name(c)}" for c in MAP_CLASSES) + tuple(
-    f"map_ap_{_threshold_tag(th)}" for th in MAP_THRESHOLDS_M)
+# Per-episode columns (pooled per policy by `eval.compare`); the choices are PERCEPTION_CHOICES.
+DETECTION_SPEC = MetricSpec(
+    name="detection",
+    tier="perception",
+    columns=(
+        Column("det_map", "mAP"), Column("det_nds", "NDS*"), Column("det_mate_m", "mATE", unit="m"),
+        Column("det_mase", "mASE"), Column("det_maoe_rad", "mAOE", unit="rad"), Column("det_mave_mps", "mAVE", unit="m/s"),
+        *(Column(f"det_ap_{class_name(c)}", f"AP {class_name(c)}") for c in DETECTION_CLASSES),
+    ),
+    depends_on=("extras.perception", "agents", "agents_mask"),
+)
+TRACKING_SPEC = MetricSpec(
+    name="tracking",
+    tier="perception",
+    columns=(Column("trk_amota", "AMOTA"), Column("trk_amotp_m", "AMOTP", unit="m"),
+             Column("trk_id_switches", "IDS", unit="count", aggregation="sum")),
+    depends_on=("extras.perception", "agents", "agent_ids", "agents_mask"),
+)
+MAP_SPEC = MetricSpec(
+    name="map",
+    tier="perception",
+    columns=(
+        Column("map_mean_ap", "map AP"),
+        *(Column(f"map_ap_{class_name(c)}", class_name(c)) for c in MAP_CLASSES),
+        *(Column(f"map_ap_{_threshold_tag(th)}", f"AP {th:.1f} m") for th in MAP_THRESHOLDS_M),
+    ),
+    depends_on=("extras.perception", "map_points", "map_types", "map_mask"),
+)
+DETECTION_COLUMNS = tuple(c.key for c in DETECTION_SPEC.columns)
+TRACKING_COLUMNS = tuple(c.key for c in TRACKING_SPEC.columns)
+MAP_COLUMNS = tuple(c.key for c in MAP_SPEC.columns)
 PERCEPTION_COLUMNS = DETECTION_COLUMNS + TRACKING_COLUMNS + MAP_COLUMNS
 
 
