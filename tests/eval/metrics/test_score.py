@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from envs.scene import AgentClass
+from eval.metrics import catalogue
 from eval.metrics.closed_loop import METRIC_CHOICES, RedLightViolations, compute_closed_loop_metrics
 from tests.eval.metrics.log_builder import make_log, moving_agent, straight_ego
 
@@ -22,7 +23,9 @@ def test_empty_scene_every_metric_defined_and_scored_from_the_weighted_terms():
     log = make_log(ego_xy, speed, speed_limit_mps=10.0, route_length_m=103.0)
     assert log.agent_boxes.shape == (T, 0, 5)
     m = compute_closed_loop_metrics(log, expert_progress_m=60.0)
-    assert list(m) == KEYS and all(isinstance(v, float) for v in m.values())
+    # the episode score's own fields first, then any further registered metric: every declared column
+    assert list(m)[: len(KEYS)] == KEYS and set(m) == {c.key for c in catalogue.columns("closed_loop")}
+    assert all(isinstance(v, float) for v in m.values())
     assert m["no_at_fault_collision"] == m["drivable_area_compliance"] == m["driving_direction_compliance"] == 1.0
     assert m["progress"] == pytest.approx(0.5) and m["making_progress"] == 1.0
     assert m["ttc_within_bound"] == 1.0 and m["min_ttc_s"] == math.inf
