@@ -15,6 +15,7 @@ from eval.metrics.closed_loop import (
     comfort,
     drivable_area,
     driving_direction,
+    low_ttc,
     progress,
     red_light,
     score,
@@ -34,6 +35,7 @@ CLOSED_LOOP_SPECS: tuple[MetricSpec, ...] = (
     comfort.SPEC,
     collision_rates.SPEC,
     red_light.SPEC,
+    low_ttc.SPEC,
 )
 
 # Every closed-loop choice, written into a run's summary.json as `metric_choices`.
