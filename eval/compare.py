@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.metrics.catalogue import COMPARE_EPDMS, COMPARE_OPEN_LOOP, COMPARE_PDMS, COMPARE_PERCEPTION, format_value
+from eval.metrics.open_loop.common import PUBLISHED_SUFFIX
 
 AUDIT_METRICS = ("obj_col_avg__running_mean", "obj_box_col_avg__running_mean", "sparse_col_avg__running_mean",
                  "obj_col_avg__per_step", "obj_box_col_avg__per_step", "sparse_col_avg__per_step")
@@ -48,7 +49,7 @@ PERCEPTION_TABLE_WIDTH = 200  # characters: the perception table's 17 columns un
 CONVENTIONS_BOOTSTRAP = 1000  # resamples of episodes for the interval of ours - published
 CONVENTIONS_CONFIDENCE = 0.95
 _SAME_TOL = 1e-12  # ours and published closer than this count as the same number
-_PUBLISHED = "__published"
+_PUBLISHED = PUBLISHED_SUFFIX
 
 
 def _isnan(v) -> bool:

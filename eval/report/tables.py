@@ -17,10 +17,9 @@ OPEN_COLUMNS = (
 )
 
 
-CLOSED_COLUMNS = tuple((c.key, c.title, sub) for c, sub in zip(
-    (column("episode_score"), column("collisions_at_fault"), column("progress"), column("route_completion"),
-     column("driving_score")),
-    ("mean", "coll. / ep", "vs expert", "completion", "score")))
+CLOSED_COLUMNS = tuple((key, column(key).title, sub) for key, sub in (  # (key, title, sub-header)
+    ("episode_score", "mean"), ("collisions_at_fault", "coll. / ep"), ("progress", "vs expert"),
+    ("route_completion", "completion"), ("driving_score", "score")))
 
 
 # The open-loop detail tables, one per L2 / collision convention: (prefix, header) x horizons.
@@ -38,8 +37,7 @@ CONVENTIONS = (("per_step", "UniAD: the error at exactly 1, 2, 3 s"),
                ("running_mean", "ST-P3 / VAD / SparseDrive: the mean over the waypoints up to 1, 2, 3 s"))
 
 
-LEADERBOARD_PERCEPTION = tuple((c, f"det {column(c).title}" if c.startswith("det_") else column(c).title)
-                               for c in ("det_map", "map_mean_ap"))  # pooled per policy
+LEADERBOARD_PERCEPTION = tuple((key, column(key).title) for key in ("det_map", "map_mean_ap"))  # pooled per policy
 
 
 PERCEPTION_DETAIL = tuple((c.key, c.header) for c in REPORT_PERCEPTION)
