@@ -49,7 +49,6 @@ PERCEPTION_TABLE_WIDTH = 200  # characters: the perception table's 17 columns un
 CONVENTIONS_BOOTSTRAP = 1000  # resamples of episodes for the interval of ours - published
 CONVENTIONS_CONFIDENCE = 0.95
 _SAME_TOL = 1e-12  # ours and published closer than this count as the same number
-_PUBLISHED = PUBLISHED_SUFFIX
 
 
 def _isnan(v) -> bool:
@@ -81,8 +80,8 @@ def parse_accum(record: dict) -> dict | None:
 def split_metric(metric: str) -> tuple[str, str | None, str | None, str]:
     """'obj_box_col_avg__running_mean__published' -> ('obj_box_col', 'avg', 'running_mean', 'published');
     'epa' -> ('epa', None, None, 'ours')."""
-    convention = "published" if metric.endswith(_PUBLISHED) else "ours"
-    name = metric[: -len(_PUBLISHED)] if convention == "published" else metric
+    convention = "published" if metric.endswith(PUBLISHED_SUFFIX) else "ours"
+    name = metric[: -len(PUBLISHED_SUFFIX)] if convention == "published" else metric
     head, _, conv = name.partition("__")
     if not conv:
         return head, None, None, convention
@@ -192,7 +191,7 @@ def convention_rows(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP, se
     for policy, mine in _by_policy(records).items():
         weights = None
         for metric in metrics:
-            pub = metric + _PUBLISHED
+            pub = metric + PUBLISHED_SUFFIX
             a, b = _episode_arrays(mine, metric), _episode_arrays(mine, pub)
             row = {"policy": policy, "metric": metric, "ours": math.nan, "published": math.nan,
                    "difference": math.nan, "difference_lo": math.nan, "difference_hi": math.nan, "differs": False,
@@ -240,7 +239,7 @@ def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) ->
     from eval.open_loop import OPEN_LOOP_CHOICES, REDUCTIONS
 
     metrics = [m for m, _ in OPEN_LOOP_TABLE] + list(CONVENTION_METRICS)
-    metrics = list(dict.fromkeys(metrics + [m + _PUBLISHED for m in metrics]))
+    metrics = list(dict.fromkeys(metrics + [m + PUBLISHED_SUFFIX for m in metrics]))
     from eval.pseudo_sim import PSEUDO_SIM_CHOICES
 
     return {
@@ -285,7 +284,7 @@ def reduce_audit(per_simulator: dict[str, list[tuple[dict, int]]], reduction: st
     out = []
     for simulator, rows in sorted(per_simulator.items()):
         frames = sum(f for _, f in rows)
-        for convention, suffix in (("ours", ""), ("published", _PUBLISHED)):
+        for convention, suffix in (("ours", ""), ("published", PUBLISHED_SUFFIX)):
             for metric in AUDIT_METRICS:
                 base, horizon, conv, _ = split_metric(metric)
                 sums = [s[convention][f"gt_{base}"] for s, _ in rows]

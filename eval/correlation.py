@@ -35,8 +35,7 @@ from typing import Iterable, Sequence
 import numpy as np
 from scipy import stats
 
-from eval.metrics.catalogue import CORRELATION_CLOSED, CORRELATION_OPEN, find_column
-from eval.metrics.catalogue import tier_of as catalogue_tier
+from eval.metrics.catalogue import CORRELATION_CLOSED, CORRELATION_OPEN, find_tier
 
 OPEN_LOOP = "open-loop"
 CLOSED_LOOP_MODES = ("reactive", "non-reactive")
@@ -280,8 +279,7 @@ HEADLINE_CLOSED_METRICS = ("episode_score", "collisions_at_fault")
 def tier_of(metric: str) -> str:
     """Which tier a predictor belongs to, as the headline prints it: its catalogue tier (pseudo-simulation,
     or open loop for the open-loop and perception columns and any undeclared one)."""
-    col = find_column(metric)
-    return "pseudo-simulation" if col is not None and catalogue_tier(metric) == "pseudo_simulation" else "open loop"
+    return "pseudo-simulation" if find_tier(metric) == "pseudo_simulation" else "open loop"
 
 
 def best_predictors(rows: Iterable[dict], closed_metrics: Sequence[str] = HEADLINE_CLOSED_METRICS,

@@ -102,7 +102,7 @@ from eval.metrics.open_loop import (
     sparse_collision_flags,
 )
 from eval.metrics.open_loop.common import HORIZON_CONVENTIONS as CONVENTIONS
-from eval.metrics.open_loop.common import HORIZONS, PUBLISHED_SUFFIX
+from eval.metrics.open_loop.common import HORIZONS, PUBLISHED_SUFFIX, horizon_column_key
 from eval.metrics.open_loop.conventions import gt_masked, sample_valid
 from eval.metrics.perception import (
     PERCEPTION_COLUMNS,
@@ -125,8 +125,8 @@ MOTION_CONVENTIONS_BY_SUFFIX = {"": MOTION_OURS, PUBLISHED_SUFFIX: MOTION_PUBLIS
 
 
 def _columns(metrics, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
-    """Every metric's `horizon_column_keys`, convention by convention (the records' column order)."""
-    return tuple(f"{prefix}{m}_{h}__{c}{suffix}" for c in CONVENTIONS for m in metrics for h in HORIZONS)
+    """Every metric's horizon columns, convention by convention (the records' column order)."""
+    return tuple(horizon_column_key(m, h, c, prefix, suffix) for c in CONVENTIONS for m in metrics for h in HORIZONS)
 
 
 PLAN_COLUMNS = _columns(_PLAN_METRICS)

@@ -53,8 +53,12 @@ def columns(tier: Tier | None = None) -> tuple[Column, ...]:
 
 
 def tier_of(key: str) -> Tier:
-    column(key)
+    column(key)  # KeyError naming an undeclared key
     return _TIER_OF[key]
+
+
+def find_tier(key: str) -> Tier | None:
+    return _TIER_OF.get(key)
 
 
 def format_value(key: str, value, dash: str = DASH) -> str:
@@ -102,5 +106,5 @@ REPORT_PERCEPTION = DETECTION_SPEC.columns + TRACKING_SPEC.columns + MAP_SPEC.co
 __all__ = [
     "CATALOGUE", "COMPARE_EPDMS", "COMPARE_OPEN_LOOP", "COMPARE_PDMS", "COMPARE_PERCEPTION", "CORRELATION_CLOSED",
     "CORRELATION_OPEN", "METRIC_CHOICES", "REPORT_PERCEPTION", "SUMMARY_TABLE", "aggregated", "column", "columns",
-    "find_column", "format_value", "tier_of",
+    "find_column", "find_tier", "format_value", "tier_of",
 ]

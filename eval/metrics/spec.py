@@ -19,6 +19,24 @@ Aggregation = Literal["mean", "sum"]  # over a group's episodes (NaN left out of
 DASH = "-"
 
 
+def _as_float(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def format_number(value: Any, digits: int = 3, factor: float = 1.0, dash: str = DASH) -> str:
+    """A number as tables print it: times `factor` with `digits` decimals, NaN (or not a number) as `dash`,
+    infinities as the sign."""
+    v = _as_float(value)
+    if math.isnan(v):
+        return dash
+    if math.isinf(v):
+        return "\u221e" if v > 0 else "-\u221e"
+    return f"{v * factor:.{digits}f}"
+
+
 @dataclass(frozen=True)
 class Column:
     """One record column. `unit` "%" means a fraction in [0, 1] printed as a percentage."""
@@ -41,17 +59,10 @@ class Column:
     def format(self, value: Any, dash: str = DASH, digits: int | None = None) -> str:
         """The value as tables print it: whole counts as integers, fractions with unit % in percent, NaN as
         `dash`; `digits` overrides the declared decimals."""
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            return dash
-        if math.isnan(v):
-            return dash
-        if math.isinf(v):
-            return "\u221e" if v > 0 else "-\u221e"
-        if self.unit == "count" and v == int(v):
+        v = _as_float(value)
+        if self.unit == "count" and math.isfinite(v) and v == int(v):
             return f"{int(v)}"
-        return f"{v * self.display_factor:.{self.digits if digits is None else digits}f}"
+        return format_number(v, self.digits if digits is None else digits, self.display_factor, dash)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ import numpy as np
 
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP
 from eval.metrics.catalogue import find_column
+from eval.metrics.spec import format_number
 
 
 MODE_TITLES = {"reactive": "reactive agents", "non-reactive": "non-reactive agents (log replay)",
@@ -76,12 +77,7 @@ def _scale(metric: str) -> tuple[float, str]:
 
 
 def _fmt(value: Any, digits: int = 3, factor: float = 1.0) -> str:
-    v = _num(value)
-    if math.isnan(v):
-        return DASH
-    if math.isinf(v):
-        return "\u221e" if v > 0 else "-\u221e"
-    return f"{v * factor:.{digits}f}"
+    return format_number(value, digits, factor, DASH)
 
 
 def _mean(values: Iterable[Any]) -> float:

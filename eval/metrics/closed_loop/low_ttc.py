@@ -2,7 +2,7 @@
 
 `ttc_within_bound` says whether the episode ever came within 0.95 s of a projected collision; this
 says for how much of the episode it drove that close. The per-tick TTC is the TTC metric's own
-(`TimeToCollision.ttc_s_per_tick`: stopped-ego ticks, agents behind and agents already overlapping
+(`TtcResult.ttc_s_per_tick` of `episode_ttc`, computed once with the score's: stopped-ego ticks, agents behind and agents already overlapping
 are skipped, which leaves the tick at inf). Every tick counts in the denominator.
 """
 
@@ -14,7 +14,7 @@ from typing import ClassVar
 import numpy as np
 
 from envs.episode_log import EpisodeLog
-from eval.metrics.closed_loop.ttc import TimeToCollision
+from eval.metrics.closed_loop.ttc import episode_ttc
 from eval.metrics.spec import Column, MetricSpec
 
 LOW_TTC_S = 1.0
@@ -27,7 +27,7 @@ class LowTtcExposure:
 
     def compute(self, log: EpisodeLog) -> dict[str, float]:
         """{'low_ttc_tick_fraction': ticks with TTC < threshold_s / all ticks} (0 for an empty log)."""
-        ttc_s = TimeToCollision().compute(log).ttc_s_per_tick  # (T,) inf where nothing is projected
+        ttc_s = episode_ttc(log).ttc_s_per_tick  # (T,) inf where nothing is projected; shared with the score
         fraction = float(np.mean(ttc_s < self.threshold_s)) if log.num_ticks else 0.0
         return {"low_ttc_tick_fraction": fraction}
 

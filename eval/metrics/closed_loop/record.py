@@ -3,7 +3,7 @@
 `CLOSED_LOOP_SPECS` is the registration list. A metric of the episode score is computed by
 `score.score_episode` (its terms need one another's results); any other metric declares a `compute`
 in its `MetricSpec` and adds its columns to the record here. Adding such a metric takes its own
-module, its test and one line below.
+module, its test and its registration below (the import and the entry).
 """
 
 from __future__ import annotations

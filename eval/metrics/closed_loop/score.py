@@ -19,7 +19,7 @@ from eval.metrics.closed_loop.driving_direction import DrivingDirectionComplianc
 from eval.metrics.closed_loop.progress import Progress
 from eval.metrics.closed_loop.red_light import RedLightViolations
 from eval.metrics.closed_loop.speed_limit import SpeedLimitCompliance
-from eval.metrics.closed_loop.ttc import TimeToCollision
+from eval.metrics.closed_loop.ttc import episode_ttc
 from eval.metrics.spec import Column, MetricSpec
 
 MULTIPLIERS = ("no_at_fault_collision", "drivable_area_compliance", "driving_direction_compliance", "making_progress")
@@ -70,7 +70,7 @@ def score_episode(log: EpisodeLog, expert_progress_m: float | None) -> EpisodeSc
     drivable = DrivableAreaCompliance().compute(log)
     direction = DrivingDirectionCompliance().compute(log)
     prog = Progress().compute(log, expert_progress_m)
-    ttc_result = TimeToCollision().compute(log)
+    ttc_result = episode_ttc(log)
     speed = SpeedLimitCompliance().compute(log)
     comfort = Comfort().compute(log)
     red_lights = RedLightViolations().compute(log)

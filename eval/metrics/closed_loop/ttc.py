@@ -9,6 +9,7 @@ are skipped. No conflict within the horizon gives TTC = inf.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -87,6 +88,18 @@ class TimeToCollision:
             ttc_within_bound=float(worst_s >= self.ttc_bound_s), min_ttc_s=worst_s, ttc_s_per_tick=ttc_per_tick
         )
 
+
+
+_EPISODE_TTC: weakref.WeakKeyDictionary[EpisodeLog, TtcResult] = weakref.WeakKeyDictionary()
+
+
+def episode_ttc(log: EpisodeLog) -> TtcResult:
+    """`TimeToCollision()` (the default bounds) of an episode's log, computed once per log: the episode score
+    and any other closed-loop metric that reads the per-tick TTC share it (logs are immutable)."""
+    result = _EPISODE_TTC.get(log)
+    if result is None:
+        result = _EPISODE_TTC[log] = TimeToCollision().compute(log)
+    return result
 
 SPEC = MetricSpec(
     name=TimeToCollision.name,

@@ -40,17 +40,17 @@ HORIZONS = ("1s", "2s", "3s", "avg")  # the record's horizon tags ("avg": the me
 PUBLISHED_SUFFIX = "__published"  # column suffix of the published code's convention
 
 
-def horizon_column_keys(metric: str, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
-    """Record columns of a planning metric: '{prefix}{metric}_{horizon}__{convention}{suffix}'."""
-    return tuple(f"{prefix}{metric}_{h}__{c}{suffix}" for c in HORIZON_CONVENTIONS for h in HORIZONS)
+def horizon_column_key(metric: str, horizon: str, convention: str, prefix: str = "", suffix: str = "") -> str:
+    """A planning metric's record column: '{prefix}{metric}_{horizon}__{convention}{suffix}'."""
+    return f"{prefix}{metric}_{horizon}__{convention}{suffix}"
 
 
 def horizon_columns(metric: str, title: str, unit: str) -> tuple[Column, ...]:
     """The `Column`s of a planning metric at every horizon and convention, ours and the published code's."""
     return tuple(
-        Column(key, f"{title} {h} ({c}{', published' if suffix else ''})", unit=unit, digits=2 if unit == "%" else 3)
-        for suffix in ("", PUBLISHED_SUFFIX)
-        for key, (c, h) in zip(horizon_column_keys(metric, suffix=suffix), ((c, h) for c in HORIZON_CONVENTIONS for h in HORIZONS))
+        Column(horizon_column_key(metric, h, c, suffix=suffix), f"{title} {h} ({c}{', published' if suffix else ''})",
+               unit=unit, digits=2 if unit == "%" else 3)
+        for suffix in ("", PUBLISHED_SUFFIX) for c in HORIZON_CONVENTIONS for h in HORIZONS
     )
 
 
