@@ -22,6 +22,7 @@ class SimulatorBackend(abc.ABC):
 
     sim_dt_s: float  # seconds per tick
     ego_wheelbase_m: float  # of the kinematic bicycle the ego is simulated with
+    ego_centre_slips: bool = True  # its form: does the box centre slip off the heading (`envs.sumo.kinematics`)
 
     @abc.abstractmethod
     def reset(self, seed: int) -> None:

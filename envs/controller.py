@@ -2,10 +2,11 @@
 
 The plan is fixed in the world frame when it is received and tracked until the next plan arrives.
 Steering: pure pursuit of the planned path by the box centre, for a kinematic bicycle referenced at
-its centre with the axles `wheelbase / 2` either side (both backends' ego model), whose centre moves
-at a slip angle off its heading. Speed: a PI loop on the speed profile the waypoints imply, with the
-planned acceleration fed forward one actuator lag ahead; a plan that ends at rest is stopped by its
-end even if the ego lags its speed profile.
+its centre (`envs.sumo.kinematics`): with the axles `wheelbase / 2` either side, whose centre moves at
+a slip angle off its heading (highway-env's ego), or with the rear axle at the centre, which moves
+along the heading (SUMO's ego, as SUMO moves its vehicles). Speed: a PI loop on the speed profile the
+waypoints imply, with the planned acceleration fed forward one actuator lag ahead; a plan that ends
+at rest is stopped by its end even if the ego lags its speed profile.
 
 Backwards: the ego never reverses; planned motion backwards is not executed. A waypoint that lies
 behind the previous one along the direction of travel (the ego's heading for the first waypoint, then
@@ -46,8 +47,9 @@ class ControllerConfig:
 
 
 class TrajectoryController:
-    def __init__(self, wheelbase_m: float, config: ControllerConfig = ControllerConfig()):
+    def __init__(self, wheelbase_m: float, config: ControllerConfig = ControllerConfig(), centre_slips: bool = True):
         self.wheelbase_m = wheelbase_m
+        self.centre_slips = centre_slips  # the bicycle's form (`envs.sumo.kinematics.bicycle_step`)
         self.config = config
         self.reset()
 
@@ -150,6 +152,9 @@ class TrajectoryController:
         dx, dy = target - ego.xy
         alpha = np.arctan2(dy, dx) - ego.yaw_rad
         distance = max(np.hypot(dx, dy), 1e-3)
+        if not self.centre_slips:  # the arc to the target leaves along the heading: curvature 2 sin(alpha) / d
+            steer = np.arctan(2.0 * np.sin(alpha) * self.wheelbase_m / distance)
+            return float(np.clip(steer, -c.max_steering_rad, c.max_steering_rad))
         # Pure pursuit of the box centre: the arc to the target leaves along the centre's velocity, which
         # slips by beta off the heading, and has the curvature 2 sin(beta) / wheelbase the steering gives
         # it: tan(beta) = L sin(alpha) / (d + L cos(alpha)), tan(steer) = 2 tan(beta).

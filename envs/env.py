@@ -73,7 +73,7 @@ class ClosedLoopEnv(gym.Env):
         else:
             self.action_space = gym.spaces.Box(np.array([-c.max_deceleration_mps2, -c.max_steering_rad], np.float32),
                                                np.array([c.max_acceleration_mps2, c.max_steering_rad], np.float32))
-        self.controller = TrajectoryController(self.backend.ego_wheelbase_m, c)
+        self.controller = TrajectoryController(self.backend.ego_wheelbase_m, c, self.backend.ego_centre_slips)
         self._scene: SceneFrame | None = None
         self._autopilot = False
         self._replay: LoggedAgents | None = None

@@ -35,11 +35,12 @@ def capabilities(simulator: str) -> SimulatorCapabilities:
 
 @dataclass(frozen=True)
 class EgoVehicleModel:
-    """The kinematic bicycle a backend simulates the ego with (`envs.sumo.kinematics.bicycle_step`'s form;
-    highway-env's `Vehicle.step` is the same model with the car's length as the wheelbase)."""
+    """The kinematic bicycle a backend simulates the ego with (`envs.sumo.kinematics.bicycle_step`;
+    highway-env's `Vehicle.step` is its slipping form with the car's length as the wheelbase)."""
 
     wheelbase_m: float
     max_speed_mps: float
+    centre_slips: bool = True
 
 
 def ego_vehicle_model(spec: ScenarioSpec) -> EgoVehicleModel:
@@ -49,10 +50,11 @@ def ego_vehicle_model(spec: ScenarioSpec) -> EgoVehicleModel:
 
         return EgoVehicleModel(float(Vehicle.LENGTH), float(Vehicle.MAX_SPEED))
     if spec.simulator == "sumo":
+        from envs.sumo.backend import SumoBackend
         from scenarios.sumo_params import SumoParams
 
         params = SumoParams.from_spec(spec)
-        return EgoVehicleModel(params.ego_wheelbase_m, params.ego_max_speed_mps)
+        return EgoVehicleModel(params.ego_wheelbase_m, params.ego_max_speed_mps, SumoBackend.ego_centre_slips)
     raise ValueError(f"unknown simulator {spec.simulator!r}")
 
 

@@ -126,7 +126,7 @@ def simulate_plan(log: EpisodeLog, tick: int, plan_xy_ego_m: np.ndarray, vehicle
     x, y, yaw, length, width = (float(v) for v in log.ego_boxes[tick])
     state = BicycleState(x, y, yaw, float(log.ego_speed_mps[tick]), float(log.ego_acceleration_mps2[tick]),
                          float(log.ego_yaw_rate_radps[tick]))
-    tracker = TrajectoryController(vehicle.wheelbase_m, controller or ControllerConfig())
+    tracker = TrajectoryController(vehicle.wheelbase_m, controller or ControllerConfig(), vehicle.centre_slips)
     tracker.reset(acceleration_mps2=state.acceleration_mps2)
 
     def ego(s: BicycleState) -> EgoState:
@@ -137,7 +137,8 @@ def simulate_plan(log: EpisodeLog, tick: int, plan_xy_ego_m: np.ndarray, vehicle
     states = [state]
     for k in range(horizon_ticks):
         accel, steer = tracker.control(ego(state), t0 + k * log.dt_s, log.dt_s)
-        state = bicycle_step(state, accel, steer, log.dt_s, vehicle.wheelbase_m, vehicle.max_speed_mps)
+        state = bicycle_step(state, accel, steer, log.dt_s, vehicle.wheelbase_m, vehicle.max_speed_mps,
+                             vehicle.centre_slips)
         states.append(state)
     boxes = np.array([[s.x_m, s.y_m, s.yaw_rad, length, width] for s in states])
     return _stretch(log, tick, end, boxes, np.array([s.speed_mps for s in states]),

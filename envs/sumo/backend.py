@@ -15,7 +15,8 @@ Per episode: `libsumo.start` (one simulation per process: a backend that resets 
 simulation was running, also one of another `SumoBackend`, which then fails with `SimulatorError`),
 `warmup_s` of traffic, then the vehicle "ego" is added on `ego_route` and the simulation stepped until
 it is in. From then on, unless the autopilot is on, SUMO does not drive the ego: speed mode and lane
-change mode are 0 and every tick the backend integrates its own bicycle state and places the car
+change mode are 0 and every tick the backend integrates its own bicycle state (whose centre moves
+along its heading, as SUMO's vehicles move: `envs.sumo.kinematics`) and places the car
 with `moveToXY(keepRoute=2)`, so the other vehicles see it and react through car-following.
 
 Every libsumo failure inside the backend's calls surfaces as `envs.backend.SimulatorError` with
@@ -78,6 +79,10 @@ _owner: object | None = None  # token of the backend whose simulation libsumo ho
 
 class SumoBackend(AutopilotBackend):
     """One SUMO scenario; see the module docstring."""
+
+    # SUMO's vehicles move along their angle; so does the ego. Otherwise a plan shaped like SUMO's driver's
+    # future (it leaves along the heading) is driven on a wider arc than planned, about 1.3 times the radius.
+    ego_centre_slips = False
 
     def __init__(self, spec: ScenarioSpec):
         if spec.simulator != "sumo":
@@ -369,7 +374,7 @@ class SumoBackend(AutopilotBackend):
             prev_lane, prev_tls = self._ego_lane, self._tls_state
             if not self._autopilot:
                 self._state = bicycle_step(self._state, *self._control, self.sim_dt_s, self.ego_wheelbase_m,
-                                           self.params.ego_max_speed_mps)
+                                           self.params.ego_max_speed_mps, self.ego_centre_slips)
                 box = np.array([self._state.x_m, self._state.y_m, self._state.yaw_rad, self.params.ego_length_m,
                                 self.params.ego_width_m])
                 xf, yf, angle = convert.box_to_sumo(box)

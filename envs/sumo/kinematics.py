@@ -1,12 +1,19 @@
-"""The ego's kinematic bicycle, integrated by the SUMO backend in the scene's world frame.
+"""The ego's kinematic bicycle, integrated in the scene's world frame (by the SUMO backend, and by the
+pseudo-simulation for both simulators).
 
-Centre-referenced (the form of highway-env's `Vehicle.step`, which uses the car length where this
-uses the wheelbase): the reference point is the box centre, the axles sit `wheelbase / 2` in front
-of and behind it, and the slip angle at the centre is beta = atan(tan(steering) / 2).
-With lr = wheelbase / 2:
+The reference point is the box centre. Two forms:
 
-    x'   = v cos(yaw + beta)        y' = v sin(yaw + beta)
-    yaw' = v sin(beta) / lr         v' = acceleration
+- `centre_slips=True`, highway-env's `Vehicle.step` (which uses the car length where this uses the
+  wheelbase): the axles sit `wheelbase / 2` in front of and behind the centre, and the centre moves at
+  the slip angle beta = atan(tan(steering) / 2) off the heading. With lr = wheelbase / 2:
+
+      x'   = v cos(yaw + beta)        y' = v sin(yaw + beta)
+      yaw' = v sin(beta) / lr         v' = acceleration
+
+- `centre_slips=False`, how SUMO moves its own vehicles (their angle is the body's direction along
+  the lane, and the centre moves along it): the rear axle at the centre, the front one a wheelbase
+  ahead, beta = 0 and yaw' = v tan(steering) / wheelbase. The SUMO ego moves this way, so that its
+  motion is the motion of SUMO's driver, whose logs are the expert's on SUMO.
 
 Speed stays in [0, max_speed]: braking stops the car, it does not reverse. One step uses the mean
 of the old and new speed and the mid-step heading, so a straight run covers v0 t + a t^2 / 2.
@@ -35,12 +42,17 @@ def bicycle_step(
     dt_s: float,
     wheelbase_m: float,
     max_speed_mps: float,
+    centre_slips: bool = True,
 ) -> BicycleState:
     v0 = state.speed_mps
     v1 = min(max(v0 + acceleration_mps2 * dt_s, 0.0), max_speed_mps)
     v_mean = 0.5 * (v0 + v1)
-    beta = math.atan(0.5 * math.tan(steering_rad))
-    yaw_rate = v_mean * math.sin(beta) / (0.5 * wheelbase_m)
+    if centre_slips:
+        beta = math.atan(0.5 * math.tan(steering_rad))
+        yaw_rate = v_mean * math.sin(beta) / (0.5 * wheelbase_m)
+    else:
+        beta = 0.0
+        yaw_rate = v_mean * math.tan(steering_rad) / wheelbase_m
     yaw_mid = state.yaw_rad + 0.5 * yaw_rate * dt_s
     x = state.x_m + v_mean * math.cos(yaw_mid + beta) * dt_s
     y = state.y_m + v_mean * math.sin(yaw_mid + beta) * dt_s

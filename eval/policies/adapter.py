@@ -5,7 +5,7 @@
   or (6, 2)), executed as it is;
 - `action_mode="control"`: the action is (acceleration m/s^2, steering rad) as `action_mode="control"`
   takes it. The harness drives plans, so the control is held over the 3 s horizon and integrated
-  with the ego's own model (the centre-referenced kinematic bicycle of both backends, at the
+  with the ego's own model (the backend's kinematic bicycle, `envs.sumo.kinematics`, at the
   controller's 0.1 s) into the 6 waypoints the trajectory controller then tracks. Over the first
   planning period that is the path the control-mode env would drive, up to the controller's
   tracking error and actuator lag.
@@ -39,14 +39,15 @@ CONTROL_HIGH = (_C.max_acceleration_mps2, _C.max_steering_rad)
 
 
 def control_to_waypoints(speed_mps: float, acceleration_mps2: float, steering_rad: float,
-                         wheelbase_m: float) -> np.ndarray:
+                         wheelbase_m: float, centre_slips: bool = True) -> np.ndarray:
     """(6, 2) ego-frame waypoints at 0.5 s of the ego holding (acceleration, steering) from its speed."""
     state = BicycleState(0.0, 0.0, 0.0, max(speed_mps, 0.0), 0.0, 0.0)
     per_waypoint = round(PLAN_DT_S / INTEGRATION_DT_S)
     out = np.zeros((PLAN_STEPS, 2))
     for k in range(PLAN_STEPS):
         for _ in range(per_waypoint):
-            state = bicycle_step(state, acceleration_mps2, steering_rad, INTEGRATION_DT_S, wheelbase_m, MAX_SPEED_MPS)
+            state = bicycle_step(state, acceleration_mps2, steering_rad, INTEGRATION_DT_S, wheelbase_m, MAX_SPEED_MPS,
+                                 centre_slips)
         out[k] = (state.x_m, state.y_m)
     return out
 
@@ -57,15 +58,17 @@ class GymAgentPolicy:
     privileged = False
 
     def __init__(self, agent: Callable[[dict[str, np.ndarray]], Any], action_mode: str = "trajectory",
-                 name: str = "gym-agent", wheelbase_m: float = 5.0, reset_fn: Callable[[int | None], None] | None = None):
-        """`wheelbase_m` (control actions only): highway-env's ego is 5.0 m (its length), SUMO's 2.8 m.
+                 name: str = "gym-agent", wheelbase_m: float = 5.0, reset_fn: Callable[[int | None], None] | None = None,
+                 centre_slips: bool = True):
+        """`wheelbase_m`, `centre_slips` (control actions only): the ego's bicycle, highway-env's 5.0 m (its
+        length) with a slipping centre, SUMO's 2.8 m without (`envs.factory.ego_vehicle_model` gives both).
         `reset_fn(seed)` is called at each episode's start (e.g. to clear a recurrent state)."""
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         if not callable(agent):
             raise TypeError(f"agent must be callable observation -> action, got {type(agent).__name__}")
         self.agent, self.action_mode, self.name = agent, action_mode, name
-        self.wheelbase_m, self.reset_fn = wheelbase_m, reset_fn
+        self.wheelbase_m, self.reset_fn, self.centre_slips = wheelbase_m, reset_fn, centre_slips
 
     def reset(self, seed: int | None) -> None:
         if self.reset_fn is not None:
@@ -89,4 +92,5 @@ class GymAgentPolicy:
             raise InvalidActionError(f"{self.name}: control action {action.tolist()} outside [{list(low)}, {list(high)}] "
                                      "(acceleration m/s^2, steering rad)")
         speed = float(observation["ego_status"][0])
-        return PlannedTrajectory(control_to_waypoints(speed, float(action[0]), float(action[1]), self.wheelbase_m))
+        return PlannedTrajectory(control_to_waypoints(speed, float(action[0]), float(action[1]), self.wheelbase_m,
+                                                      self.centre_slips))

@@ -155,7 +155,8 @@ class ExpertPolicy:
             speed = max(0.0, scene.ego.speed_mps)
             t = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
             return PlannedTrajectory(np.stack([speed * t, np.zeros(PLAN_STEPS)], axis=1))
-        return PlannedTrajectory(self.plan(scene, self._road_map(), self._env.backend.ego_wheelbase_m))
+        backend = self._env.backend
+        return PlannedTrajectory(self.plan(scene, self._road_map(), backend.ego_wheelbase_m, backend.ego_centre_slips))
 
     def _road_map(self) -> RoadMap:
         static_map = self._env.backend.static_map()
@@ -166,14 +167,15 @@ class ExpertPolicy:
         return self._road[1]
 
     # ----------------------------------------------------------------------------------------
-    def plan(self, scene: SceneFrame, road: RoadMap | None = None, wheelbase_m: float = 0.0) -> np.ndarray:
+    def plan(self, scene: SceneFrame, road: RoadMap | None = None, wheelbase_m: float = 0.0,
+             centre_slips: bool = True) -> np.ndarray:
         """(6, 2) ego-frame waypoints. With the road map the path keeps the ego's box (a centre-referenced
-        bicycle of `wheelbase_m`) on the drivable area, junctions are found and agents on a lane are
+        bicycle of `wheelbase_m`, `envs.sumo.kinematics`) on the drivable area, junctions are found and agents on a lane are
         predicted along the lane graph."""
         c = self.config
         path = self._path_ahead(scene)
         if road is not None:
-            path = self._keep_on_road(path, scene.ego, road.drivable_area, wheelbase_m)
+            path = self._keep_on_road(path, scene.ego, road.drivable_area, wheelbase_m if centre_slips else 0.0)
         path_s = polyline_arclength(path)
         # Predictions, long and coarse for yielding, short and at the rollout's steps for the TTC check.
         prediction_times = np.arange(c.prediction_step_s, c.prediction_horizon_s + 1e-9, c.prediction_step_s)
@@ -260,8 +262,9 @@ class ExpertPolicy:
         """Shift the path sideways where the ego's box on it would come closer than `road_edge_margin_m` to
         the drivable area's edge (the route's lanes need not join smoothly: highway-env's roundabout).
 
-        In a curve the box of a centre-referenced bicycle points out of the curve by its slip angle
-        asin(curvature x wheelbase / 2): its rear swings inside, its front outside."""
+        In a curve the box of a centre-referenced bicycle whose centre slips points out of the curve by
+        its slip angle asin(curvature x wheelbase / 2): its rear swings inside, its front outside
+        (`wheelbase_m` 0: a box along the path, as on SUMO)."""
         c = self.config
         n = min(len(path), round(c.road_check_m / c.path_step_m) + 1)
         d = np.gradient(path[:n], axis=0)
