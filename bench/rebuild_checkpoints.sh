@@ -13,14 +13,19 @@
 #   6. round 2: the round-1 model drives the training seeds (DAgger, tagged round2, into the same dataset),
 #      and 700 steps from the round-1 model on all of it;
 #   7. 700 more steps from the round-2 model on the same data with the plan loss's lateral term weighted
-#      4x (`plan_lateral_weight`): the shipped SparseAD `small`;
-#   8. train the ego-status MLP on the expert and DART frames of stage 1.
+#      4x (`plan_lateral_weight`);
+#   8. that model drives the training seeds (a fresh dataset of expert, DART and DAgger episodes), and its
+#      planner alone (perception frozen) is fine-tuned 700 steps with the plan map cue switched on
+#      (`plan_map_geometry`): the shipped SparseAD `small`;
+#   9. train the ego-status MLP on the expert and DART frames of stage 1.
 # Same seeds, code and thread count -> the same validation numbers. On 2 cores, stage 5 took 33 min of
-# collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min (measured), on top of stages 1-4.
+# collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min, stage 8 37 and 30 min (measured),
+# on top of stages 1-4.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/rebuild}
 DATA_FT=${DATA_FT:-data/rebuild-finetune}
+DATA_MAP=${DATA_MAP:-data/rebuild-map}
 OUT=${OUT:-runs/rebuild}
 ROUND1_STEPS=${ROUND1_STEPS:-600}
 FINAL_STEPS=${FINAL_STEPS:-}  # empty: TrainConfig's default schedule
@@ -46,6 +51,7 @@ stage dagger $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds
 BASE="$OUT/sparsead-small/sparsead_small.safetensors"
 ROUND1="$OUT/finetune-1/sparsead_small.safetensors"
 ROUND2="$OUT/finetune-2/sparsead_small.safetensors"
+LATERAL="$OUT/finetune-lateral/sparsead_small.safetensors"
 stage train $SPARSEAD train --config small --data "$DATA" --sources expert,dart,dagger ${FINAL_STEPS:+--steps "$FINAL_STEPS"} \
     --threads 2 --seed 0 --out "$OUT/sparsead-small" --checkpoint "$BASE"
 stage collect-finetune $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
@@ -58,7 +64,13 @@ stage finetune-2 $SPARSEAD train --config small --data "$DATA_FT" --sources expe
     --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-2" --checkpoint "$ROUND2"
 stage finetune-lateral $SPARSEAD train --config small --data "$DATA_FT" --sources expert,dart,dagger --init-from "$ROUND2" \
     --model-option plan_lateral_weight=4 --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 \
-    --out "$OUT/finetune-lateral" --checkpoint sparsead/checkpoints/sparsead_small.safetensors
+    --out "$OUT/finetune-lateral" --checkpoint "$LATERAL"
+stage collect-map $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
+    --sources expert,dart,dagger --driver sparsead --driver-checkpoint "$LATERAL" --planner-labels-on-sumo --out "$DATA_MAP"
+stage finetune-map $SPARSEAD train --config small --data "$DATA_MAP" --sources expert,dart,dagger --init-from "$LATERAL" \
+    --model-option plan_map_geometry=true --model-option plan_lateral_weight=4 --planner-fraction 1 \
+    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-map" \
+    --checkpoint sparsead/checkpoints/sparsead_small.safetensors
 stage train-ego-mlp env OMP_NUM_THREADS=1 $SPARSEAD train --model ego-mlp --data "$DATA" --sources expert,dart \
     --epochs 60 --seed 0 --out "$OUT/ego-mlp" --checkpoint sparsead/checkpoints/ego_mlp.safetensors
 echo "== rebuild took $(( SECONDS / 60 )) min $(( SECONDS % 60 )) s"

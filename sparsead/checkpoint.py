@@ -62,11 +62,18 @@ def check_config(expected: SparseADConfig, found: SparseADConfig, source: str | 
         raise CheckpointMismatchError(f"{source}: checkpoint config differs from the model's in: {fields}")
 
 
-def load_into(model: nn.Module, path: str | Path) -> dict[str, str]:
-    """Load a checkpoint into an existing model after checking the configs; returns the metadata."""
-    check_config(model.config, read_config(path), path)  # type: ignore[arg-type]
+def load_into(model: nn.Module, path: str | Path, added: frozenset[str] = frozenset()) -> dict[str, str]:
+    """Load a checkpoint into an existing model after checking the configs; returns the metadata.
+
+    `added`: config fields (`sparsead.config.additive_fields`) the model switches on beyond the
+    checkpoint's; the tensors they add keep their (zero) initialisation, and no other may be missing."""
+    check_config(model.config, read_config(path), path, ignore=added)  # type: ignore[arg-type]
     state = load_file(str(path))
     missing, unexpected = set(model.state_dict()) - set(state), set(state) - set(model.state_dict())
+    if added:
+        before = type(model)(read_config(path)).state_dict()  # the checkpoint's architecture
+        missing -= set(model.state_dict()) - set(before)
+        state = {**model.state_dict(), **state}
     if missing or unexpected:
         raise CheckpointMismatchError(f"{path}: missing tensors {sorted(missing)[:10]}, unexpected {sorted(unexpected)[:10]}")
     own = model.state_dict()

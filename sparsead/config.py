@@ -94,6 +94,13 @@ class SparseADConfig:
     motion_min_score: float = 0.3  # first (none is dropped while fewer than this many are), then by score
     ego_history_query: bool = True  # the ego query from its past poses (paper); False: zero history (ablation)
     planning_layers: int = 1
+    # Plan queries also read where SparseAD's own decoded centerlines and road boundaries lie from each
+    # anchor waypoint (offset and direction of the nearest curve point): VAD's ego-map interaction as
+    # geometry. Attention alone left the plans' lateral offsets blind to the ego's place in its lane.
+    # Zero-initialised, so a fine-tune that switches it on starts from the checkpoint's plans.
+    plan_map_geometry: bool = False
+    plan_map_min_score: float = 0.3  # decoded map elements scored above this are read
+    plan_map_reach_m: float = 10.0  # a curve point farther than this from a waypoint is not read
     detach_perception_for_motion: bool = False  # True: stage-3 style frozen perception
     association_gate_m: float = 4.0  # observed agent <-> decoded instance, centre distance
     association_min_score: float = 0.2
@@ -256,6 +263,12 @@ BASE = SparseADConfig(
 )
 
 CONFIGS: dict[str, SparseADConfig] = {c.name: c for c in (TINY, SMALL, BASE)}
+
+
+def additive_fields() -> frozenset[str]:
+    """Structural fields a fine-tune may switch on (and set): they only add zero-initialised parameters,
+    so the fine-tune starts from the checkpoint's outputs."""
+    return frozenset({"plan_map_geometry", "plan_map_min_score", "plan_map_reach_m"})
 
 
 def loss_fields() -> frozenset[str]:

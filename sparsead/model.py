@@ -209,6 +209,7 @@ class SparseAD(nn.Module):
             map_points=mp.points,
             map_scores=mp.scores,
             map_pad=mp.padding,
+            map_labels=mp.labels,
         )
 
     def _ego_history(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:

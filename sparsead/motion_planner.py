@@ -19,12 +19,15 @@ from torch import Tensor, nn
 from sparsead.anchors import default_agent_anchors, default_plan_anchors
 from sparsead.config import NUM_COMMANDS, NUM_EGO_STATUS, SparseADConfig
 from sparsead.geometry import frame_to_local, local_to_frame
+from envs.scene import MapElementType
 from sparsead.layers import MLP, AttentionBlock, BEVPositionalEncoding, CurvePositionalEncoding, FFNBlock
 
 EAR_LATERAL = ("left", "right", "none")
 EAR_LONGITUDINAL = ("front", "back", "none")
 TRAJ_SCALE_M = 10.0  # divides trajectories fed to MLPs
-
+MAP_GEOMETRY_CLASSES = (MapElementType.CENTERLINE, MapElementType.BOUNDARY)  # what `anchor_map_geometry` reads
+MAP_GEOMETRY_FEATURES = 5  # per class and waypoint: across, along (/ MAP_GEOMETRY_SCALE_M), direction cos, sin, found
+MAP_GEOMETRY_SCALE_M = 2.0  # about a lane's half width: the offsets that matter come out near 1
 
 
 def most_likely_trajectories(trajs: Tensor, mode_logits: Tensor) -> Tensor:
@@ -32,6 +35,40 @@ def most_likely_trajectories(trajs: Tensor, mode_logits: Tensor) -> Tensor:
     best = mode_logits.argmax(-1)  # (B, N)
     t = trajs.shape[-2]
     return torch.gather(trajs, 2, best[:, :, None, None, None].expand(-1, -1, 1, t, 2)).squeeze(2)
+
+def anchor_map_geometry(waypoints: Tensor, map_points: Tensor, map_labels: Tensor, map_usable: Tensor,
+                        reach_m: float) -> Tensor:
+    """Where each waypoint lies from the nearest decoded curve point of each class.
+
+    waypoints (Q, P, 2) ego frame, map_points (B, No, S, 2), map_labels (B, No), map_usable (B, No) bool
+    -> (B, Q, P, len(MAP_GEOMETRY_CLASSES) * MAP_GEOMETRY_FEATURES): per class the waypoint's offset from
+    the point across the curve (positive: left of it) and along it (/ MAP_GEOMETRY_SCALE_M), the curve's
+    direction there (cos, sin) and 1; all 0 where no usable curve of that class has a point within
+    `reach_m`."""
+    b, no, s, _ = map_points.shape
+    q, p, _ = waypoints.shape
+    width = len(MAP_GEOMETRY_CLASSES) * MAP_GEOMETRY_FEATURES
+    if no * s == 0:
+        return waypoints.new_zeros(b, q, p, width)
+    tangent = torch.diff(map_points, dim=2)
+    tangent = torch.cat([tangent, tangent[:, :, -1:]], 2)  # (B, No, S, 2): the last point takes the last segment's
+    tangent = tangent / tangent.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    points, tangent = map_points.reshape(b, no * s, 2), tangent.reshape(b, no * s, 2)
+    query = waypoints.reshape(1, q * p, 2).expand(b, -1, -1)
+    dist = torch.cdist(query, points)  # (B, Q*P, No*S)
+    out = []
+    for cls in MAP_GEOMETRY_CLASSES:
+        usable = (map_usable & (map_labels == int(cls)))[:, :, None].expand(b, no, s).reshape(b, 1, no * s)
+        nearest_d, idx = dist.masked_fill(~usable, float("inf")).min(-1)  # (B, Q*P)
+        found = (nearest_d <= reach_m)[..., None].to(waypoints.dtype)
+        at = idx[..., None].expand(-1, -1, 2)
+        direction = torch.gather(tangent, 1, at)  # (B, Q*P, 2)
+        rel = (query - torch.gather(points, 1, at)) / MAP_GEOMETRY_SCALE_M
+        across = direction[..., 0:1] * rel[..., 1:2] - direction[..., 1:2] * rel[..., 0:1]
+        along = (direction * rel).sum(-1, keepdim=True)
+        out.append(torch.cat([across, along, direction, torch.ones_like(found)], -1) * found)
+    return torch.cat(out, -1).view(b, q, p, -1)
+
 
 @dataclass(frozen=True, eq=False)
 class MotionInputs:
@@ -56,6 +93,7 @@ class MotionInputs:
     map_points: Tensor  # (B, No, S, 2) P_o^c
     map_scores: Tensor  # (B, No)
     map_pad: Tensor  # (B, No) bool
+    map_labels: Tensor  # (B, No) long MapElementType
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,6 +234,14 @@ class MotionPlanner(nn.Module):
         self.plan_layers = nn.ModuleList(PlanLayer(cfg) for _ in range(cfg.planning_layers))
         self.plan_head = MLP(c, c, cfg.plan_steps * 2, 2)
         self.plan_score_head = nn.Linear(c, 1)
+        if cfg.plan_map_geometry:
+            width = cfg.plan_steps * len(MAP_GEOMETRY_CLASSES) * MAP_GEOMETRY_FEATURES
+            self.plan_map_encoder = MLP(width, c, c, 2)  # into the plan head, with the plan query
+            self.plan_map_skip = nn.Linear(width, cfg.plan_steps * 2)  # and straight to the waypoints: quick to fit
+            with torch.no_grad():  # the plans start as they were without it
+                for last in (self.plan_map_encoder.net[-1], self.plan_map_skip):
+                    last.weight.zero_()
+                    last.bias.zero_()
         self.ear_head = MLP(2 * c, c, 6, 2)
         self.ego_status_head = MLP(c, c, NUM_EGO_STATUS, 2)
         for head in (self.traj_head, self.plan_head):
@@ -293,7 +339,13 @@ class MotionPlanner(nn.Module):
         agents_kv = agent_q + score_feat
         for layer in self.plan_layers:
             plan_q = layer(plan_q, plan_pos, prior, agents_kv, row_pos[:, :n], inp.inst_pad, map_kv, map_pos, inp.map_pad)
-        plans = pa[None] + self.plan_head(plan_q).view(b, NUM_COMMANDS, kp, p, 2)
+        offsets = self.plan_head(plan_q)  # (B, 3 Kp, P * 2)
+        if cfg.plan_map_geometry:  # at the head: added before the plan layers it was drowned out
+            usable = ~inp.map_pad & (inp.map_scores.detach() > cfg.plan_map_min_score)
+            geometry = anchor_map_geometry(pa.reshape(NUM_COMMANDS * kp, p, 2), inp.map_points.detach(),
+                                           inp.map_labels, usable, cfg.plan_map_reach_m).flatten(-2)  # (B, 3 Kp, P F)
+            offsets = self.plan_head(plan_q + self.plan_map_encoder(geometry)) + self.plan_map_skip(geometry)
+        plans = pa[None] + offsets.view(b, NUM_COMMANDS, kp, p, 2)
         plan_logits = self.plan_score_head(plan_q).view(b, NUM_COMMANDS, kp)
 
         ear = self.ear_head(torch.cat([agent_q + row_pos[:, :n], ego_q[:, None].expand(b, n, c)], -1)).view(b, n, 2, 3)

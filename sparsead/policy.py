@@ -24,7 +24,7 @@ from envs.trajectory import (
 )
 from sparsead.batch import observation_to_batch
 from sparsead.checkpoint import CheckpointMismatchError, check_config, load_into, read_config, save_checkpoint
-from sparsead.config import SparseADConfig, get_config, loss_fields
+from sparsead.config import SparseADConfig, additive_fields, get_config, loss_fields
 from sparsead.memory import MemoryBank
 from sparsead.model import SparseAD, SparseADOutput
 from sparsead.plan_selection import PLAN_SELECTIONS, LaneAwareConfig, RescoreConfig, rescore_output
@@ -100,11 +100,12 @@ class SparseADPolicy:
         cls, path: str | Path, expected_config: str | SparseADConfig | None = None, **kwargs
     ) -> "SparseADPolicy":
         """Load a safetensors checkpoint; with `expected_config`, refuse one whose config differs (in
-        anything but the training loss's weights, which a fine-tune may change)."""
+        anything but what a fine-tune may change: the training loss's weights and the additive fields,
+        `sparsead.config.additive_fields`)."""
         found = read_config(path)
         if expected_config is not None:
             exp = get_config(expected_config) if isinstance(expected_config, str) else expected_config
-            check_config(exp, found, path, ignore=loss_fields())
+            check_config(exp, found, path, ignore=loss_fields() | additive_fields())
         model = SparseAD(found)
         load_into(model, path)
         return cls(model, **kwargs)

@@ -27,7 +27,7 @@ import torch
 
 from envs.provenance import git_commit
 from sparsead.checkpoint import load_into, read_config, read_metadata
-from sparsead.config import get_config, loss_fields
+from sparsead.config import SparseADConfig, additive_fields, get_config, loss_fields
 from envs.shards import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
@@ -37,7 +37,7 @@ from sparsead.training.anchors_fit import fit_anchors
 from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
 from sparsead.training.track_identity import empty_identities, next_identities, track_gt_index
 
-PERCEPTION_MODULES = ("obstacles", "map_perception")
+PERCEPTION_MODULES = ("token_source", "obstacles", "map_perception")  # the sensor encoder too (paper, stage 3)
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,10 @@ class TrainConfig:
     stop_after_steps: int | None = None  # end early on the full run's schedule (a partial rebuild, to check it)
     # Fine-tuning (a DAgger round on a trained model): start from these weights, their config and anchors.
     init_checkpoint: str | None = None
+    # A fine-tune that switches on an additive field (`sparsead.config.additive_fields`) trains the
+    # zero-initialised tensors it adds at this multiple of the schedule's rate: they grow from nothing
+    # in a few hundred steps (measured: at 1x the plan map cue learnt nothing in 700).
+    added_lr_scale: float = 10.0
 
     @property
     def planner_start_step(self) -> int:
@@ -107,6 +111,20 @@ def _targets(obs, labels, config, track_gt=None):
         ego_future_valid=labels["plan_target_valid"], agent_future_valid=labels["agent_futures_valid"],
         ear=labels.get("ear"), track_gt=track_gt,
     )
+
+
+def _param_groups(model: SparseAD, cfg: TrainConfig, added: dict) -> list[dict]:
+    """The optimiser's parameter groups: the tensors an additive field adds over the checkpoint's
+    architecture at `added_lr_scale`, the rest at 1."""
+    new: set[str] = set()
+    if added:
+        before = SparseAD(dataclasses.replace(model.config, **{k: SparseADConfig.__dataclass_fields__[k].default
+                                                                for k in added})).state_dict()
+        new = {n for n, _ in model.named_parameters() if n not in before}
+    groups = [{"params": [p for n, p in model.named_parameters() if n not in new], "lr_scale": 1.0}]
+    if new:
+        groups.append({"params": [p for n, p in model.named_parameters() if n in new], "lr_scale": cfg.added_lr_scale})
+    return groups
 
 
 def _clip_step(model: SparseAD, loss_fn: SparseADLoss, table: FrameTable, sampler: ClipSampler,
@@ -185,18 +203,21 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
     if cfg.init_checkpoint is not None:
         model_cfg = read_config(cfg.init_checkpoint)
-        structural = sorted(set(cfg.model_overrides) - loss_fields())
+        structural = sorted(set(cfg.model_overrides) - loss_fields() - additive_fields())
         if structural or model_cfg.name != cfg.model:
             raise ValueError(f"{cfg.init_checkpoint}: a fine-tune keeps the checkpoint's config "
                              f"({model_cfg.name!r}); give no model of its own and model options only "
-                             f"for loss weights (not {structural})")
+                             f"for loss weights or for {sorted(additive_fields())} (not {structural})")
+        added = {k: v for k, v in cfg.model_overrides.items() if k in additive_fields()}
+        model_cfg = dataclasses.replace(model_cfg, **added)
     else:
+        added = {}
         model_cfg = get_config(cfg.model, **cfg.model_overrides)
     add_ear_labels(train_table, model_cfg)
     model = SparseAD(model_cfg)
     model.reseed(cfg.seed)
     if cfg.init_checkpoint is not None:
-        load_into(model, cfg.init_checkpoint)  # its anchors too: the modes it was trained with
+        load_into(model, cfg.init_checkpoint, frozenset(added))  # its anchors too: the modes it was trained with
         # loss weights changed for the fine-tune only now, so the loaded config matched the checkpoint's;
         # the saved checkpoint records them
         model_cfg = model.config = dataclasses.replace(model_cfg, **cfg.model_overrides)
@@ -208,7 +229,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
         model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(_param_groups(model, cfg, added), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed)
     history, validation = [], []
     model.train()
@@ -218,7 +239,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
             for name in PERCEPTION_MODULES:
                 getattr(model, name).requires_grad_(False)
         for group in opt.param_groups:
-            group["lr"] = cosine_lr(step, cfg)
+            group["lr"] = cosine_lr(step, cfg) * group["lr_scale"]
         opt.zero_grad(set_to_none=True)
         terms = _clip_step(model, loss_fn, train_table, sampler, cfg)
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)

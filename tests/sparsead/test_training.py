@@ -16,7 +16,9 @@ from sparsead.training.anchors_fit import agent_frame_futures, fit_anchors
 from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
 from sparsead.training.track_identity import next_identities, track_gt_index
 from eval.metrics.open_loop import l2_errors
-from sparsead.training.train import TrainConfig, cosine_lr, save_training_outputs, train
+from sparsead.config import get_config
+from sparsead.model import SparseAD
+from sparsead.training.train import TrainConfig, _param_groups, cosine_lr, save_training_outputs, train
 
 
 @pytest.fixture(scope="module")
@@ -129,10 +131,13 @@ def test_planner_stage_freezes_perception(data_root):
     cfg = TrainConfig(**{**tiny_config(data_root).__dict__, "steps": 4, "planner_fraction": 0.5, "val_every_steps": 100})
     before = train(TrainConfig(**{**cfg.__dict__, "steps": 2, "planner_fraction": 0.0}), plan_metric=l2_errors)
     after = train(cfg, plan_metric=l2_errors)
-    # same seed and data: the first 2 steps are identical, the last 2 only move the planner
-    for name, value in after.model.obstacles.state_dict().items():
-        if value.dtype.is_floating_point:
-            torch.testing.assert_close(value, before.model.obstacles.state_dict()[name], msg=name)
+    # same seed and data: the first 2 steps are identical, the last 2 only move the planner (the sensor
+    # token encoder stays frozen too, as the paper's stage 3 keeps the backbone)
+    for module in ("token_source", "obstacles", "map_perception"):
+        frozen = getattr(before.model, module).state_dict()
+        for name, value in getattr(after.model, module).state_dict().items():
+            if value.dtype.is_floating_point:
+                torch.testing.assert_close(value, frozen[name], msg=f"{module}.{name}")
     moved = [n for n, v in after.model.motion_planner.state_dict().items()
              if v.dtype.is_floating_point and not torch.equal(v, before.model.motion_planner.state_dict()[n])]
     assert moved
@@ -168,3 +173,19 @@ def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors
     # a loss weight may change: the weights load, and the new checkpoint records the weight it was tuned with
     reweighted = train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"plan_lateral_weight": 4.0}}), plan_metric=l2_errors)
     assert reweighted.model.config == dataclasses.replace(base.model.config, plan_lateral_weight=4.0)
+    # an additive field may be switched on: the checkpoint's weights load and its encoder trains from zero
+    cued = train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"plan_map_geometry": True}}), plan_metric=l2_errors)
+    assert cued.model.config == dataclasses.replace(base.model.config, plan_map_geometry=True)
+    assert float(cued.model.motion_planner.plan_map_encoder.net[-1].weight.abs().max()) > 0.0
+    assert float(cued.model.motion_planner.plan_map_skip.weight.abs().max()) > 0.0
+
+
+def test_the_tensors_an_additive_field_adds_train_at_the_scaled_rate():
+    model = SparseAD(get_config("tiny", plan_map_geometry=True))
+    cfg = TrainConfig(added_lr_scale=10.0)
+    base, added = _param_groups(model, cfg, {"plan_map_geometry": True})
+    names = {id(p): n for n, p in model.named_parameters()}
+    assert {names[id(p)].split(".")[1] for p in added["params"]} == {"plan_map_encoder", "plan_map_skip"}
+    assert added["lr_scale"] == 10.0 and base["lr_scale"] == 1.0
+    assert len(base["params"]) + len(added["params"]) == len(list(model.parameters()))
+    assert len(_param_groups(model, cfg, {})) == 1  # training from scratch: one rate
