@@ -177,7 +177,9 @@ def test_a_fine_tune_starts_from_the_checkpoint_and_keeps_its_config_and_anchors
     cued = train(TrainConfig(**{**cfg.__dict__, "model_overrides": {"plan_map_geometry": True}}), plan_metric=l2_errors)
     assert cued.model.config == dataclasses.replace(base.model.config, plan_map_geometry=True)
     assert float(cued.model.motion_planner.plan_map_encoder.net[-1].weight.abs().max()) > 0.0
-    assert float(cued.model.motion_planner.plan_map_skip.weight.abs().max()) > 0.0
+    # the skip's weights move only where a decoded curve is read (the tiny model decodes none above the
+    # score threshold); its bias moves with the plan loss
+    assert float(cued.model.motion_planner.plan_map_skip.bias.abs().max()) > 0.0
 
 
 def test_the_tensors_an_additive_field_adds_train_at_the_scaled_rate():
