@@ -6,7 +6,9 @@ Q_e = MLP(ego history) + E_e for the ego, the MLP shared: the ego's past poses P
 current ego frame), never its status (speed, acceleration);
 K modes from K-means anchors. N layers of mode self-attention, agent-memory (temporal PE),
 agent-map (curve PE) and agent-social (BEV PE) attention. The ego is one more row of the same
-tensor, so agents attend to the ego's motion queries and vice versa.
+tensor, so agents attend to the ego's motion queries and vice versa. With `plan_map_geometry` the plan
+head also reads where each plan anchor's waypoints lie from the decoded centerlines and road boundaries
+(`anchor_map_geometry`), a geometric form of VAD's ego-map interaction.
 """
 
 from __future__ import annotations
@@ -16,10 +18,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from envs.scene import MapElementType
 from sparsead.anchors import default_agent_anchors, default_plan_anchors
 from sparsead.config import NUM_COMMANDS, NUM_EGO_STATUS, SparseADConfig
 from sparsead.geometry import frame_to_local, local_to_frame
-from envs.scene import MapElementType
 from sparsead.layers import MLP, AttentionBlock, BEVPositionalEncoding, CurvePositionalEncoding, FFNBlock
 
 EAR_LATERAL = ("left", "right", "none")
@@ -35,6 +37,7 @@ def most_likely_trajectories(trajs: Tensor, mode_logits: Tensor) -> Tensor:
     best = mode_logits.argmax(-1)  # (B, N)
     t = trajs.shape[-2]
     return torch.gather(trajs, 2, best[:, :, None, None, None].expand(-1, -1, 1, t, 2)).squeeze(2)
+
 
 def anchor_map_geometry(waypoints: Tensor, map_points: Tensor, map_labels: Tensor, map_usable: Tensor,
                         reach_m: float) -> Tensor:
