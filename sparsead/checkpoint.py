@@ -3,6 +3,7 @@ config in its metadata (key `sparsead_config`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -62,6 +63,13 @@ def check_config(expected: SparseADConfig, found: SparseADConfig, source: str | 
         raise CheckpointMismatchError(f"{source}: checkpoint config differs from the model's in: {fields}")
 
 
+def tensors_added_by(model: nn.Module, added) -> set[str]:
+    """Names of the tensors `model` has only because the config fields `added` are switched on (the
+    model built with those fields at their defaults lacks them)."""
+    base = dataclasses.replace(model.config, **{k: SparseADConfig.__dataclass_fields__[k].default for k in added})
+    return set(model.state_dict()) - set(type(model)(base).state_dict())
+
+
 def load_into(model: nn.Module, path: str | Path, added: frozenset[str] = frozenset()) -> dict[str, str]:
     """Load a checkpoint into an existing model after checking the configs; returns the metadata.
 
@@ -71,8 +79,7 @@ def load_into(model: nn.Module, path: str | Path, added: frozenset[str] = frozen
     state = load_file(str(path))
     missing, unexpected = set(model.state_dict()) - set(state), set(state) - set(model.state_dict())
     if added:
-        before = type(model)(read_config(path)).state_dict()  # the checkpoint's architecture
-        missing -= set(model.state_dict()) - set(before)
+        missing -= tensors_added_by(model, added)
         state = {**model.state_dict(), **state}
     if missing or unexpected:
         raise CheckpointMismatchError(f"{path}: missing tensors {sorted(missing)[:10]}, unexpected {sorted(unexpected)[:10]}")

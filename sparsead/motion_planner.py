@@ -342,12 +342,13 @@ class MotionPlanner(nn.Module):
         agents_kv = agent_q + score_feat
         for layer in self.plan_layers:
             plan_q = layer(plan_q, plan_pos, prior, agents_kv, row_pos[:, :n], inp.inst_pad, map_kv, map_pos, inp.map_pad)
-        offsets = self.plan_head(plan_q)  # (B, 3 Kp, P * 2)
         if cfg.plan_map_geometry:  # at the head: added before the plan layers it was drowned out
             usable = ~inp.map_pad & (inp.map_scores.detach() > cfg.plan_map_min_score)
             geometry = anchor_map_geometry(pa.reshape(NUM_COMMANDS * kp, p, 2), inp.map_points.detach(),
                                            inp.map_labels, usable, cfg.plan_map_reach_m).flatten(-2)  # (B, 3 Kp, P F)
             offsets = self.plan_head(plan_q + self.plan_map_encoder(geometry)) + self.plan_map_skip(geometry)
+        else:
+            offsets = self.plan_head(plan_q)  # (B, 3 Kp, P * 2)
         plans = pa[None] + offsets.view(b, NUM_COMMANDS, kp, p, 2)
         plan_logits = self.plan_score_head(plan_q).view(b, NUM_COMMANDS, kp)
 

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 
 from envs.provenance import git_commit
-from sparsead.checkpoint import load_into, read_config, read_metadata
-from sparsead.config import SparseADConfig, additive_fields, get_config, loss_fields
+from sparsead.checkpoint import load_into, read_config, read_metadata, tensors_added_by
+from sparsead.config import additive_fields, get_config, loss_fields
 from envs.shards import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
@@ -116,11 +116,7 @@ def _targets(obs, labels, config, track_gt=None):
 def _param_groups(model: SparseAD, cfg: TrainConfig, added: dict) -> list[dict]:
     """The optimiser's parameter groups: the tensors an additive field adds over the checkpoint's
     architecture at `added_lr_scale`, the rest at 1."""
-    new: set[str] = set()
-    if added:
-        before = SparseAD(dataclasses.replace(model.config, **{k: SparseADConfig.__dataclass_fields__[k].default
-                                                                for k in added})).state_dict()
-        new = {n for n, _ in model.named_parameters() if n not in before}
+    new = tensors_added_by(model, added) if added else set()
     groups = [{"params": [p for n, p in model.named_parameters() if n not in new], "lr_scale": 1.0}]
     if new:
         groups.append({"params": [p for n, p in model.named_parameters() if n in new], "lr_scale": cfg.added_lr_scale})
