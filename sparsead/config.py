@@ -101,6 +101,12 @@ class SparseADConfig:
     plan_map_geometry: bool = False
     plan_map_min_score: float = 0.3  # decoded map elements scored above this are read
     plan_map_reach_m: float = 10.0  # a curve point farther than this from a waypoint is not read
+    # Plan anchors moved across onto the nearest decoded centerline running their way before the
+    # offsets are added (`sparsead.lane_snap`): the offsets then learn departures from the lane, not
+    # the lane. No parameters: a fine-tune may switch it on.
+    plan_lane_snap: bool = False
+    plan_lane_snap_reach_m: float = 2.5  # a waypoint farther than this from such a centerline stays put
+    plan_lane_snap_full_m: float = 10.0  # the snap rises from 0 at the ego to full at this path length
     detach_perception_for_motion: bool = False  # True: stage-3 style frozen perception
     association_gate_m: float = 4.0  # observed agent <-> decoded instance, centre distance
     association_min_score: float = 0.2
@@ -266,9 +272,11 @@ CONFIGS: dict[str, SparseADConfig] = {c.name: c for c in (TINY, SMALL, BASE)}
 
 
 def additive_fields() -> frozenset[str]:
-    """Structural fields a fine-tune may switch on (and set): they only add zero-initialised parameters,
-    so the fine-tune starts from the checkpoint's outputs."""
-    return frozenset({"plan_map_geometry", "plan_map_min_score", "plan_map_reach_m"})
+    """Structural fields a fine-tune may switch on (and set): they add no parameters or only
+    zero-initialised ones, so every checkpoint tensor loads; all but the lane snap also leave the
+    checkpoint's outputs as they were."""
+    return frozenset({"plan_map_geometry", "plan_map_min_score", "plan_map_reach_m",
+                      "plan_lane_snap", "plan_lane_snap_reach_m", "plan_lane_snap_full_m"})
 
 
 def loss_fields() -> frozenset[str]:

@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from envs.scene import MapElementType
 from sparsead.anchors import default_agent_anchors, default_plan_anchors
+from sparsead.lane_snap import LaneSnapConfig, snap_waypoints
 from sparsead.config import NUM_COMMANDS, NUM_EGO_STATUS, SparseADConfig
 from sparsead.geometry import frame_to_local, local_to_frame
 from sparsead.layers import MLP, AttentionBlock, BEVPositionalEncoding, CurvePositionalEncoding, FFNBlock
@@ -245,6 +246,7 @@ class MotionPlanner(nn.Module):
                 for last in (self.plan_map_encoder.net[-1], self.plan_map_skip):
                     last.weight.zero_()
                     last.bias.zero_()
+        self.lane_snap = LaneSnapConfig(reach_m=cfg.plan_lane_snap_reach_m, full_snap_m=cfg.plan_lane_snap_full_m)
         self.ear_head = MLP(2 * c, c, 6, 2)
         self.ego_status_head = MLP(c, c, NUM_EGO_STATUS, 2)
         for head in (self.traj_head, self.plan_head):
@@ -342,14 +344,18 @@ class MotionPlanner(nn.Module):
         agents_kv = agent_q + score_feat
         for layer in self.plan_layers:
             plan_q = layer(plan_q, plan_pos, prior, agents_kv, row_pos[:, :n], inp.inst_pad, map_kv, map_pos, inp.map_pad)
+        usable = ~inp.map_pad & (inp.map_scores.detach() > cfg.plan_map_min_score)  # decoded elements read
         if cfg.plan_map_geometry:  # at the head: added before the plan layers it was drowned out
-            usable = ~inp.map_pad & (inp.map_scores.detach() > cfg.plan_map_min_score)
             geometry = anchor_map_geometry(pa.reshape(NUM_COMMANDS * kp, p, 2), inp.map_points.detach(),
                                            inp.map_labels, usable, cfg.plan_map_reach_m).flatten(-2)  # (B, 3 Kp, P F)
             offsets = self.plan_head(plan_q + self.plan_map_encoder(geometry)) + self.plan_map_skip(geometry)
         else:
             offsets = self.plan_head(plan_q)  # (B, 3 Kp, P * 2)
-        plans = pa[None] + offsets.view(b, NUM_COMMANDS, kp, p, 2)
+        anchors = pa[None]  # (1, 3, Kp, P, 2)
+        if cfg.plan_lane_snap:
+            anchors = snap_waypoints(pa.reshape(NUM_COMMANDS * kp, p, 2), inp.map_points.detach(), inp.map_labels,
+                                     usable, self.lane_snap).view(b, NUM_COMMANDS, kp, p, 2)
+        plans = anchors + offsets.view(b, NUM_COMMANDS, kp, p, 2)
         plan_logits = self.plan_score_head(plan_q).view(b, NUM_COMMANDS, kp)
 
         ear = self.ear_head(torch.cat([agent_q + row_pos[:, :n], ego_q[:, None].expand(b, n, c)], -1)).view(b, n, 2, 3)
