@@ -16,11 +16,14 @@
 #      4x (`plan_lateral_weight`);
 #   8. that model drives the training seeds (a fresh dataset of expert, DART and DAgger episodes), and its
 #      planner alone (perception frozen) is fine-tuned 700 steps with the plan map cue switched on
-#      (`plan_map_geometry`): the shipped SparseAD `small`;
-#   9. train the ego-status MLP on the expert and DART frames of stage 1.
+#      (`plan_map_geometry`);
+#   9. the map-cue model drives the training seeds (DAgger, tagged round4, into the same dataset), and its
+#      planner alone is fine-tuned 700 steps on all of it with the lane snap switched on
+#      (`plan_lane_snap`): the shipped SparseAD `small`;
+#  10. train the ego-status MLP on the expert and DART frames of stage 1.
 # Same seeds, code and thread count -> the same validation numbers. On 2 cores, stage 5 took 33 min of
-# collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min, stage 8 37 and 30 min (measured),
-# on top of stages 1-4.
+# collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min, stage 8 37 and 30 min, stage 9's
+# training 38 min (measured), on top of stages 1-4.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/rebuild}
@@ -52,6 +55,7 @@ BASE="$OUT/sparsead-small/sparsead_small.safetensors"
 ROUND1="$OUT/finetune-1/sparsead_small.safetensors"
 ROUND2="$OUT/finetune-2/sparsead_small.safetensors"
 LATERAL="$OUT/finetune-lateral/sparsead_small.safetensors"
+MAP="$OUT/finetune-map/sparsead_small.safetensors"
 stage train $SPARSEAD train --config small --data "$DATA" --sources expert,dart,dagger ${FINAL_STEPS:+--steps "$FINAL_STEPS"} \
     --threads 2 --seed 0 --out "$OUT/sparsead-small" --checkpoint "$BASE"
 stage collect-finetune $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
@@ -69,7 +73,12 @@ stage collect-map $SPARSEAD collect --suite default --train-seeds 100-129 --val-
     --sources expert,dart,dagger --driver sparsead --driver-checkpoint "$LATERAL" --planner-labels-on-sumo --out "$DATA_MAP"
 stage finetune-map $SPARSEAD train --config small --data "$DATA_MAP" --sources expert,dart,dagger --init-from "$LATERAL" \
     --model-option plan_map_geometry=true --model-option plan_lateral_weight=4 --planner-fraction 1 \
-    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-map" \
+    --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-map" --checkpoint "$MAP"
+stage dagger-map $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 --sources dagger \
+    --driver sparsead --driver-checkpoint "$MAP" --planner-labels-on-sumo --tag round4 --out "$DATA_MAP"
+stage finetune-snap $SPARSEAD train --config small --data "$DATA_MAP" --sources expert,dart,dagger --init-from "$MAP" \
+    --model-option plan_map_geometry=true --model-option plan_lateral_weight=4 --model-option plan_lane_snap=true \
+    --planner-fraction 1 --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-snap" \
     --checkpoint sparsead/checkpoints/sparsead_small.safetensors
 stage train-ego-mlp env OMP_NUM_THREADS=1 $SPARSEAD train --model ego-mlp --data "$DATA" --sources expert,dart \
     --epochs 60 --seed 0 --out "$OUT/ego-mlp" --checkpoint sparsead/checkpoints/ego_mlp.safetensors
