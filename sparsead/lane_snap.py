@@ -1,9 +1,10 @@
 """Plan anchors moved onto SparseAD's own decoded centerlines before the plan head's offsets are added.
 
 The plan head regresses each mode as fixed anchor + offset. Fixed anchors know nothing of the road,
-so a lane's curvature and the ego's place across its lane are left to the offsets, which measured
-closed loop follow them only in part (the plans of a highway-env roundabout lie 1-2 m off every
-decoded centerline while the decoded map is within 0.1 m of the true one). With the snap the anchor
+so a lane's curvature and the ego's place across its lane are left to the offsets, which follow them
+only in part: driving the highway-env roundabout, the executed plan's 3 s waypoint lay more than 1 m
+from every decoded centerline in 16 of 40 frames, while the decoded map lay within 0.1 m of the true
+one. With the snap the anchor
 waypoints are first moved across the nearest decoded centerline that runs their way, so the offsets
 only have to learn what departs from the lane: a lane change, a stop, a swerve. The waypoints keep
 their place along the lane (the speed profile is the anchor's).
