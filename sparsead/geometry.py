@@ -160,3 +160,28 @@ def point_to_polyline_distance(points: Tensor, lines: Tensor, line_valid: Tensor
     dirs = (seg / seg_len2.sqrt()[..., None]).flatten(1, 2)  # (B, L*(V-1), 2)
     direction = torch.gather(dirs, 1, j[..., None].expand(-1, -1, 2))
     return dist, direction
+
+
+def curve_point_tangents(curves: Tensor) -> tuple[Tensor, Tensor]:
+    """Sampled curves (B, No, S, 2) -> their points (B, No*S, 2) and the unit direction of the curve at
+    each (B, No*S, 2): the segment that leaves it, the last point's the last segment's."""
+    b, no, s, _ = curves.shape
+    tangent = torch.diff(curves, dim=2)
+    tangent = torch.cat([tangent, tangent[:, :, -1:]], 2)
+    tangent = tangent / tangent.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return curves.reshape(b, no * s, 2), tangent.reshape(b, no * s, 2)
+
+
+def nearest_curve_point_offsets(query: Tensor, points: Tensor, tangents: Tensor, dist: Tensor
+                                ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """For each query point (B, N, 2), its nearest curve point by `dist` (B, N, M: distances to `points`
+    (B, M, 2), inf where a point may not be taken) -> (distance (B, N), that point's direction
+    (B, N, 2) from `tangents`, the query's offset across it (B, N; positive: left of the curve) and
+    along it (B, N))."""
+    nearest_d, idx = dist.min(-1)
+    at = idx[..., None].expand(-1, -1, 2)
+    direction = torch.gather(tangents, 1, at)
+    rel = query - torch.gather(points, 1, at)
+    across = direction[..., 0] * rel[..., 1] - direction[..., 1] * rel[..., 0]
+    along = (direction * rel).sum(-1)
+    return nearest_d, direction, across, along

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from envs.scene import MapElementType
+from sparsead.geometry import curve_point_tangents, nearest_curve_point_offsets
 
 
 @dataclass(frozen=True)
@@ -54,20 +55,13 @@ def snap_waypoints(
     heading = step / step.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     weight = (arclength / config.full_snap_m).clamp(0.0, 1.0)  # (Q, P)
 
-    tangent = torch.diff(map_points, dim=2)
-    tangent = torch.cat([tangent, tangent[:, :, -1:]], 2)  # the last point takes the last segment's
-    tangent = tangent / tangent.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    points, tangent = map_points.reshape(b, no * s, 2), tangent.reshape(b, no * s, 2)
+    points, tangent = curve_point_tangents(map_points)  # (B, No*S, 2) each
     lines = (map_usable & (map_labels == int(MapElementType.CENTERLINE)))[:, :, None].expand(b, no, s).reshape(b, 1, no * s)
 
     query = waypoints.reshape(1, q * p, 2).expand(b, -1, -1)  # (B, Q*P, 2)
     agrees = torch.einsum("nd,bmd->bnm", heading.reshape(q * p, 2), tangent) >= config.min_cos  # (B, Q*P, No*S)
     dist = torch.cdist(query, points).masked_fill(~(lines & agrees), float("inf"))
-    nearest_d, idx = dist.min(-1)  # (B, Q*P)
-    at = idx[..., None].expand(-1, -1, 2)
-    t = torch.gather(tangent, 1, at)
-    rel = query - torch.gather(points, 1, at)
-    across = t[..., 0] * rel[..., 1] - t[..., 1] * rel[..., 0]  # (B, Q*P) positive: left of the line
+    nearest_d, t, across, _ = nearest_curve_point_offsets(query, points, tangent, dist)  # across (B, Q*P): + left
     normal = torch.stack([-t[..., 1], t[..., 0]], -1)
     # across the line, not to its nearest point: past a decoded line's end (the perception range) the
     # waypoint still follows the end's tangent, as far as `beyond_end_m`

@@ -20,9 +20,9 @@ from torch import Tensor, nn
 
 from envs.scene import MapElementType
 from sparsead.anchors import default_agent_anchors, default_plan_anchors
-from sparsead.lane_snap import LaneSnapConfig, snap_waypoints
 from sparsead.config import NUM_COMMANDS, NUM_EGO_STATUS, SparseADConfig
-from sparsead.geometry import frame_to_local, local_to_frame
+from sparsead.geometry import curve_point_tangents, frame_to_local, local_to_frame, nearest_curve_point_offsets
+from sparsead.lane_snap import LaneSnapConfig, snap_waypoints
 from sparsead.layers import MLP, AttentionBlock, BEVPositionalEncoding, CurvePositionalEncoding, FFNBlock
 
 EAR_LATERAL = ("left", "right", "none")
@@ -54,23 +54,17 @@ def anchor_map_geometry(waypoints: Tensor, map_points: Tensor, map_labels: Tenso
     width = len(MAP_GEOMETRY_CLASSES) * MAP_GEOMETRY_FEATURES
     if no * s == 0:
         return waypoints.new_zeros(b, q, p, width)
-    tangent = torch.diff(map_points, dim=2)
-    tangent = torch.cat([tangent, tangent[:, :, -1:]], 2)  # (B, No, S, 2): the last point takes the last segment's
-    tangent = tangent / tangent.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    points, tangent = map_points.reshape(b, no * s, 2), tangent.reshape(b, no * s, 2)
+    points, tangent = curve_point_tangents(map_points)  # (B, No*S, 2) each
     query = waypoints.reshape(1, q * p, 2).expand(b, -1, -1)
     dist = torch.cdist(query, points)  # (B, Q*P, No*S)
     out = []
     for cls in MAP_GEOMETRY_CLASSES:
         usable = (map_usable & (map_labels == int(cls)))[:, :, None].expand(b, no, s).reshape(b, 1, no * s)
-        nearest_d, idx = dist.masked_fill(~usable, float("inf")).min(-1)  # (B, Q*P)
+        nearest_d, direction, across, along = nearest_curve_point_offsets(
+            query, points, tangent, dist.masked_fill(~usable, float("inf")))  # (B, Q*P), direction (B, Q*P, 2)
         found = (nearest_d <= reach_m)[..., None].to(waypoints.dtype)
-        at = idx[..., None].expand(-1, -1, 2)
-        direction = torch.gather(tangent, 1, at)  # (B, Q*P, 2)
-        rel = (query - torch.gather(points, 1, at)) / MAP_GEOMETRY_SCALE_M
-        across = direction[..., 0:1] * rel[..., 1:2] - direction[..., 1:2] * rel[..., 0:1]
-        along = (direction * rel).sum(-1, keepdim=True)
-        out.append(torch.cat([across, along, direction, torch.ones_like(found)], -1) * found)
+        offsets = torch.stack([across, along], -1) / MAP_GEOMETRY_SCALE_M
+        out.append(torch.cat([offsets, direction, torch.ones_like(found)], -1) * found)
     return torch.cat(out, -1).view(b, q, p, -1)
 
 
