@@ -130,6 +130,8 @@ class ClosedLoopEnv(gym.Env):
         self._tracker = RouteTracker(route.points_xy_m, ego.xy)
         self._route_goal_m = route_goal_m(route.length_m, ego.length_m)
         self._history = HistoryBuffer()
+        if self.config.observation.ego_history_at_start == "steady":
+            self._history.seed_steady_ego_past(ego)
         self._recorder = EpisodeRecorder(self.backend.sim_dt_s, route.length_m, static_map.drivable_area)
         self.controller.reset()
         self._collided = False

@@ -29,6 +29,7 @@ H = `envs.scene.HISTORY_FRAMES`; A, M, P, R from `ObservationConfig`; C, S from 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -53,8 +54,29 @@ class ObservationConfig:
     route_points: int = 20
     route_spacing_m: float = 2.5
     perception_range_m: float = 51.2
+    # The ego's past at the episode's first frames. "empty" (every shipped dataset and figure): no past
+    # before t = 0 (masked), so a planner that reads only past poses does not see its speed on the first
+    # frame. "steady": it arrived at its spawn state in steady motion (HISTORY_FRAMES frames straight
+    # back along its heading at its initial speed), as nuPlan, NAVSIM and Waymax hand every planner a
+    # past at its first step; a model trained without it meets an input it never saw (README).
+    ego_history_at_start: Literal["empty", "steady"] = "empty"
     bev_raster: bool = False  # add the `bev_raster` key (rasters are large: off unless a policy reads them)
     raster: RasterConfig = field(default_factory=RasterConfig)
+
+
+EGO_HISTORY_AT_START = {
+    "empty": "no past before t = 0: the ego's history is masked until the episode has driven it (2 Hz)",
+    "steady": "the ego's past before t = 0 is steady motion up to its spawn state: HISTORY_FRAMES frames 0.5 s "
+              "apart straight back along its spawn heading at its spawn speed (acceleration and yaw rate 0, as "
+              "the tracker starts), valid; agents have no past before t = 0 (nuPlan, NAVSIM and Waymax give "
+              "every planner a logged past at its first step; our simulators spawn the ego already moving)",
+}
+
+
+def observation_choices(config: ObservationConfig) -> dict[str, str]:
+    """The observation's choices, as a run records them (`observation_choices` in summary.json and
+    compare.json)."""
+    return {"ego_history_at_start": f"{config.ego_history_at_start}: {EGO_HISTORY_AT_START[config.ego_history_at_start]}"}
 
 
 def observation_space(config: ObservationConfig) -> gym.spaces.Dict:

@@ -39,6 +39,20 @@ class HistoryBuffer:
         self._frames.clear()
         self._next_time_s = 0.0
 
+    def seed_steady_ego_past(self, ego: EgoState) -> None:
+        """Fill the past of an empty buffer with the ego in steady motion up to `ego`: HISTORY_FRAMES
+        frames `HISTORY_DT_S` apart, straight back along its heading at its speed (acceleration and
+        yaw rate 0, as the tracker's actuator starts). Agents have no seeded past: they stay unseen
+        before the episode began. Call before the first `maybe_record`."""
+        if self._frames:
+            raise RuntimeError("seed_steady_ego_past needs an empty history (call it right after reset)")
+        heading = np.array([np.cos(ego.yaw_rad), np.sin(ego.yaw_rad)])
+        for k in range(HISTORY_FRAMES, 0, -1):  # oldest first
+            x, y = ego.xy - heading * ego.speed_mps * k * HISTORY_DT_S
+            past = EgoState(x_m=float(x), y_m=float(y), yaw_rad=ego.yaw_rad, speed_mps=ego.speed_mps,
+                            acceleration_mps2=0.0, yaw_rate_radps=0.0, length_m=ego.length_m, width_m=ego.width_m)
+            self._frames.append((past, {}))
+
     def maybe_record(self, time_s: float, ego: EgoState, agents: AgentsSnapshot) -> None:
         """Keep a frame when `time_s` reaches the next 0.5 s mark."""
         if time_s + 1e-9 >= self._next_time_s:

@@ -60,6 +60,9 @@ class EpisodeMeta:
     noise: dict = field(default_factory=dict)  # control noise of a DART episode
     format: str = FORMAT_VERSION
     code_commit: str = ""
+    # `ObservationConfig.ego_history_at_start` of the env that recorded it (shards from before the option
+    # existed had no past before t = 0)
+    ego_history_at_start: str = "empty"
 
     @property
     def key(self) -> str:

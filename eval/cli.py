@@ -181,6 +181,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     """Run the plan's missing episodes with a progress bar; returns (records of the plan, summary)."""
     from tqdm import tqdm
 
+    from envs.observation import ObservationConfig, observation_choices
     from eval.metrics.closed_loop import METRIC_CHOICES
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
@@ -228,7 +229,8 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     summary = write_summary(out / "summary.json", records, {
         "suite": suite_name, "seeds": list(plan.seeds), "policies": list(plan.policies), "agents": list(plan.agents),
         "metric_choices": METRIC_CHOICES, "open_loop_choices": OPEN_LOOP_CHOICES,
-        "perception_choices": PERCEPTION_CHOICES, "wall_time_s": time.perf_counter() - start,
+        "perception_choices": PERCEPTION_CHOICES, "observation_choices": observation_choices(ObservationConfig()),
+        "wall_time_s": time.perf_counter() - start,
         "expert_logs": plan.expert_logs_dir,
         "policy_options": policy_options,
         "not_scored_yet": [dict(zip(("policy", "scenario", "seed", "agents"), t.key)) for t in after.waiting],
@@ -442,7 +444,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
         tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, driver[0],
                                  driver_options, simulator_of=simulator_of, expert_options=expert_options,
-                                 tag=args.tag)
+                                 tag=args.tag, ego_history_at_start=args.ego_history_at_start)
     missing = [t for t in tasks if not t.path.exists()]
     console.print(f"collect [bold]{suite.name}[/bold] into {out}: {len(tasks)} episodes "
                   f"({len(tasks) - len(missing)} already there), sources {', '.join(sources)}")
@@ -614,6 +616,10 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--planner-labels-on-sumo", action="store_true",
                      help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
+    col.add_argument("--ego-history-at-start", choices=("empty", "steady"), default="empty",
+                     help="the ego's past at an episode's first frames (envs.observation.ObservationConfig): "
+                          "none (the default, as runs drive and every shipped dataset was recorded), or "
+                          "steady motion up to its spawn state")
     col.add_argument("--tag", default="", help="a name for this round of dart / dagger episodes (e.g. round2): "
                      "their shards sit beside an earlier round's in the same dataset root")
     col.add_argument("--noise-accel", type=float, default=0.8, help="DART acceleration noise std, m/s^2")

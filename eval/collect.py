@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.factory import capabilities
+from envs.observation import EGO_HISTORY_AT_START, ObservationConfig
 from envs.perturbation import ControlNoise, PerturbedControls
 from envs.provenance import git_commit
 from envs.shards import (
@@ -46,6 +47,7 @@ class CollectTask:
     driver_options: tuple = ()  # (key, value) pairs for `make_policy`
     expert_options: tuple = ()  # e.g. (("use_autopilot", False),): our planner labels SUMO states
     tag: str = ""  # names a collection round in the shard's file, so a second DAgger round sits beside the first
+    ego_history_at_start: str = "empty"  # `envs.observation.ObservationConfig.ego_history_at_start`
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -54,6 +56,9 @@ class CollectTask:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.tag and not re.fullmatch(r"[a-z0-9][a-z0-9-]*", self.tag):
             raise ValueError(f"tag must be lower-case letters, digits and '-', got {self.tag!r}")
+        if self.ego_history_at_start not in EGO_HISTORY_AT_START:
+            raise ValueError(f"ego_history_at_start must be one of {tuple(EGO_HISTORY_AT_START)}, "
+                             f"got {self.ego_history_at_start!r}")
 
     @property
     def key(self) -> str:
@@ -100,7 +105,7 @@ class LabelledDriver:
 
 def collect_episode(task: CollectTask) -> dict:
     """Drive one episode, label its frames and write its shard; returns a status record (never raises)."""
-    from envs.env import ClosedLoopEnv
+    from envs.env import ClosedLoopEnv, EnvConfig
     from eval.policies import make_policy
     from eval.rollout import rollout
     from scenarios.catalog import get_scenario
@@ -111,7 +116,7 @@ def collect_episode(task: CollectTask) -> dict:
     env = None
     try:
         spec = get_scenario(task.scenario)
-        env = ClosedLoopEnv(spec)
+        env = ClosedLoopEnv(spec, EnvConfig(observation=ObservationConfig(ego_history_at_start=task.ego_history_at_start)))
         expert = make_policy("expert", **dict(task.expert_options))
         expert.attach(env)
         autopilot = getattr(expert, "_autopilot", False)
@@ -149,6 +154,7 @@ def collect_episode(task: CollectTask) -> dict:
             split=task.split, frames=len(frames), ticks=log.num_ticks, sim_dt_s=log.dt_s, ticks_per_plan=tpp,
             end_reason=end_reason, driver=getattr(driver, "name", task.driver),
             noise=asdict(task.noise or ControlNoise()) if task.source == "dart" else {}, code_commit=git_commit(),
+            ego_history_at_start=task.ego_history_at_start,
         )
         save_episode(task.path, meta, stacked, labels, log)
         record.update(status="ok", frames=len(frames), end_reason=end_reason, simulator=spec.simulator)
@@ -169,7 +175,7 @@ def failed_collect_record(task: CollectTask, error: str) -> dict:
 def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_dir: str, sources=("expert",),
                     noise: ControlNoise | None = None, driver: str = "expert", driver_options: tuple = (),
                     simulator_of: dict[str, str] | None = None, expert_options: tuple = (),
-                    tag: str = "") -> list[CollectTask]:
+                    tag: str = "", ego_history_at_start: str = "empty") -> list[CollectTask]:
     """Every (scenario, seed, source) task; perturbed sources only where the expert plans (highway-env,
     or SUMO when `expert_options` turn SUMO's autopilot off)."""
     planner_on_sumo = dict(expert_options).get("use_autopilot", True) is False
@@ -185,5 +191,5 @@ def plan_collection(scenarios, seeds_by_split: dict[str, tuple[int, ...]], out_d
                     tasks.append(CollectTask(scenario, seed, split, source, str(out_dir),
                                              noise if source == "dart" else None, driver, driver_options,
                                              expert_options if source != "expert" else (),
-                                             tag if source != "expert" else ""))
+                                             tag if source != "expert" else "", ego_history_at_start))
     return tasks

@@ -235,6 +235,7 @@ def perception_pooled(records: list[dict]) -> dict[str, dict[str, float]]:
 def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) -> dict:
     """What compare.json holds beside correlations and audit: open-loop rates under both reductions and both
     conventions, the conventions table, pooled perception, and the open-loop and perception choices."""
+    from envs.observation import ObservationConfig, observation_choices
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES, REDUCTIONS
 
@@ -249,6 +250,7 @@ def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) ->
         "perception": perception_pooled(records),
         "open_loop_choices": OPEN_LOOP_CHOICES,
         "perception_choices": PERCEPTION_CHOICES,
+        "observation_choices": observation_choices(ObservationConfig()),
     }
 
 

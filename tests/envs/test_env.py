@@ -53,11 +53,43 @@ def test_observation_masks_and_frames():
     assert obs["map_mask"].sum() > 0
     # The route starts at the ego and goes ahead (+x).
     assert abs(obs["route"][0, 1]) < 1.0 and obs["route"][-1, 0] > obs["route"][0, 0]
-    # History fills in at 2 Hz: after 1 s two past frames exist.
+    # Agents' history fills in at 2 Hz from the episode's start: after 1 s two past frames exist.
+    env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
+    obs, *_ = env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
+    seen = obs["agent_history_mask"][obs["agents_mask"] > 0.5]
+    assert seen[:, :3].sum() == 0 and seen[:, 3:].all(1).any()
+    assert obs["ego_history"][-1, 0] < 0  # the past ego lies behind
+
+
+def test_ego_past_at_the_start_is_steady_motion_along_the_spawn_heading():
+    """`ego_history_at_start="steady"`: five frames 0.5 s apart straight back at the spawn speed, in the
+    ego frame at t = 0: x = -v 0.5 k for k = 5 .. 1 (oldest first), y = 0, yaw 0, speed v; agents have no
+    past yet."""
+    from envs.env import EnvConfig
+    from envs.observation import ObservationConfig
+
+    env = ClosedLoopEnv("highway-light", EnvConfig(observation=ObservationConfig(ego_history_at_start="steady")))
+    obs, _ = env.reset(seed=0)
+    v = float(obs["ego_status"][0])
+    assert v > 1.0
+    assert obs["ego_history_mask"].tolist() == [1, 1, 1, 1, 1]
+    np.testing.assert_allclose(obs["ego_history"][:, 0], -v * 0.5 * np.arange(5, 0, -1), atol=1e-3)
+    np.testing.assert_allclose(obs["ego_history"][:, 1:3], 0.0, atol=1e-4)
+    np.testing.assert_allclose(obs["ego_history"][:, 3], v, atol=1e-4)
+    assert obs["agent_history_mask"].sum() == 0
+    # Then the driven past takes over a frame at a time: after 0.5 s the newest past frame is t = 0.
+    obs, *_ = env.step(np.stack([v * 0.5 * np.arange(1, 7), np.zeros(6)], 1))
+    assert obs["ego_history_mask"].tolist() == [1, 1, 1, 1, 1]
+    assert np.all(np.diff(obs["ego_history"][:, 0]) > 0) and obs["ego_history"][-1, 0] < 0
+
+
+def test_empty_ego_past_at_the_start_is_masked_and_fills_in_at_2_hz():
+    env = ClosedLoopEnv("highway-light")  # the default
+    obs, _ = env.reset(seed=0)
+    assert obs["ego_history_mask"].sum() == 0 and np.all(obs["ego_history"] == 0)
     env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
     obs, *_ = env.step(np.stack([np.arange(1, 7) * 10.0, np.zeros(6)], 1))
     assert obs["ego_history_mask"].tolist() == [0, 0, 0, 1, 1]
-    assert obs["ego_history"][-1, 0] < 0  # the past ego lies behind
 
 
 @pytest.mark.parametrize("bad", [np.full((6, 2), np.nan), np.zeros((5, 2)), np.full((6, 2), 1e4)])

@@ -41,6 +41,7 @@ def test_run_writes_store_and_summary(tmp_path, capsys):
     assert {e["policy"] for e in summary["episodes"]} == {"brake", "expert"}
     assert set(summary["per_policy"]) == {"brake", "expert"}
     assert "metric_choices" in summary and summary["agents"] == ["reactive"]
+    assert summary["observation_choices"]["ego_history_at_start"].startswith("empty: ")
     brake = next(e for e in summary["episodes"] if e["policy"] == "brake")
     for metric in ("episode_score", "no_at_fault_collision", "progress", "ttc_within_bound", "driving_score"):
         assert metric in brake

@@ -112,6 +112,21 @@ def test_collect_cli_resumes_without_rewriting_and_refuses_overlapping_splits(tm
     assert main([*args[:-4], "--val-seeds", "5", "--out", str(tmp_path / "e")]) == 2
 
 
+def test_shards_record_the_ego_past_they_were_recorded_with(merge_shards, tmp_path):
+    """By default frame 0 sees no ego past; with a steady past it sees five valid past poses; each
+    shard's meta says which."""
+    empty = load_episode(merge_shards / "episodes" / "merge__seed3__expert.npz")
+    assert empty.meta.ego_history_at_start == "empty" and not empty.obs["ego_history_mask"][0].any()
+    rec = collect_episode(CollectTask("merge", 3, "train", "expert", str(tmp_path), ego_history_at_start="steady"))
+    assert rec["status"] == "ok", rec
+    steady = load_episode(tmp_path / "episodes" / "merge__seed3__expert.npz")
+    assert steady.meta.ego_history_at_start == "steady" and steady.obs["ego_history_mask"][0].all()
+    # The past only changes what the planner sees: the expert drives the same episode.
+    np.testing.assert_array_equal(empty.labels["ego_future_xy_m"], steady.labels["ego_future_xy_m"])
+    with pytest.raises(ValueError, match="ego_history_at_start"):
+        CollectTask("merge", 3, "train", ego_history_at_start="logged")
+
+
 def test_perturbed_sources_are_refused_on_sumo(tmp_path):
     rec = collect_episode(CollectTask("sumo-merge-light", 0, "train", "dart", str(tmp_path)))
     assert rec["status"] == "failed" and "simulator's driver" in rec["error"]

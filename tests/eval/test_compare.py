@@ -66,7 +66,8 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     # The conventions, the perception table and the choices: printed, saved and reported.
     for title in ("beside the published code's conventions", "Perception on the expert logs", "NDS here"):
         assert title in text
-    assert {"open_loop_choices", "perception_choices", "conventions", "perception", "open_loop"} <= set(saved)
+    assert {"open_loop_choices", "perception_choices", "observation_choices", "conventions", "perception",
+            "open_loop"} <= set(saved)
     assert set(saved["open_loop"]) == {"pooled_over_frames", "mean_of_episode_rates"}
     assert saved["open_loop_choices"]["reduction"]["used"] == "pooled_over_frames"
     assert "fifth" in saved["perception_choices"]["nds"]
