@@ -11,8 +11,13 @@ Our choices where SparseDrive's differ, each named in `RescoreConfig`:
   counting (`envs.geometry.boxes_overlap`, the closed-loop collision test; SparseDrive: a corner of
   one inside the other, which misses a cross-shaped overlap);
 - no 0.5 m forward offset of the ego box (SparseDrive's ego origin is the rear axle, ours the centre);
-- when every mode collides, the mode whose first collision comes latest is taken (ties by learned
-  score), where SparseDrive keeps the learned choice.
+- when every mode collides, the mode whose first collision comes latest is taken, where SparseDrive
+  keeps the learned choice; among equally late ones, the shortest path (`all_collide_tie_break`
+  "shortest-path", the default: the mode that brakes most, closing in least on what it would strike)
+  or the learned score ("learned");
+- and then that mode is executed only up to its last waypoint before the collision, where it holds
+  (`stop_before_unavoidable_collision`): SparseAD's modes at low speed all creep on (none stands
+  still), and a creeping mode runs into a stopped car it predicts.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from sparsead.layers import gather_rows
 from sparsead.motion_planner import most_likely_trajectories
 
 PLAN_SELECTIONS = ("learned", "collision-aware", "lane-aware")
+ALL_COLLIDE_TIE_BREAKS = ("shortest-path", "learned")
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,19 @@ class RescoreConfig:
     ego_dim_scale: float = 1.1  # the ego box is scaled by this (SparseDrive 1.1)
     static_displacement_m: float = 0.5  # an agent moving less over the horizon keeps its box heading
     collision_penalty: float = 999.0  # subtracted from a colliding mode's logit (SparseDrive -999)
+    # When every mode collides, which of the equally late-colliding modes is taken: "shortest-path" (its
+    # path to the last waypoint, m) or "learned" (the learned score). Chosen on validation seeds (README).
+    all_collide_tie_break: str = "shortest-path"
+    # When every mode collides, execute the chosen mode only up to its last waypoint before its first
+    # collision and hold there (a plan ending at rest: the tracker stops by its end, braking no harder
+    # than that needs; at once where the first step collides). Not in SparseDrive: our addition, chosen
+    # on validation seeds (README).
+    stop_before_unavoidable_collision: bool = True
+
+    def __post_init__(self) -> None:
+        if self.all_collide_tie_break not in ALL_COLLIDE_TIE_BREAKS:
+            raise ValueError(f"all_collide_tie_break must be one of {ALL_COLLIDE_TIE_BREAKS}, "
+                             f"got {self.all_collide_tie_break!r}")
 
 
 @dataclass(frozen=True)
@@ -130,21 +149,36 @@ def plan_collisions(
     return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
 
 
-def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: RescoreConfig = RescoreConfig()) -> Tensor:
+def path_lengths_m(plans: Tensor) -> Tensor:
+    """(B, K) length of each plan's path from the ego (the origin) through its waypoints (B, K, P, 2), m."""
+    path = torch.cat([plans.new_zeros(plans.shape[:2] + (1, 2)), plans], 2)
+    return (path[:, :, 1:] - path[:, :, :-1]).norm(dim=-1).sum(-1)
+
+
+def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: RescoreConfig = RescoreConfig(),
+                           plans: Tensor | None = None) -> Tensor:
     """Rescored logits (B, K) from the learned ones and `plan_collisions` (B, K, P).
 
     A colliding mode loses `collision_penalty`. Where every mode collides, each loses a multiple of
     the logits' spread that grows the sooner its first collision comes, so the argmax is the
-    latest-colliding mode and, among equally late ones, the learned choice."""
+    latest-colliding mode; among equally late ones, with `all_collide_tie_break` "shortest-path" the
+    learned logits are replaced there by minus the path length of `plans` (B, K, P, 2), so the shortest
+    path wins, else the learned choice does."""
     b, k, p = collisions.shape
     any_hit = collisions.any(-1)  # (B, K)
     steps = torch.arange(p, device=collisions.device).expand_as(collisions)
     first = torch.where(collisions, steps, torch.full_like(steps, p)).min(-1).values  # (B, K); p: never
     all_hit = any_hit.all(-1, keepdim=True)
-    spread = (plan_logits.max(-1, keepdim=True).values - plan_logits.min(-1, keepdim=True).values) + 1.0
+    tie_logits = plan_logits
+    if config.all_collide_tie_break == "shortest-path":
+        if plans is None:
+            raise ValueError("the shortest-path tie break needs the plans")
+        tie_logits = -path_lengths_m(plans).to(plan_logits.dtype)
+    base = torch.where(all_hit, tie_logits, plan_logits)
+    spread = (base.max(-1, keepdim=True).values - base.min(-1, keepdim=True).values) + 1.0
     soonness = (p - first).to(plan_logits.dtype) * spread
     penalty = torch.where(all_hit, soonness, any_hit.to(plan_logits.dtype) * config.collision_penalty)
-    return plan_logits - penalty
+    return base - penalty
 
 
 def rescore_output(
@@ -161,7 +195,7 @@ def rescore_output(
     collisions = plan_collisions(out.command_plans, ego_size, gather_rows(det.boxes, index), futures, valid, config)
     ar = torch.arange(index.shape[0], device=index.device)
     logits = out.plan_logits[ar, out.command]  # (B, Kp) the learned scores of the command's modes
-    rescored = collision_aware_scores(logits, collisions, config)
+    rescored = collision_aware_scores(logits, collisions, config, out.command_plans)
     if lane_aware is not None:
         m = out.map
         centerline = (m.labels == int(MapElementType.CENTERLINE)) & ~m.padding
@@ -171,4 +205,19 @@ def rescore_output(
         rescored = rescored - lane_aware.lane_weight_per_m * departure
     mode = rescored.argmax(-1)
     plan = out.command_plans[ar, mode]
+    if config.stop_before_unavoidable_collision:
+        plan = stop_before_collision(plan, collisions[ar, mode], collisions.any(-1).all(-1))
     return plan, mode, rescored
+
+
+def stop_before_collision(plan: Tensor, collisions: Tensor, stop: Tensor) -> Tensor:
+    """plan (B, P, 2) ego frame; collisions (B, P) bool, its steps that collide; stop (B,) bool: where to
+    stop. Where `stop`, every waypoint from the first colliding step on is replaced by the one before it
+    (the ego, the origin, if the first step collides): the plan ends at rest short of the collision.
+    Elsewhere, and where nothing collides, the plan is returned as it is."""
+    b, p, _ = plan.shape
+    steps = torch.arange(p, device=plan.device).expand(b, p)
+    first = torch.where(collisions, steps, torch.full_like(steps, p)).min(-1).values  # (B,); p: never
+    path = torch.cat([plan.new_zeros(b, 1, 2), plan], 1)  # (B, P+1, 2): index 0 the ego
+    held = path.gather(1, torch.minimum(steps + 1, first[:, None])[..., None].expand(b, p, 2))
+    return torch.where(stop[:, None, None], held, plan)

@@ -10,8 +10,10 @@ from sparsead.plan_selection import (
     RescoreConfig,
     collision_aware_scores,
     lane_departures,
+    path_lengths_m,
     path_points_at,
     plan_collisions,
+    stop_before_collision,
 )
 
 
@@ -56,24 +58,95 @@ def test_an_empty_scene_has_no_collisions():
 
 def test_rescore_drops_colliding_modes_and_keeps_the_learned_order_otherwise():
     logits = torch.tensor([[3.0, 1.0, 2.0]])
+    plans = straight_plans([3.0, 1.0, 2.0])
     hit = torch.zeros(1, 3, 6, dtype=torch.bool)
-    assert collision_aware_scores(logits, hit).argmax(-1).item() == 0  # nothing collides: learned choice
+    assert collision_aware_scores(logits, hit, plans=plans).argmax(-1).item() == 0  # nothing collides: learned choice
     hit[0, 0, 4] = True
-    scores = collision_aware_scores(logits, hit)
+    scores = collision_aware_scores(logits, hit, plans=plans)
     assert scores.argmax(-1).item() == 2  # the best learned mode collides: the next best safe one
     assert scores[0, 0] == 3.0 - RescoreConfig().collision_penalty and scores[0, 1:].tolist() == [1.0, 2.0]
 
 
 def test_when_every_mode_collides_the_latest_collision_wins_then_the_learned_score():
+    learned = RescoreConfig(all_collide_tie_break="learned")
     logits = torch.tensor([[3.0, 1.0, 2.0, 0.5]])
     hit = torch.zeros(1, 4, 6, dtype=torch.bool)
     hit[0, 0, 1] = True  # first collision at step 1
     hit[0, 1, 4] = True  # at step 4
     hit[0, 2, 2:] = True  # at step 2
     hit[0, 3, 4:] = True  # at step 4, lower learned score than mode 1
-    assert collision_aware_scores(logits, hit).argmax(-1).item() == 1
+    assert collision_aware_scores(logits, hit, learned).argmax(-1).item() == 1
     logits[0, 3] = 1.5
-    assert collision_aware_scores(logits, hit).argmax(-1).item() == 3
+    assert collision_aware_scores(logits, hit, learned).argmax(-1).item() == 3
+
+
+def test_path_length_runs_from_the_ego_through_every_waypoint():
+    plans = torch.tensor([[[[3.0, 4.0], [3.0, 8.0]], [[0.0, 0.0], [-1.0, 0.0]]]], dtype=torch.float64)
+    assert path_lengths_m(plans).tolist() == [[9.0, 1.0]]  # 5 + 4 m; 0 + 1 m (backwards counts too)
+
+
+def test_when_every_mode_collides_the_latest_collision_wins_then_the_shortest_path():
+    plans = straight_plans([8.0, 2.0, 4.0, 6.0])  # 24, 6, 12, 18 m in 3 s
+    logits = torch.tensor([[3.0, 1.0, 2.0, 0.5]])
+    hit = torch.zeros(1, 4, 6, dtype=torch.bool)
+    hit[0, 0, 1] = True  # first collision at step 1
+    hit[0, 1, 2] = True  # at step 2, the shortest path
+    hit[0, 2, 4] = True  # at step 4, 12 m
+    hit[0, 3, 4:] = True  # at step 4, 18 m, and the higher learned score of the two: the learned tie break's
+    assert RescoreConfig().all_collide_tie_break == "shortest-path"
+    assert collision_aware_scores(logits, hit, plans=plans).argmax(-1).item() == 2
+    logits[0, 3] = 5.0
+    assert collision_aware_scores(logits, hit, plans=plans).argmax(-1).item() == 2
+    assert collision_aware_scores(logits, hit, RescoreConfig(all_collide_tie_break="learned")).argmax(-1).item() == 3
+    hit[0, 2, 1:] = True  # now at step 1, as mode 0: mode 3 is the only one colliding at step 4
+    assert collision_aware_scores(logits, hit, plans=plans).argmax(-1).item() == 3
+    # where some mode is free, the tie break plays no part: the best learned free mode
+    hit[0, 3] = False
+    assert collision_aware_scores(logits, hit, plans=plans).argmax(-1).item() == 3
+    logits[0, 3] = -9.0
+    scores = collision_aware_scores(logits, hit, plans=plans)
+    assert scores.argmax(-1).item() == 3 and scores[0, 3].item() == -9.0
+    with pytest.raises(ValueError, match="needs the plans"):
+        collision_aware_scores(logits, hit)
+    with pytest.raises(ValueError, match="all_collide_tie_break"):
+        RescoreConfig(all_collide_tie_break="slowest")
+
+
+def test_an_unavoidable_collision_is_stopped_short_of_at_the_last_safe_waypoint():
+    plan = straight_plans([2.0, 2.0, 2.0])[0]  # (3, 6, 2): 1, 2, .. 6 m along x
+    collisions = torch.zeros(3, 6, dtype=torch.bool)
+    collisions[0, 3:] = True  # from step 3 (x = 4 m) on: hold at step 2's 3 m
+    collisions[1, 0] = True  # at once: hold at the ego, the origin
+    held = stop_before_collision(plan, collisions, torch.tensor([True, True, True]))
+    assert held[0, :, 0].tolist() == [1.0, 2.0, 3.0, 3.0, 3.0, 3.0]
+    assert held[1].abs().max().item() == 0.0
+    assert torch.equal(held[2], plan[2])  # nothing collides: unchanged
+    assert torch.equal(stop_before_collision(plan, collisions, torch.tensor([False, False, True])), plan)
+
+
+def test_a_plan_held_short_of_a_stopped_car_is_tracked_to_a_stop_before_it():
+    """The held plan is what the tracker receives. The ego at 2 m/s, its front at 2 m; a stopped car's
+    back at 7 m. The plan at 2 m/s first collides at step 4 (x = 5 m: the ego box scaled 1.1 has its
+    front at x + 2.2 m), so it is held at step 3's 4 m, and the tracker stops the ego short of the car."""
+    from envs.controller import TrajectoryController
+    from envs.scene import EgoState
+
+    plan = straight_plans([2.0])[0]
+    ego_box = torch.tensor([[4.0, 2.0]], dtype=torch.float64)
+    car = torch.tensor([[[9.0, 0.0, 0.0, 4.0, 2.0, 0.0, 0.0]]], dtype=torch.float64)  # x, y, yaw, l, w, vx, vy
+    hit = plan_collisions(plan[None], ego_box, car, car[:, :, None, 0:2].expand(1, 1, 12, 2), torch.tensor([[True]]))
+    first = int(hit[0, 0].nonzero()[0])
+    held = stop_before_collision(plan, hit[0], torch.tensor([True]))[0].numpy()
+    assert first == 4 and held[3:, 0].tolist() == [4.0, 4.0, 4.0]
+    controller = TrajectoryController(wheelbase_m=2.5)
+    ego = EgoState(0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 4.0, 2.0)
+    controller.set_plan(held, ego, 0.0)
+    x, v = 0.0, 2.0
+    for tick in range(60):  # 6 s at 10 Hz, a point-mass ego
+        accel, _ = controller.control(EgoState(x, 0.0, 0.0, v, 0.0, 0.0, 4.0, 2.0), tick * 0.1, 0.1)
+        v = max(0.0, v + accel * 0.1)
+        x += v * 0.1
+    assert v == 0.0 and x + 2.0 < 7.0  # at rest, its front short of the car's back
 
 
 def test_lane_departure_is_the_mean_excess_beyond_the_tolerance_from_the_nearest_valid_centerline():
