@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -48,7 +49,14 @@ def _kill_group(pgid: int) -> None:
 
 
 @pytest.fixture()
-def two_node_cluster(tmp_path):
+def two_node_cluster(tmp_path, monkeypatch):
+    # One token for every node and client, as a real cluster needs: Ray 2.61 (installed here) refuses
+    # `ray start` under token authentication without one; a Ray without it ignores these variables.
+    token = tmp_path / "ray_auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    monkeypatch.setenv("RAY_AUTH_MODE", "token")
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     temp_dir = tempfile.mkdtemp(prefix="rc", dir="/tmp")  # Ray's socket paths must stay under 107 bytes
     port = _free_port()
     address = f"127.0.0.1:{port}"
