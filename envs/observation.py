@@ -63,6 +63,11 @@ class ObservationConfig:
     bev_raster: bool = False  # add the `bev_raster` key (rasters are large: off unless a policy reads them)
     raster: RasterConfig = field(default_factory=RasterConfig)
 
+    def __post_init__(self) -> None:
+        if self.ego_history_at_start not in EGO_HISTORY_AT_START:
+            raise ValueError(f"ego_history_at_start must be one of {tuple(EGO_HISTORY_AT_START)}, "
+                             f"got {self.ego_history_at_start!r}")
+
 
 EGO_HISTORY_AT_START = {
     "empty": "no past before t = 0: the ego's history is masked until the episode has driven it (2 Hz)",

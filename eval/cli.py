@@ -558,6 +558,7 @@ def _add_resume_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from envs.observation import EGO_HISTORY_AT_START
     from eval.runner import MAX_EPISODES_PER_PLAN, MAX_SEED
 
     parser = OneLineParser(prog="sparsead", description="Closed-loop evaluation of driving planners.")
@@ -616,7 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--planner-labels-on-sumo", action="store_true",
                      help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
-    col.add_argument("--ego-history-at-start", choices=("empty", "steady"), default="empty",
+    col.add_argument("--ego-history-at-start", choices=tuple(EGO_HISTORY_AT_START), default="empty",
                      help="the ego's past at an episode's first frames (envs.observation.ObservationConfig): "
                           "none (the default, as runs drive and every shipped dataset was recorded), or "
                           "steady motion up to its spawn state")

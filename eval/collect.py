@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.factory import capabilities
-from envs.observation import EGO_HISTORY_AT_START, ObservationConfig
+from envs.observation import ObservationConfig
 from envs.perturbation import ControlNoise, PerturbedControls
 from envs.provenance import git_commit
 from envs.shards import (
@@ -56,9 +56,7 @@ class CollectTask:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.tag and not re.fullmatch(r"[a-z0-9][a-z0-9-]*", self.tag):
             raise ValueError(f"tag must be lower-case letters, digits and '-', got {self.tag!r}")
-        if self.ego_history_at_start not in EGO_HISTORY_AT_START:
-            raise ValueError(f"ego_history_at_start must be one of {tuple(EGO_HISTORY_AT_START)}, "
-                             f"got {self.ego_history_at_start!r}")
+        ObservationConfig(ego_history_at_start=self.ego_history_at_start)  # refuses an unknown one, by name
 
     @property
     def key(self) -> str:

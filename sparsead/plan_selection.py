@@ -80,13 +80,25 @@ class LaneAwareConfig:
         return torch.arange(1, int(self.path_horizon_m / self.path_spacing_m) + 1, dtype=torch.float64) * self.path_spacing_m
 
 
+def path_from_ego(plans: Tensor) -> Tensor:
+    """(..., P, 2) waypoints in the ego frame -> (..., P+1, 2): the path, starting at the ego (the origin)."""
+    return torch.cat([plans.new_zeros(plans.shape[:-2] + (1, 2)), plans], -2)
+
+
+def first_collision_steps(collisions: Tensor) -> Tensor:
+    """(..., P) bool collisions per step -> (...) the first colliding step; P where none collides."""
+    p = collisions.shape[-1]
+    steps = torch.arange(p, device=collisions.device).expand_as(collisions)
+    return torch.where(collisions, steps, torch.full_like(steps, p)).min(-1).values
+
+
 def path_points_at(plans: Tensor, arclengths_m: Tensor, min_segment_m: float = 0.05) -> Tensor:
     """Points along each plan's path (the ego origin, then its waypoints) at the given arclengths.
 
     plans (B, K, P, 2) ego frame; arclengths_m (S,) -> (B, K, S, 2). Past the path's end the path goes
     on along its last segment of at least `min_segment_m` (the ego's heading, +x, if it has none)."""
     b, k, p, _ = plans.shape
-    path = torch.cat([plans.new_zeros(b, k, 1, 2), plans], 2)  # (B, K, P+1, 2)
+    path = path_from_ego(plans)  # (B, K, P+1, 2)
     seg = path[:, :, 1:] - path[:, :, :-1]  # (B, K, P, 2)
     seg_len = seg.norm(dim=-1)
     s = torch.cat([seg_len.new_zeros(b, k, 1), seg_len.cumsum(-1)], -1)  # (B, K, P+1)
@@ -151,7 +163,7 @@ def plan_collisions(
 
 def path_lengths_m(plans: Tensor) -> Tensor:
     """(B, K) length of each plan's path from the ego (the origin) through its waypoints (B, K, P, 2), m."""
-    path = torch.cat([plans.new_zeros(plans.shape[:2] + (1, 2)), plans], 2)
+    path = path_from_ego(plans)
     return (path[:, :, 1:] - path[:, :, :-1]).norm(dim=-1).sum(-1)
 
 
@@ -164,10 +176,9 @@ def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: Resc
     latest-colliding mode; among equally late ones, with `all_collide_tie_break` "shortest-path" the
     learned logits are replaced there by minus the path length of `plans` (B, K, P, 2), so the shortest
     path wins, else the learned choice does."""
-    b, k, p = collisions.shape
+    p = collisions.shape[-1]
     any_hit = collisions.any(-1)  # (B, K)
-    steps = torch.arange(p, device=collisions.device).expand_as(collisions)
-    first = torch.where(collisions, steps, torch.full_like(steps, p)).min(-1).values  # (B, K); p: never
+    first = first_collision_steps(collisions)  # (B, K); p: never
     all_hit = any_hit.all(-1, keepdim=True)
     tie_logits = plan_logits
     if config.all_collide_tie_break == "shortest-path":
@@ -217,7 +228,7 @@ def stop_before_collision(plan: Tensor, collisions: Tensor, stop: Tensor) -> Ten
     Elsewhere, and where nothing collides, the plan is returned as it is."""
     b, p, _ = plan.shape
     steps = torch.arange(p, device=plan.device).expand(b, p)
-    first = torch.where(collisions, steps, torch.full_like(steps, p)).min(-1).values  # (B,); p: never
-    path = torch.cat([plan.new_zeros(b, 1, 2), plan], 1)  # (B, P+1, 2): index 0 the ego
+    first = first_collision_steps(collisions)  # (B,); p: never
+    path = path_from_ego(plan)  # (B, P+1, 2): index 0 the ego
     held = path.gather(1, torch.minimum(steps + 1, first[:, None])[..., None].expand(b, p, 2))
     return torch.where(stop[:, None, None], held, plan)
