@@ -514,7 +514,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
-             "val_every_steps": args.val_every, "lr": args.lr, "planner_fraction": args.planner_fraction,
+             "memoryless_clip_fraction": args.memoryless_clips, "val_every_steps": args.val_every, "lr": args.lr, "planner_fraction": args.planner_fraction,
              "init_checkpoint": args.init_from}  # unset ones keep TrainConfig's defaults
     try:
         overrides = parse_model_options(args.model_option)
@@ -642,6 +642,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="SparseAD frames per clip run without gradient to fill the memory")
     tr.add_argument("--train-frames", type=int, default=None,
                     help="SparseAD frames per clip trained, memory carried between them")
+    tr.add_argument("--memoryless-clips", type=float, default=None, metavar="FRACTION",
+                    help="SparseAD: fraction of clips whose memory starts empty at their first trained frame "
+                         "(an episode's first frame with an ego past); default 0")
     tr.add_argument("--val-every", type=int, default=None, help="SparseAD steps between validations")
     tr.add_argument("--stop-after", type=int, default=None,
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")

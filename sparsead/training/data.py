@@ -88,12 +88,22 @@ class Clips:
 
 class ClipSampler:
     """Seeded clips of `burn_in` + `train_frames` frames; the trained frames are drawn uniformly over all
-    frames that have `train_frames - 1` more frames after them in their episode."""
+    frames that have `train_frames - 1` more frames after them in their episode.
 
-    def __init__(self, table: FrameTable, batch: int, burn_in: int, train_frames: int, seed: int):
+    A `memoryless_fraction` of the clips (drawn per clip) skip their burn-in: the memory starts empty
+    at their first trained frame, wherever it lies in the episode, while the observation keeps its full
+    ego and agent past. That is an episode's first frame at inference when the env gives the ego a past
+    (`ObservationConfig.ego_history_at_start="steady"`), which clips otherwise show only at episode
+    starts (a few per cent of them): the planner learns to read its motion from the ego's past alone."""
+
+    def __init__(self, table: FrameTable, batch: int, burn_in: int, train_frames: int, seed: int,
+                 memoryless_fraction: float = 0.0):
         if burn_in < 0 or train_frames < 1:
             raise ValueError("need burn_in >= 0 and train_frames >= 1")
+        if not 0.0 <= memoryless_fraction <= 1.0:
+            raise ValueError(f"memoryless_fraction must lie in [0, 1], got {memoryless_fraction}")
         self.table, self.batch, self.burn_in, self.train_frames = table, batch, burn_in, train_frames
+        self.memoryless_fraction = memoryless_fraction
         self._rng = np.random.default_rng(seed)
         episode = table.episode_of_row
         self._episode_start = table.starts[episode]
@@ -107,6 +117,9 @@ class ClipSampler:
         offsets = np.arange(-self.burn_in, self.train_frames)  # (F,)
         rows = first[:, None] + offsets[None]
         start = self._episode_start[first][:, None]
+        if self.memoryless_fraction > 0.0:  # drawn only then: a run without it keeps its random stream
+            memoryless = self._rng.random(self.batch) < self.memoryless_fraction  # (B,)
+            start = np.where(memoryless[:, None], first[:, None], start)
         active = rows >= start
         rows = np.maximum(rows, start)  # inactive burn-in steps repeat the episode's first frame
         fresh = rows == start

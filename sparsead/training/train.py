@@ -52,6 +52,9 @@ class TrainConfig:
     clips: int = 24  # clips per step (batch size)
     burn_in_frames: int = 2  # per clip, run without gradient to fill the memory
     train_frames: int = 3  # per clip, trained (frames per step = clips x train_frames)
+    # Clips whose memory starts empty at their first trained frame (`ClipSampler`): the first frame of
+    # an episode that starts with an ego past. 0 keeps the sampler's random stream as before.
+    memoryless_clip_fraction: float = 0.0
     steps: int = 1400  # 63 min on 2 cores for `small` on 38k frames (measured; validation still falling at the end)
     lr: float = 1.5e-3
     weight_decay: float = 0.01
@@ -226,7 +229,8 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
     opt = torch.optim.AdamW(_param_groups(model, cfg, added), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed)
+    sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed,
+                          cfg.memoryless_clip_fraction)
     history, validation = [], []
     model.train()
     last = cfg.steps if cfg.stop_after_steps is None else min(cfg.steps, cfg.stop_after_steps)

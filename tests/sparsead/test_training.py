@@ -54,6 +54,23 @@ def test_clips_are_consecutive_frames_of_one_episode_with_the_burn_in_clipped_at
     np.testing.assert_array_equal(again.rows, clips.rows)  # seeded
 
 
+def test_memoryless_clips_start_their_memory_at_the_first_trained_frame(data_root):
+    table = FrameTable.from_episodes(load_episodes(data_root, ["train"]))
+    plain = ClipSampler(table, batch=64, burn_in=3, train_frames=2, seed=0).sample()
+    every = ClipSampler(table, batch=64, burn_in=3, train_frames=2, seed=0, memoryless_fraction=1.0).sample()
+    np.testing.assert_array_equal(every.rows[:, 3:], plain.rows[:, 3:])  # the same trained frames
+    assert not every.active[:, :3].any() and every.active[:, 3:].all()  # no burn-in at all
+    assert every.fresh[:, 3].all() and every.fresh.sum() == 64  # cleared once, at the first trained frame
+    half = ClipSampler(table, batch=400, burn_in=3, train_frames=2, seed=1, memoryless_fraction=0.5).sample()
+    memoryless = ~half.active[:, 0] & ~np.isin(half.rows[:, 3], table.starts)  # not explained by a start
+    assert 0.35 < memoryless.mean() < 0.65
+    # none of it drawn at 0: the random stream, so a rebuild, stays as it was
+    zero = ClipSampler(table, batch=64, burn_in=3, train_frames=2, seed=0, memoryless_fraction=0.0)
+    np.testing.assert_array_equal(zero.sample().rows, plain.rows)
+    with pytest.raises(ValueError, match="memoryless_fraction"):
+        ClipSampler(table, batch=4, burn_in=3, train_frames=2, seed=0, memoryless_fraction=1.5)
+
+
 def test_ear_labels_of_the_table_match_per_frame_labels(data_root):
     from sparsead.config import get_config
     from sparsead.targets import ear_targets
