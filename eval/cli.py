@@ -185,7 +185,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     from eval.metrics.closed_loop import METRIC_CHOICES
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
-    from eval.runner import ensure_expert_logs, plan_keys, run, work_list
+    from eval.runner import ensure_expert_logs, expert_log_is_current, plan_keys, run, work_list
     from eval.store import ResultsStore
     from eval.summary import write_summary
 
@@ -197,7 +197,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
         from envs.shards import shard_key, shard_path
 
         need = [(s, seed) for s in plan.scenarios for seed in plan.seeds
-                if not shard_path(plan.expert_logs_dir, shard_key(s, seed, "expert")).exists()]
+                if not expert_log_is_current(shard_path(plan.expert_logs_dir, shard_key(s, seed, "expert")))]
         if need:
             console.print(f"collecting {len(need)} expert logs into {plan.expert_logs_dir}")
             bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)
@@ -558,7 +558,7 @@ def _add_resume_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from envs.observation import EGO_HISTORY_AT_START
+    from envs.observation import EGO_HISTORY_AT_START, ObservationConfig
     from eval.runner import MAX_EPISODES_PER_PLAN, MAX_SEED
 
     parser = OneLineParser(prog="sparsead", description="Closed-loop evaluation of driving planners.")
@@ -617,7 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--planner-labels-on-sumo", action="store_true",
                      help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
-    col.add_argument("--ego-history-at-start", choices=tuple(EGO_HISTORY_AT_START), default="empty",
+    col.add_argument("--ego-history-at-start", choices=tuple(EGO_HISTORY_AT_START),
+                     default=ObservationConfig.ego_history_at_start,
                      help="the ego's past at an episode's first frames (envs.observation.ObservationConfig): "
                           "none (the default, as runs drive and every shipped dataset was recorded), or "
                           "steady motion up to its spawn state")

@@ -47,7 +47,7 @@ class CollectTask:
     driver_options: tuple = ()  # (key, value) pairs for `make_policy`
     expert_options: tuple = ()  # e.g. (("use_autopilot", False),): our planner labels SUMO states
     tag: str = ""  # names a collection round in the shard's file, so a second DAgger round sits beside the first
-    ego_history_at_start: str = "empty"  # `envs.observation.ObservationConfig.ego_history_at_start`
+    ego_history_at_start: str = ObservationConfig.ego_history_at_start  # the env's default unless asked
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:

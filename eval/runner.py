@@ -389,15 +389,28 @@ def plan_policy_options(plan: RunPlan) -> dict[str, dict]:
     return {p: describe_policy_options(p, plan.options_of(p)) for p in dict.fromkeys((REFERENCE_POLICY, *plan.policies))}
 
 
+def expert_log_is_current(path) -> bool:
+    """The expert log at `path` exists, reads, and was recorded with the env's ego past at the start:
+    open loop plans on its observations, which must be those a closed-loop episode starts from."""
+    from envs.observation import ObservationConfig
+    from envs.shards import DatasetError, read_meta
+
+    try:
+        return read_meta(path).ego_history_at_start == ObservationConfig.ego_history_at_start
+    except (DatasetError, FileNotFoundError):
+        return False
+
+
 def ensure_expert_logs(plan: RunPlan, executor, on_done: Callable[[dict], None] | None = None) -> list[dict]:
-    """Collect the expert log of every (scenario, seed) that lacks one; returns their status records."""
+    """Collect the expert log of every (scenario, seed) that lacks a current one (`expert_log_is_current`;
+    a stale one is recorded again); returns their status records."""
     from pathlib import Path
 
     from eval.collect import CollectTask, collect_episode, failed_collect_record
     from envs.shards import write_manifest
 
     tasks = [CollectTask(s, seed, "test", "expert", plan.expert_logs_dir) for s in plan.scenarios for seed in plan.seeds]
-    missing = [t for t in tasks if not t.path.exists()]
+    missing = [t for t in tasks if not expert_log_is_current(t.path)]
     done: list[dict] = []
 
     def keep(record: dict) -> None:

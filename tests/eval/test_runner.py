@@ -224,3 +224,27 @@ def test_the_expert_runs_on_a_sumo_env_reused_after_another_sumo_scenario():
 
     runner._ENVS.clear()
     assert _same(again, run_episode(EpisodeTask("sumo-merge-light", 1, "expert")))  # as on a fresh env
+
+
+def test_an_expert_log_recorded_with_another_ego_past_is_recorded_again(tmp_path):
+    """Open loop plans on the expert log's observations: one recorded with an ego past at the start other
+    than the env's (an older run directory's, or one collected by hand) is collected again; a current
+    one is kept as it is."""
+    from eval.collect import CollectTask, collect_episode
+    from eval.runner import ensure_expert_logs, expert_log_is_current
+    from envs.observation import EGO_HISTORY_AT_START, ObservationConfig
+    from envs.shards import load_episode
+
+    current = ObservationConfig.ego_history_at_start
+    other = next(choice for choice in EGO_HISTORY_AT_START if choice != current)
+    logs = tmp_path / "expert_logs"
+    plan = RunPlan(scenarios=("merge",), seeds=(1, 2), policies=("constant-velocity",), agents=("open-loop",),
+                   expert_logs_dir=str(logs))
+    stale = CollectTask("merge", 1, "test", "expert", str(logs), ego_history_at_start=other)
+    assert collect_episode(stale)["status"] == "ok" and not expert_log_is_current(stale.path)
+    assert not expert_log_is_current(logs / "episodes" / "missing.npz")
+    done = ensure_expert_logs(plan, LocalExecutor(1))
+    assert sorted(r["seed"] for r in done) == [1, 2] and all(r["status"] == "ok" for r in done)
+    assert load_episode(stale.path).meta.ego_history_at_start == current and expert_log_is_current(stale.path)
+    kept = stale.path.stat().st_mtime_ns
+    assert ensure_expert_logs(plan, LocalExecutor(1)) == [] and stale.path.stat().st_mtime_ns == kept
