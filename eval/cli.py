@@ -514,8 +514,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
-             "memoryless_clip_fraction": args.memoryless_clips, "val_every_steps": args.val_every, "lr": args.lr, "planner_fraction": args.planner_fraction,
-             "init_checkpoint": args.init_from}  # unset ones keep TrainConfig's defaults
+             "memoryless_clip_fraction": args.memoryless_clips, "val_every_steps": args.val_every, "lr": args.lr,
+             "planner_fraction": args.planner_fraction, "init_checkpoint": args.init_from}  # unset: TrainConfig's
     try:
         overrides = parse_model_options(args.model_option)
     except ValueError as err:

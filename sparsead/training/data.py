@@ -121,7 +121,7 @@ class ClipSampler:
             memoryless = self._rng.random(self.batch) < self.memoryless_fraction  # (B,)
             start = np.where(memoryless[:, None], first[:, None], start)
         active = rows >= start
-        rows = np.maximum(rows, start)  # inactive burn-in steps repeat the episode's first frame
+        rows = np.maximum(rows, start)  # inactive burn-in steps repeat the clip's first active frame
         fresh = rows == start
         # Clear only before the clip's first active frame (later duplicates of an inactive start are not it).
         first_active = np.argmax(active, axis=1)
