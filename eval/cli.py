@@ -185,7 +185,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     from eval.metrics.closed_loop import METRIC_CHOICES
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
-    from eval.runner import ensure_expert_logs, expert_log_is_current, plan_keys, run, work_list
+    from eval.runner import ensure_expert_logs, missing_expert_logs, plan_keys, run, work_list
     from eval.store import ResultsStore
     from eval.summary import write_summary
 
@@ -194,10 +194,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     executor, workers = _executor(args)
     start = time.perf_counter()
     if plan.needs_expert_logs:
-        from envs.shards import shard_key, shard_path
-
-        need = [(s, seed) for s in plan.scenarios for seed in plan.seeds
-                if not expert_log_is_current(shard_path(plan.expert_logs_dir, shard_key(s, seed, "expert")))]
+        need = missing_expert_logs(plan)
         if need:
             console.print(f"collecting {len(need)} expert logs into {plan.expert_logs_dir}")
             bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)

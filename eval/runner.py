@@ -401,16 +401,23 @@ def expert_log_is_current(path) -> bool:
         return False
 
 
+def missing_expert_logs(plan: RunPlan) -> list:
+    """The collection tasks of the plan's expert logs that are missing or stale (`expert_log_is_current`)."""
+    from eval.collect import CollectTask
+
+    tasks = [CollectTask(s, seed, "test", "expert", plan.expert_logs_dir) for s in plan.scenarios for seed in plan.seeds]
+    return [t for t in tasks if not expert_log_is_current(t.path)]
+
+
 def ensure_expert_logs(plan: RunPlan, executor, on_done: Callable[[dict], None] | None = None) -> list[dict]:
-    """Collect the expert log of every (scenario, seed) that lacks a current one (`expert_log_is_current`;
+    """Collect the expert log of every (scenario, seed) that lacks a current one (`missing_expert_logs`;
     a stale one is recorded again); returns their status records."""
     from pathlib import Path
 
-    from eval.collect import CollectTask, collect_episode, failed_collect_record
+    from eval.collect import collect_episode, failed_collect_record
     from envs.shards import write_manifest
 
-    tasks = [CollectTask(s, seed, "test", "expert", plan.expert_logs_dir) for s in plan.scenarios for seed in plan.seeds]
-    missing = [t for t in tasks if not expert_log_is_current(t.path)]
+    missing = missing_expert_logs(plan)
     done: list[dict] = []
 
     def keep(record: dict) -> None:
