@@ -63,6 +63,9 @@ class EpisodeMeta:
     # `ObservationConfig.ego_history_at_start` of the env that recorded it (shards from before the option
     # existed had no past before t = 0)
     ego_history_at_start: str = "empty"
+    # Options of the expert that labelled a dart / dagger episode (`eval.policies.expert.ExpertPolicy`), e.g.
+    # use_autopilot false, merge_headway_s; empty: the defaults (and every shard from before this field)
+    labeller_options: dict = field(default_factory=dict)
 
     @property
     def key(self) -> str:

@@ -435,10 +435,14 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     check_writable(out)
     simulator_of = {s: get_scenario(s).simulator for s in suite.scenarios}
     noise = ControlNoise(args.noise_accel, args.noise_steer, args.noise_tau)
+    if args.planner_merge_headway is not None and not args.planner_merge_headway >= 0.0:
+        raise UsageError(f"--planner-merge-headway: expected seconds >= 0, got {args.planner_merge_headway}")
     tasks = []
     for split, seeds in splits.items():
         split_sources = sources if split in perturbed_splits else ("expert",)
         expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
+        if args.planner_merge_headway is not None:
+            expert_options += (("merge_headway_s", args.planner_merge_headway),)
         tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, driver[0],
                                  driver_options, simulator_of=simulator_of, expert_options=expert_options,
                                  tag=args.tag, ego_history_at_start=args.ego_history_at_start)
@@ -613,6 +617,10 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--driver-checkpoint", default=None, help="checkpoint option for --driver")
     col.add_argument("--planner-labels-on-sumo", action="store_true",
                      help="dart / dagger on SUMO too, labelled by our planner instead of SUMO's driver")
+    col.add_argument("--planner-merge-headway", type=float, default=None, metavar="S",
+                     help="our planner, where it labels dart / dagger states, merges with traffic that joins its "
+                          "path with this headway, s (ExpertConfig.merge_headway_s; default: yields to it as to "
+                          "crossing traffic, as every shipped dataset was labelled)")
     col.add_argument("--perturbed-splits", default="train", help="splits that get the perturbed sources")
     col.add_argument("--ego-history-at-start", choices=tuple(EGO_HISTORY_AT_START),
                      default=ObservationConfig.ego_history_at_start,

@@ -152,7 +152,7 @@ def collect_episode(task: CollectTask) -> dict:
             split=task.split, frames=len(frames), ticks=log.num_ticks, sim_dt_s=log.dt_s, ticks_per_plan=tpp,
             end_reason=end_reason, driver=getattr(driver, "name", task.driver),
             noise=asdict(task.noise or ControlNoise()) if task.source == "dart" else {}, code_commit=git_commit(),
-            ego_history_at_start=task.ego_history_at_start,
+            ego_history_at_start=task.ego_history_at_start, labeller_options=dict(task.expert_options),
         )
         save_episode(task.path, meta, stacked, labels, log)
         record.update(status="ok", frames=len(frames), end_reason=end_reason, simulator=spec.simulator)

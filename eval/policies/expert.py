@@ -21,7 +21,10 @@ and can be tracked. Each proposal drives towards
 - the nearest agent on the path corridor ahead, and agents alongside predicted to cut in.
 The ego yields to an agent predicted to cross its corridor within `gap_acceptance_s` of it: before
 the junction the conflict lies in (where lanes cross the path), else some metres before the conflict;
-once in a junction it clears it. The first proposal that keeps a constant-velocity time to collision
+once in a junction it clears it. With `merge_headway_s` set, an agent that goes on along the path after
+entering the corridor (ring traffic at a roundabout entry, the main road at an on-ramp) is merged with
+instead: the ego goes in ahead of it or behind it with that headway (`_merge_conflict`), rather than
+wait for it to leave a corridor it never leaves. The first proposal that keeps a constant-velocity time to collision
 of `min_ttc_s` against the predictions all along (the closed-loop TTC test, applied to the plan) is
 taken; if none does, the one that comes least close, a firm stop and, if every other one runs into an
 agent, an emergency stop included.
@@ -29,6 +32,7 @@ agent, an emergency stop included.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,6 +105,12 @@ class ExpertConfig:
     corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     same_direction_rad: float = np.pi / 6  # an agent heading along the path within this merges, not crosses
     gap_acceptance_s: float = 1.5  # required time gap to a crossing agent, before and after
+    # An agent that enters the corridor and goes on along the path (a ring's traffic past the ego's entry,
+    # the main road past an on-ramp) is merged with (`_merge_conflict`), with this headway (s), instead of
+    # being yielded to as crossing traffic, whose gap acceptance waits until it has left the corridor: the
+    # whole prediction horizon when it stays on the path. None: the crossing rule for it too, as the expert
+    # drove when its at-fault collisions on unseen seeds were checked (README).
+    merge_headway_s: float | None = None
     min_crossing_speed_mps: float = 3.0  # speed assumed to clear a conflict when starting from rest
     stop_before_conflict_m: float = 7.0  # outside junctions, the ego's front stands this far before a conflict,
     min_stop_gap_m: float = 2.0  # or, where it cannot stop comfortably so early, at least this far
@@ -130,7 +140,14 @@ class ExpertPolicy:
     name = "expert"
     privileged = True
 
-    def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True):
+    def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True,
+                 merge_headway_s: float | None = None):
+        """`merge_headway_s`: given, it replaces the config's (`ExpertConfig.merge_headway_s`: merge with
+        traffic that joins the path instead of yielding to it as to crossing traffic)."""
+        if merge_headway_s is not None:
+            if not merge_headway_s >= 0.0:
+                raise ValueError(f"merge_headway_s must be >= 0 s, got {merge_headway_s}")
+            config = dataclasses.replace(config, merge_headway_s=float(merge_headway_s))
         self.config = config
         self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
         self._env = None
@@ -442,7 +459,7 @@ class ExpertPolicy:
             behind_in_lane = np.abs(lat_now[j]) < half[j] and s_now[j] <= 0.0
             if ahead[j] or behind_in_lane:
                 continue  # a leader, or a follower: followers adapt to us
-            s_p, lat_p, _ = _project_points(predicted[r, :, :2], path, path_s)
+            s_p, lat_p, tangent_p = _project_points(predicted[r, :, :2], path, path_s)
             inside = (np.abs(lat_p) < half[j]) & (s_p > 0.0) & (s_p < path_s[-1] - 1e-6)
             if not inside.any():
                 continue
@@ -451,21 +468,58 @@ class ExpertPolicy:
                 if s_now[j] > 0.0:
                     followed.add(int(j))
                 continue
-            t_in, t_out = times[inside][0], times[inside][-1]
-            s_conflict = float(s_p[inside][0])
+            first = int(np.flatnonzero(inside)[0])
+            t_in, t_out = times[first], times[inside][-1]
+            s_conflict = float(s_p[first])
             d_front = s_conflict - ego.length_m / 2 - agents.boxes[j, 4] / 2
             if d_front < braking_distance:
                 continue  # too late to stop before it
-            v_go = max(ego.speed_mps, c.min_crossing_speed_mps)
-            ego_in = d_front / v_go
-            ego_out = (d_front + ego.length_m + agents.boxes[j, 3] + agents.boxes[j, 4]) / v_go
-            if not committed and ego_in < t_out + c.gap_acceptance_s and ego_out > t_in - c.gap_acceptance_s:
+            path_heading_p = np.arctan2(tangent_p[inside, 1], tangent_p[inside, 0])
+            joins = (np.abs(wrap_angle(predicted[r, inside, 2] - path_heading_p)) < c.same_direction_rad).any()
+            if joins and c.merge_headway_s is not None:
+                # It goes on along the path (a ring's traffic past its entry, the main road past an on-ramp).
+                conflict = self._merge_conflict(float(predicted[r, first, 3]), t_in, d_front, ego, agents.boxes[j, 3:5])
+            else:
+                v_go = max(ego.speed_mps, c.min_crossing_speed_mps)
+                ego_in = d_front / v_go
+                ego_out = (d_front + ego.length_m + agents.boxes[j, 3] + agents.boxes[j, 4]) / v_go
+                conflict = ego_in < t_out + c.gap_acceptance_s and ego_out > t_in - c.gap_acceptance_s
+            if not committed and conflict:
                 stop_s = min(stop_s, self._yield_point(path_s, s_conflict, d_front, ego, junction,
                                                        braking_distance))
         leaders = [(float(gap_now[j]), max(0.0, float(along[j])),
                     self._leader_braking(j, s_now, agents.boxes[:, 3], along, ahead, float(observed_accel[j])))
                    for j in sorted(followed)]
         return leaders, stop_s
+
+    def _merge_conflict(self, agent_speed_mps: float, t_in: float, d_front: float, ego: EgoState,
+                        agent_size_m: np.ndarray) -> bool:
+        """Whether the ego must yield to an agent that enters its corridor `d_front` m ahead of its front at
+        `t_in` s, at `agent_speed_mps`, and then goes on along the path: merging with it, the ego (speeding up
+        from its speed at `idm_max_accel_mps2`, at least `min_crossing_speed_mps`) goes in ahead of it with
+        `merge_headway_s` to spare, plus the gap the agent closes braking to the ego's speed then (at IDM's
+        comfortable deceleration) in the agent's time, or behind it, its front reaching the corridor
+        `merge_headway_s` after the agent's rear has passed. `agent_size_m`: length, width."""
+        c = self.config
+        length, width = float(agent_size_m[0]), float(agent_size_m[1])
+        ego_in, _ = self._time_to_cover(d_front, ego.speed_mps)
+        ego_in_lane, v_in = self._time_to_cover(d_front + ego.length_m + width, ego.speed_mps)  # its rear past the near side
+        closing = max(0.0, agent_speed_mps - v_in)
+        braking_s = closing**2 / (2 * c.idm_comfort_decel_mps2 * max(agent_speed_mps, 1e-6))
+        ahead = t_in >= ego_in_lane + c.merge_headway_s + braking_s
+        agent_past = t_in + (length + width) / max(agent_speed_mps, c.min_crossing_speed_mps)
+        behind = ego_in >= agent_past + c.merge_headway_s
+        return not (ahead or behind)
+
+    def _time_to_cover(self, distance_m: float, speed_mps: float) -> tuple[float, float]:
+        """(s, m/s): the time the ego takes to drive `distance_m` speeding up at `idm_max_accel_mps2` from
+        `speed_mps` (at least `min_crossing_speed_mps`, as a crossing from rest assumes), and its speed then;
+        no speed limit caps it (the conflicts that matter lie a few seconds ahead)."""
+        c = self.config
+        v0, a = max(speed_mps, c.min_crossing_speed_mps), c.idm_max_accel_mps2
+        d = max(distance_m, 0.0)
+        t = (np.sqrt(v0**2 + 2 * a * d) - v0) / a
+        return float(t), float(v0 + a * t)
 
     def _leader_braking(self, j: int, s_now: np.ndarray, lengths: np.ndarray, along: np.ndarray,
                         on_path: np.ndarray, observed_accel_mps2: float) -> float:

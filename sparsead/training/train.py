@@ -277,7 +277,10 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
                  "episodes_by_split": manifest["episodes_by_split"],
                  "train_episodes": sorted(e["file"] for e in manifest["episodes"]
                                           if e["split"] == "train" and e["source"] in cfg.sources),
-                 "collected_at_commit": sorted({e["code_commit"] for e in manifest["episodes"]})},
+                 "collected_at_commit": sorted({e["code_commit"] for e in manifest["episodes"]}),
+                 # which expert labelled the dart / dagger frames ({} for the defaults, and older shards)
+                 "labeller_options": [json.loads(o) for o in sorted({json.dumps(e.get("labeller_options", {}), sort_keys=True)
+                                                                     for e in manifest["episodes"]})]},
         "anchors": {"classes_seen": result.anchors.get("classes_seen"),
                     "plan_frames_per_command": result.anchors.get("plan_frames_per_command")},
         "validation": result.validation,

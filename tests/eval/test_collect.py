@@ -112,6 +112,14 @@ def test_collect_cli_resumes_without_rewriting_and_refuses_overlapping_splits(tm
     assert main([*args[:-4], "--val-seeds", "5", "--out", str(tmp_path / "e")]) == 2
 
 
+def test_collect_cli_refuses_a_negative_merge_headway(tmp_path, capsys):
+    args = ["collect", "--suite", "smoke", "--sources", "expert,dagger", "--planner-merge-headway", "-0.5",
+            "--out", str(tmp_path / "d")]
+    assert main(args) == 2
+    assert "--planner-merge-headway" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
 def test_shards_record_the_ego_past_they_were_recorded_with(merge_shards, tmp_path):
     """By default frame 0 sees no ego past; with a steady past it sees five valid past poses; each
     shard's meta says which."""
@@ -155,11 +163,13 @@ def test_a_broken_shard_is_named_in_the_error(tmp_path):
 
 
 def test_our_planner_can_label_perturbed_sumo_states(tmp_path):
-    task = CollectTask("sumo-merge-light", 1, "train", "dart", str(tmp_path), expert_options=(("use_autopilot", False),))
+    options = (("merge_headway_s", 0.5), ("use_autopilot", False))
+    task = CollectTask("sumo-merge-light", 1, "train", "dart", str(tmp_path), expert_options=options)
     rec = collect_episode(task)
     assert rec["status"] == "ok", rec
     ep = load_episode(task.path)
     assert ep.meta.simulator == "sumo" and ep.meta.source == "dart"
+    assert ep.meta.labeller_options == dict(options)  # which planner labelled it, in the shard
     np.testing.assert_array_equal(ep.labels["plan_target_xy_m"], ep.labels["driven_plan_xy_m"])
     assert ep.labels["plan_target_xy_m"][5:, -1, 0].max() > 5.0  # real plans ahead, not the autopilot's stand-in
 

@@ -95,3 +95,61 @@ def test_expert_has_no_at_fault_collision_where_it_once_had(scenario, seed, seco
     env.close()
     assert result.log is not None, result.error
     assert compute_closed_loop_metrics(result.log, None)["collisions_at_fault"] == 0
+
+
+def _merging_expert(headway_s: float = 0.5):
+    from eval.policies.expert import ExpertPolicy
+
+    return ExpertPolicy(use_autopilot=False, merge_headway_s=headway_s)
+
+
+def _ego_at(speed_mps: float) -> EgoState:
+    return EgoState(0.0, 0.0, 0.0, speed_mps, 0.0, 0.0, length_m=5.0, width_m=2.0)
+
+
+AGENT_SIZE_M = np.array([5.0, 2.0])  # length, width
+
+
+@pytest.mark.parametrize("t_in, conflict", [(3.2, False), (3.1, True)])
+def test_merging_ahead_from_rest_needs_the_headway_and_the_followers_braking(t_in, conflict):
+    """Ego at rest (it starts at 3 m/s, speeding up at 1.5 m/s^2), 4.5 m from an agent at 10 m/s that joins
+    its path. Its front is in after (sqrt(3^2 + 2 1.5 4.5) - 3) / 1.5 = 1.162 s, its rear (4.5 + 5 + 2 m)
+    after (sqrt(43.5) - 3) / 1.5 = 2.397 s at 6.596 m/s; the agent closes (10 - 6.596)^2 / (2 * 2) = 2.898 m
+    braking to that speed, 0.290 s at 10 m/s. Ahead: t_in >= 2.397 + 0.5 + 0.290 = 3.187 s. Behind it can
+    not be: its rear passes at t_in + 0.7 s, after the ego's front is in."""
+    expert = _merging_expert()
+    assert expert._merge_conflict(10.0, t_in, 4.5, _ego_at(0.0), AGENT_SIZE_M) is conflict
+
+
+@pytest.mark.parametrize("t_in, conflict", [(1.0, False), (1.4, True)])
+def test_merging_behind_needs_the_agents_rear_past_by_the_headway(t_in, conflict):
+    """Ego at 10 m/s, 30 m before an agent at 10 m/s that joins its path: its front is in after
+    (sqrt(10^2 + 2 1.5 30) - 10) / 1.5 = 2.523 s; the agent's rear (5 + 2 m at 10 m/s) is past 0.7 s after it
+    is in: behind if t_in + 0.7 + 0.5 <= 2.523, t_in <= 1.323 s. Ahead would need t_in >= 3.517 s (its rear
+    in after 37 m, 3.017 s, at 14.5 m/s, faster than the agent)."""
+    expert = _merging_expert()
+    assert expert._merge_conflict(10.0, t_in, 30.0, _ego_at(10.0), AGENT_SIZE_M) is conflict
+
+
+def test_the_merge_rule_is_an_option_off_by_default():
+    assert make_policy("expert").config.merge_headway_s is None
+    assert make_policy("expert", merge_headway_s=0.5).config.merge_headway_s == 0.5
+    with pytest.raises(ValueError, match="merge_headway_s"):
+        make_policy("expert", merge_headway_s=-1.0)
+
+
+def test_merging_enters_a_dense_roundabout_where_crossing_gap_acceptance_waits():
+    """Our planner on SUMO (validation seed 133): ring traffic that passes the entry goes on along the ego's
+    path, so the crossing rule waits for it to leave a corridor it never leaves and the ego stands at the
+    entry; merging with it (headway 0.5 s), the ego enters the ring, without an at-fault collision."""
+    progress = {}
+    for headway in (None, 0.5):
+        env = ClosedLoopEnv(dataclasses.replace(get_scenario("sumo-roundabout-dense"), duration_s=35.0))
+        options = {"use_autopilot": False} | ({"merge_headway_s": headway} if headway is not None else {})
+        result = rollout(env, make_policy("expert", **options), 133)
+        env.close()
+        assert result.log is not None, result.error
+        metrics = compute_closed_loop_metrics(result.log, None)
+        assert metrics["collisions_at_fault"] == 0
+        progress[headway] = metrics["ego_progress_m"]
+    assert progress[None] < 120.0 < 150.0 < progress[0.5]
