@@ -474,9 +474,8 @@ class ExpertPolicy:
             d_front = s_conflict - ego.length_m / 2 - agents.boxes[j, 4] / 2
             if d_front < braking_distance:
                 continue  # too late to stop before it
-            path_heading_p = np.arctan2(tangent_p[inside, 1], tangent_p[inside, 0])
-            joins = (np.abs(wrap_angle(predicted[r, inside, 2] - path_heading_p)) < c.same_direction_rad).any()
-            if joins and c.merge_headway_s is not None:
+            if c.merge_headway_s is not None and _runs_along(predicted[r, inside, 2], tangent_p[inside],
+                                                             c.same_direction_rad):
                 # It goes on along the path (a ring's traffic past its entry, the main road past an on-ramp).
                 conflict = self._merge_conflict(float(predicted[r, first, 3]), t_in, d_front, ego, agents.boxes[j, 3:5])
             else:
@@ -623,6 +622,13 @@ def _junction_starts(junction: np.ndarray | None, path_s: np.ndarray) -> np.ndar
     if junction is None:
         return np.zeros(0)
     return path_s[np.flatnonzero(junction & ~np.concatenate([[False], junction[:-1]]))]
+
+
+def _runs_along(yaw_rad: np.ndarray, tangents: np.ndarray, max_angle_rad: float) -> bool:
+    """Whether an agent heads along the path, within `max_angle_rad`, at any of its predicted states in the
+    corridor (yaw (K,), the path's unit tangent at each (K, 2))."""
+    path_yaw = np.arctan2(tangents[:, 1], tangents[:, 0])
+    return bool((np.abs(wrap_angle(yaw_rad - path_yaw)) < max_angle_rad).any())
 
 
 def _project_points(points: np.ndarray, path: np.ndarray, path_s: np.ndarray):
