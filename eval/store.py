@@ -10,7 +10,8 @@ Temp files of writers that died (`*.tmp<pid>`) are removed when a store is opene
 
 The run directory also records the resolved options of the policies its episodes ran with
 (`policy_options.json`, checkpoints by content hash): `claim_policy_options` refuses to mix in
-results made with other options.
+results made with other options. An option a policy gained since a run counts there as its default
+(added options default to how the policy ran before them), so such a run still resumes.
 """
 
 from __future__ import annotations
@@ -153,6 +154,23 @@ def _identity(options: dict) -> dict:
     return {k: v["sha256"] if isinstance(v, dict) and "sha256" in v else v for k, v in options.items()}
 
 
+def _with_new_defaults(policy: str, recorded: dict, current: dict) -> dict:
+    """`recorded` options of `policy` with each option it lacks and `current` has filled in with that
+    option's default: an option added since those episodes ran defaults to how they ran (a default that
+    is not a plain value, such as a checkpoint, is not filled in)."""
+    from eval.policies import PolicyOptionError, UnknownPolicyError, policy_entry
+
+    filled = dict(recorded)
+    for key in current.keys() - recorded.keys():
+        try:
+            default = policy_entry(policy).option(key).default
+        except (PolicyOptionError, UnknownPolicyError):
+            continue
+        if default is None or isinstance(default, (bool, int, float, str)):
+            filled[key] = default
+    return filled
+
+
 def options_conflict(run_dir: str | Path, options: dict[str, dict]) -> str | None:
     """Why `options` ({policy: resolved options}) cannot run into `run_dir` (one line), or None."""
     recorded = read_policy_options(run_dir)
@@ -164,7 +182,7 @@ def options_conflict(run_dir: str | Path, options: dict[str, dict]) -> str | Non
                 return (f"{run_dir} holds {policy} episodes whose policy options were not recorded (an older run); "
                         f"pass --fresh to start it over, or choose another --out")
             continue
-        a, b = _identity(theirs), _identity(mine)
+        a, b = _identity(_with_new_defaults(policy, theirs, mine)), _identity(mine)
         if a != b:
             diff = "; ".join(f"{k}: {a.get(k, '(unset)')!s} there, {b.get(k, '(unset)')!s} now"
                              for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k))

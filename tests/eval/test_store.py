@@ -155,8 +155,24 @@ def test_a_rerun_with_other_policy_options_is_refused_until_fresh(run_dir, rerun
     assert _states(run_dir) == before  # nothing touched
     assert rerun("--policy-option", "expert:use_autopilot=false", "--fresh") == 0
     assert "removing the 2 episode files" in capsys.readouterr().err
-    assert _summary(run_dir)["policy_options"] == {"brake": {}, "expert": {"use_autopilot": False}}
+    assert _summary(run_dir)["policy_options"] == {"brake": {}, "expert": {"merge_headway_s": None,
+                                                                          "use_autopilot": False}}
     assert rerun("--policy-option", "expert:use_autopilot=false") == 0  # the same options resume
+
+
+def test_an_option_added_since_a_run_resumes_at_its_default(run_dir, rerun, capsys):
+    """A run directory recorded before the expert had `merge_headway_s` ran as its default (None) does:
+    it resumes with the default, and is refused with another value."""
+    options_file = run_dir / "policy_options.json"
+    recorded = json.loads(options_file.read_text())
+    del recorded["policies"]["expert"]["merge_headway_s"]
+    options_file.write_text(json.dumps(recorded))
+    before = _states(run_dir / "episodes")
+    assert rerun() == 0
+    assert _states(run_dir / "episodes") == before  # nothing run again
+    capsys.readouterr()
+    assert rerun("--policy-option", "expert:merge_headway_s=0.5") == 2
+    assert "merge_headway_s: None there, 0.5 now" in capsys.readouterr().err
 
 
 def test_a_swapped_checkpoint_file_is_told_apart_by_its_content(tmp_path, capsys):
