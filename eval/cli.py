@@ -400,6 +400,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from envs.perturbation import ControlNoise
     from eval.collect import collect_episode, failed_collect_record, plan_collection
     from eval.policies import PolicyOptionError, resolve_policy_options
+    from eval.policies.expert import ExpertConfig
     from eval.runner import MAX_EPISODES_PER_PLAN, LocalExecutor
     from scenarios.catalog import get_scenario, load_suite
     from envs.shards import SOURCES, SPLITS, write_manifest
@@ -435,14 +436,16 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     check_writable(out)
     simulator_of = {s: get_scenario(s).simulator for s in suite.scenarios}
     noise = ControlNoise(args.noise_accel, args.noise_steer, args.noise_tau)
-    if args.planner_merge_headway is not None and not args.planner_merge_headway >= 0.0:
-        raise UsageError(f"--planner-merge-headway: expected seconds >= 0, got {args.planner_merge_headway}")
+    expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
+    if args.planner_merge_headway is not None:
+        try:
+            ExpertConfig(merge_headway_s=args.planner_merge_headway)  # the expert's own check, before any episode
+        except ValueError as err:
+            raise UsageError(f"--planner-merge-headway: {err}") from None
+        expert_options += (("merge_headway_s", args.planner_merge_headway),)
     tasks = []
     for split, seeds in splits.items():
         split_sources = sources if split in perturbed_splits else ("expert",)
-        expert_options = (("use_autopilot", False),) if args.planner_labels_on_sumo else ()
-        if args.planner_merge_headway is not None:
-            expert_options += (("merge_headway_s", args.planner_merge_headway),)
         tasks += plan_collection(suite.scenarios, {split: seeds}, str(out), split_sources, noise, driver[0],
                                  driver_options, simulator_of=simulator_of, expert_options=expert_options,
                                  tag=args.tag, ego_history_at_start=args.ego_history_at_start)

@@ -135,6 +135,10 @@ class ExpertConfig:
     stopped_speed_mps: float = 0.05  # the metric does not test a stopped ego
     behind_angle_rad: float = np.deg2rad(150.0)  # agents this far behind the rear axle are not tested
 
+    def __post_init__(self) -> None:
+        if self.merge_headway_s is not None and not self.merge_headway_s >= 0.0:
+            raise ValueError(f"merge_headway_s must be >= 0 s, got {self.merge_headway_s}")
+
 
 class ExpertPolicy:
     name = "expert"
@@ -145,8 +149,6 @@ class ExpertPolicy:
         """`merge_headway_s`: given, it replaces the config's (`ExpertConfig.merge_headway_s`: merge with
         traffic that joins the path instead of yielding to it as to crossing traffic)."""
         if merge_headway_s is not None:
-            if not merge_headway_s >= 0.0:
-                raise ValueError(f"merge_headway_s must be >= 0 s, got {merge_headway_s}")
             config = dataclasses.replace(config, merge_headway_s=float(merge_headway_s))
         self.config = config
         self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
