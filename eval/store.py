@@ -156,19 +156,15 @@ def _identity(options: dict) -> dict:
 
 def _with_new_defaults(policy: str, recorded: dict, current: dict) -> dict:
     """`recorded` options of `policy` with each option it lacks and `current` has filled in with that
-    option's default: an option added since those episodes ran defaults to how they ran (a default that
-    is not a plain value, such as a checkpoint, is not filled in)."""
-    from eval.policies import PolicyOptionError, UnknownPolicyError, policy_entry
+    option's default as runs record it (`describe_policy_options`): an option added since those episodes
+    ran defaults to how they ran (a checkpoint default, recorded by content hash, is not filled in)."""
+    from eval.policies import describe_policy_options
 
-    filled = dict(recorded)
-    for key in current.keys() - recorded.keys():
-        try:
-            default = policy_entry(policy).option(key).default
-        except (PolicyOptionError, UnknownPolicyError):
-            continue
-        if default is None or isinstance(default, (bool, int, float, str)):
-            filled[key] = default
-    return filled
+    missing = current.keys() - recorded.keys()
+    if not missing:
+        return recorded
+    defaults = describe_policy_options(policy)
+    return recorded | {k: defaults[k] for k in missing if k in defaults and not isinstance(defaults[k], dict)}
 
 
 def options_conflict(run_dir: str | Path, options: dict[str, dict]) -> str | None:
