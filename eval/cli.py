@@ -518,7 +518,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sparsead.training.train import TrainConfig, save_training_outputs, train
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
-             "memoryless_clip_fraction": args.memoryless_clips, "val_every_steps": args.val_every, "lr": args.lr,
+             "memoryless_clip_fraction": args.memoryless_clips, "drive_off_clip_weight": args.drive_off_weight,
+             "val_every_steps": args.val_every, "lr": args.lr,
              "planner_fraction": args.planner_fraction, "init_checkpoint": args.init_from}  # unset: TrainConfig's
     try:
         overrides = parse_model_options(args.model_option)
@@ -548,6 +549,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     console.print(f"trained {args.config} on {result.train_frames} frames ({result.train_episodes} episodes) in "
                   f"{result.wall_time_s / 60:.1f} min, peak RSS {result.peak_rss_mb:.0f} MB; final val L2 avg "
                   f"{v['l2_avg__running_mean']:.3f} m running_mean / {v['l2_avg__per_step']:.3f} m per_step")
+    if cfg.drive_off_clip_weight != 1.0:
+        console.print(f"drive-off clips (weight {cfg.drive_off_clip_weight:g}): "
+                      f"{100 * result.drive_off_clip_share:.1f} % of the drawn clips (expected)")
     console.print(f"checkpoint: {checkpoint} ({Path(checkpoint).stat().st_size / 1e6:.1f} MB); "
                   f"curve: {out / 'training_curve.png'}")
     return 0
@@ -654,6 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--memoryless-clips", type=float, default=None, metavar="FRACTION",
                     help="SparseAD: fraction of clips whose memory starts empty at their first trained frame "
                          "(an episode's first frame with an ego past); default 0")
+    tr.add_argument("--drive-off-weight", type=float, default=None, metavar="W",
+                    help="SparseAD: clips with a frame where the ego stands and its label drives off are drawn W "
+                         "times as often (behaviour cloning's inertia problem); default 1")
     tr.add_argument("--val-every", type=int, default=None, help="SparseAD steps between validations")
     tr.add_argument("--stop-after", type=int, default=None,
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")

@@ -23,6 +23,10 @@ from envs.shards import EpisodeData
 LABEL_KEYS = ("plan_target_xy_m", "plan_target_valid", "agent_futures_xy_m", "agent_futures_valid",
               "ego_future_xy_m", "ego_future_valid")
 EAR_CHUNK_FRAMES = 2048  # EAR labels are computed this many frames at a time (bounded memory)
+# A drive-off frame: the ego stands (its latest past speed below this) and its label's last waypoint
+# lies farther than this from where it stands (it starts within the plan's horizon).
+STANDING_SPEED_MPS = 0.3
+DRIVE_OFF_M = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +79,21 @@ def add_ear_labels(table: FrameTable, config: SparseADConfig) -> None:
     table.labels["ear"] = np.concatenate(out)
 
 
+def drive_off_frames(table: FrameTable) -> np.ndarray:
+    """(N,) bool: frames where the ego stood at the latest past frame the planner sees (0.5 s ago) and its
+    label drives off (`STANDING_SPEED_MPS`, `DRIVE_OFF_M`).
+
+    Behaviour cloning's inertia problem (Codevilla et al. 2019): in expert data a standing ego nearly
+    always goes on standing (on the SUMO families of the merging-label dataset 8 % of the standing
+    expert frames drive off), so a planner that reads its own standstill learns to stay put."""
+    history, mask = table.obs["ego_history"], table.obs["ego_history_mask"]  # (N, H, 4), (N, H)
+    latest_speed = history[:, -1, 3]
+    standing = (mask[:, -1] > 0.5) & (np.abs(latest_speed) < STANDING_SPEED_MPS)
+    last = table.labels["plan_target_xy_m"][:, -1]  # (N, 2) the 3 s waypoint, ego frame
+    valid = table.labels["plan_target_valid"][:, -1]
+    return standing & valid & (np.hypot(last[:, 0], last[:, 1]) > DRIVE_OFF_M)
+
+
 @dataclass(frozen=True)
 class Clips:
     """One step's clips: rows (B, F) of the table, F = burn-in + trained frames; `fresh` (B, F): the frame
@@ -94,14 +113,19 @@ class ClipSampler:
     at their first trained frame, wherever it lies in the episode, while the observation keeps its full
     ego and agent past. That is an episode's first frame at inference when the env gives the ego a past
     (`ObservationConfig.ego_history_at_start="steady"`), which clips otherwise show only at episode
-    starts (a few per cent of them): the planner learns to read its motion from the ego's past alone."""
+    starts (a few per cent of them): the planner learns to read its motion from the ego's past alone.
+
+    Clips with a drive-off frame among their trained frames (`drive_off_frames`) are drawn
+    `drive_off_weight` times as often as the others."""
 
     def __init__(self, table: FrameTable, batch: int, burn_in: int, train_frames: int, seed: int,
-                 memoryless_fraction: float = 0.0):
+                 memoryless_fraction: float = 0.0, drive_off_weight: float = 1.0):
         if burn_in < 0 or train_frames < 1:
             raise ValueError("need burn_in >= 0 and train_frames >= 1")
         if not 0.0 <= memoryless_fraction <= 1.0:
             raise ValueError(f"memoryless_fraction must lie in [0, 1], got {memoryless_fraction}")
+        if not (np.isfinite(drive_off_weight) and drive_off_weight > 0.0):
+            raise ValueError(f"drive_off_weight must be a positive number, got {drive_off_weight}")
         self.table, self.batch, self.burn_in, self.train_frames = table, batch, burn_in, train_frames
         self.memoryless_fraction = memoryless_fraction
         self._rng = np.random.default_rng(seed)
@@ -111,9 +135,16 @@ class ClipSampler:
         self._first_trained = np.flatnonzero(np.arange(table.num_frames) + train_frames - 1 <= last_row)
         if not len(self._first_trained):
             raise ValueError(f"no episode has {train_frames} frames to train on")
+        self._p = None  # uniform: a run without the weight keeps its random stream
+        if drive_off_weight != 1.0:
+            drive_off = drive_off_frames(table)
+            trained = self._first_trained[:, None] + np.arange(train_frames)[None]  # (C, F)
+            w = np.where(drive_off[trained].any(axis=1), drive_off_weight, 1.0)
+            self._p = w / w.sum()
+        self.drive_off_clip_share = 0.0 if self._p is None else float(self._p[w != 1.0].sum())
 
     def sample(self) -> Clips:
-        first = self._rng.choice(self._first_trained, self.batch)  # (B,) first trained row
+        first = self._rng.choice(self._first_trained, self.batch, p=self._p)  # (B,) first trained row
         offsets = np.arange(-self.burn_in, self.train_frames)  # (F,)
         rows = first[:, None] + offsets[None]
         start = self._episode_start[first][:, None]

@@ -55,6 +55,9 @@ class TrainConfig:
     # Clips whose memory starts empty at their first trained frame (`ClipSampler`): the first frame of
     # an episode that starts with an ego past. 0 keeps the sampler's random stream as before.
     memoryless_clip_fraction: float = 0.0
+    # Clips with a frame where the ego stands and its label drives off are drawn this many times as
+    # often (`sparsead.training.data.drive_off_frames`: behaviour cloning's inertia problem). 1: uniform.
+    drive_off_clip_weight: float = 1.0
     steps: int = 1400  # 63 min on 2 cores for `small` on 38k frames (measured; validation still falling at the end)
     lr: float = 1.5e-3
     weight_decay: float = 0.01
@@ -89,6 +92,7 @@ class TrainResult:
     peak_rss_mb: float
     train_frames: int
     train_episodes: int
+    drive_off_clip_share: float = 0.0  # of the drawn clips, expected: those with a drive-off frame (0 uniform)
 
 
 def cosine_lr(step: int, cfg: TrainConfig) -> float:
@@ -230,7 +234,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     loss_fn = SparseADLoss(model_cfg)
     opt = torch.optim.AdamW(_param_groups(model, cfg, added), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed,
-                          cfg.memoryless_clip_fraction)
+                          cfg.memoryless_clip_fraction, cfg.drive_off_clip_weight)
     history, validation = [], []
     model.train()
     last = cfg.steps if cfg.stop_after_steps is None else min(cfg.steps, cfg.stop_after_steps)
@@ -260,7 +264,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         getattr(model, name).requires_grad_(True)
     model.eval()
     return TrainResult(model, history, validation, anchors, time.perf_counter() - start, peak_rss_mb(),
-                       train_table.num_frames, len(train_table.lengths))
+                       train_table.num_frames, len(train_table.lengths), sampler.drive_off_clip_share)
 
 
 def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | Path, checkpoint: str | Path) -> dict:
@@ -287,6 +291,7 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
         "wall_time_s": result.wall_time_s,
         "peak_rss_mb": result.peak_rss_mb,
         "train_frames": result.train_frames,
+        "drive_off_clip_share": result.drive_off_clip_share,
     }
     record["code_commit"] = git_commit()
     if cfg.init_checkpoint is not None:  # which weights it started from, by content

@@ -13,7 +13,7 @@ from eval.policies import make_policy
 from sparsead.checkpoint import read_metadata
 from envs.shards import load_episodes, write_manifest
 from sparsead.training.anchors_fit import agent_frame_futures, fit_anchors
-from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels
+from sparsead.training.data import ClipSampler, FrameTable, add_ear_labels, drive_off_frames
 from sparsead.training.track_identity import next_identities, track_gt_index
 from eval.metrics.open_loop import l2_errors
 from sparsead.config import get_config
@@ -69,6 +69,50 @@ def test_memoryless_clips_start_their_memory_at_the_first_trained_frame(data_roo
     np.testing.assert_array_equal(zero.sample().rows, plain.rows)
     with pytest.raises(ValueError, match="memoryless_fraction"):
         ClipSampler(table, batch=4, burn_in=3, train_frames=2, seed=0, memoryless_fraction=1.5)
+
+
+def _standing_table(speeds_mps, label_end_x_m, label_valid=None, history_valid=None) -> FrameTable:
+    """One episode, a frame per entry: the latest past speed and the label's 3 s waypoint (x, 0)."""
+    n = len(speeds_mps)
+    history = np.zeros((n, 5, 4), np.float32)
+    history[:, -1, 3] = speeds_mps
+    mask = np.ones((n, 5), np.float32)
+    if history_valid is not None:
+        mask[:, -1] = history_valid
+    target = np.zeros((n, 6, 2), np.float32)
+    target[:, -1, 0] = label_end_x_m
+    valid = np.ones((n, 6), bool)
+    if label_valid is not None:
+        valid[:, -1] = label_valid
+    return FrameTable({"ego_history": history, "ego_history_mask": mask},
+                      {"plan_target_xy_m": target, "plan_target_valid": valid},
+                      np.array([0]), np.array([n]), ("hand",))
+
+
+def test_drive_off_frames_stand_below_0_3_mps_and_end_more_than_2_m_away():
+    table = _standing_table(
+        speeds_mps=[0.0, 0.29, 0.31, 0.0, 0.0, -0.1, 0.0, 0.0],
+        label_end_x_m=[2.01, 5.0, 5.0, 1.99, -2.5, 3.0, 3.0, 3.0],
+        label_valid=[1, 1, 1, 1, 1, 1, 0, 1], history_valid=[1, 1, 1, 1, 1, 1, 1, 0])
+    # just over 2 m; standing at 0.29; 0.31 moves; 1.99 m stays; backwards 2.5 m drives off too; reversing
+    # slowly stands; an invalid label or a padded past frame says nothing
+    np.testing.assert_array_equal(drive_off_frames(table), [1, 1, 0, 0, 1, 1, 0, 0])
+
+
+def test_drive_off_clips_are_drawn_by_their_weight():
+    off = np.zeros(100, bool)
+    off[[10, 50]] = True  # with 2 trained frames, clips starting at 9, 10, 49, 50 hold one: 4 of 99
+    table = _standing_table(np.zeros(100), np.where(off, 5.0, 0.0))
+    plain = ClipSampler(table, batch=64, burn_in=1, train_frames=2, seed=0)
+    unit = ClipSampler(table, batch=64, burn_in=1, train_frames=2, seed=0, drive_off_weight=1.0)
+    np.testing.assert_array_equal(unit.sample().rows, plain.sample().rows)  # weight 1: the stream as before
+    assert plain.drive_off_clip_share == 0.0
+    weighted = ClipSampler(table, batch=4000, burn_in=1, train_frames=2, seed=0, drive_off_weight=9.0)
+    assert weighted.drive_off_clip_share == pytest.approx(4 * 9 / (4 * 9 + 95))  # 0.275
+    drawn = np.isin(weighted.sample().rows[:, 1], [9, 10, 49, 50]).mean()
+    assert abs(drawn - 0.275) < 0.03  # 4000 draws: the binomial sd is 0.007
+    with pytest.raises(ValueError, match="drive_off_weight"):
+        ClipSampler(table, batch=4, burn_in=1, train_frames=2, seed=0, drive_off_weight=0.0)
 
 
 def test_ear_labels_of_the_table_match_per_frame_labels(data_root):
