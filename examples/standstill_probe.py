@@ -8,22 +8,29 @@ every planning step where the ego stands (speed below `--standing-mps`, the plan
 `--plan-within-m`), the crossing-rule planner (`ExpertPolicy(use_autopilot=False)`, the teacher that
 labels SUMO's DAgger frames) plans from the same state; it "would drive off" when its last waypoint lies
 beyond `--drive-off-m`. One JSON line per episode, then the totals per scenario. The teacher only
-plans: the checkpoint's plan is the one executed.
+plans: the checkpoint's plan is the one executed. One BLAS thread, as in `sparsead run`'s workers: float
+reductions differ with the thread count, and a closed loop can amplify that (measured: with 2 threads
+sumo-roundabout-dense seed 139 collides at step 85, with 1 it runs its 90 steps as `sparsead run` does).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-from collections import defaultdict
+import os
 
-import numpy as np
+os.environ["OMP_NUM_THREADS"] = "1"  # before torch is imported, as `eval.runner._init_worker`
+os.environ["MKL_NUM_THREADS"] = "1"
 
-from envs.env import ClosedLoopEnv
-from eval.cli import parse_seeds
-from eval.policies import make_policy
-from eval.policies.expert import ExpertPolicy
-from scenarios.catalog import get_scenario
+import argparse  # noqa: E402
+import json  # noqa: E402
+from collections import defaultdict  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from envs.env import ClosedLoopEnv  # noqa: E402
+from eval.cli import parse_seeds  # noqa: E402
+from eval.policies import make_policy  # noqa: E402
+from eval.policies.expert import ExpertPolicy  # noqa: E402
+from scenarios.catalog import get_scenario  # noqa: E402
 
 
 def probe_episode(env: ClosedLoopEnv, policy, seed: int, standing_mps: float, plan_within_m: float,
