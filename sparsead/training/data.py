@@ -136,12 +136,13 @@ class ClipSampler:
         if not len(self._first_trained):
             raise ValueError(f"no episode has {train_frames} frames to train on")
         self._p = None  # uniform: a run without the weight keeps its random stream
+        self.drive_off_clip_share = 0.0  # expected share of drawn clips that hold a drive-off frame, if weighted
         if drive_off_weight != 1.0:
-            drive_off = drive_off_frames(table)
-            trained = self._first_trained[:, None] + np.arange(train_frames)[None]  # (C, F)
-            w = np.where(drive_off[trained].any(axis=1), drive_off_weight, 1.0)
+            trained = self._first_trained[:, None] + np.arange(train_frames)[None]  # (C, F) rows
+            holds = drive_off_frames(table)[trained].any(axis=1)  # (C,)
+            w = np.where(holds, drive_off_weight, 1.0)
             self._p = w / w.sum()
-        self.drive_off_clip_share = 0.0 if self._p is None else float(self._p[w != 1.0].sum())
+            self.drive_off_clip_share = float(self._p[holds].sum())
 
     def sample(self) -> Clips:
         first = self._rng.choice(self._first_trained, self.batch, p=self._p)  # (B,) first trained row
