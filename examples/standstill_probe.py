@@ -31,6 +31,7 @@ from eval.cli import parse_seeds  # noqa: E402
 from eval.policies import make_policy  # noqa: E402
 from eval.policies.expert import ExpertPolicy  # noqa: E402
 from scenarios.catalog import get_scenario  # noqa: E402
+from sparsead.training.data import DRIVE_OFF_M, STANDING_SPEED_MPS  # noqa: E402  (training's drive-off frames)
 
 
 def probe_episode(env: ClosedLoopEnv, policy, seed: int, standing_mps: float, plan_within_m: float,
@@ -63,9 +64,9 @@ def main() -> None:
     parser.add_argument("--scenarios", default="sumo-grid-dense,sumo-intersection-dense,sumo-roundabout-dense,"
                                                 "sumo-merge-dense")
     parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds("130-139"))
-    parser.add_argument("--standing-mps", type=float, default=0.3)
+    parser.add_argument("--standing-mps", type=float, default=STANDING_SPEED_MPS)
     parser.add_argument("--plan-within-m", type=float, default=1.0)
-    parser.add_argument("--drive-off-m", type=float, default=2.0)
+    parser.add_argument("--drive-off-m", type=float, default=DRIVE_OFF_M)
     args = parser.parse_args()
     policy = make_policy("sparsead", **({"checkpoint": args.checkpoint} if args.checkpoint else {}))
     totals: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
