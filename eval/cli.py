@@ -519,6 +519,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     given = {"steps": args.steps, "clips": args.clips, "burn_in_frames": args.burn_in, "train_frames": args.train_frames,
              "memoryless_clip_fraction": args.memoryless_clips, "drive_off_clip_weight": args.drive_off_weight,
+             "ego_past_dropout": args.ego_past_dropout,
              "val_every_steps": args.val_every, "lr": args.lr,
              "planner_fraction": args.planner_fraction, "init_checkpoint": args.init_from}  # unset: TrainConfig's
     try:
@@ -552,6 +553,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if cfg.drive_off_clip_weight != 1.0:
         console.print(f"drive-off clips (weight {cfg.drive_off_clip_weight:g}): "
                       f"{100 * result.drive_off_clip_share:.1f} % of the drawn clips (expected)")
+    if cfg.ego_past_dropout > 0.0:
+        console.print(f"ego past dropout: {100 * cfg.ego_past_dropout:g} % of the trained frames (expected)")
     console.print(f"checkpoint: {checkpoint} ({Path(checkpoint).stat().st_size / 1e6:.1f} MB); "
                   f"curve: {out / 'training_curve.png'}")
     return 0
@@ -661,6 +664,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--drive-off-weight", type=float, default=None, metavar="W",
                     help="SparseAD: clips with a frame where the ego stands and its label drives off are drawn W "
                          "times as often (behaviour cloning's inertia problem); default 1")
+    tr.add_argument("--ego-past-dropout", type=float, default=None, metavar="P",
+                    help="SparseAD: a trained frame's ego query sees no past (poses, motion memory) with probability "
+                         "P (ChauffeurNet's past motion dropout, against behaviour cloning's inertia); default 0")
     tr.add_argument("--val-every", type=int, default=None, help="SparseAD steps between validations")
     tr.add_argument("--stop-after", type=int, default=None,
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")

@@ -87,8 +87,12 @@ class SparseAD(nn.Module):
         return empty_state(self.config, batch_size, device)
 
     def forward(
-        self, batch_obs: Mapping[str, Tensor], state: MemoryState | None = None, update_memory: bool = True
+        self, batch_obs: Mapping[str, Tensor], state: MemoryState | None = None, update_memory: bool = True,
+        drop_ego_past: Tensor | None = None,
     ) -> SparseADOutput:
+        """`drop_ego_past` (B,) bool, a training augmentation (`TrainConfig.ego_past_dropout`): those
+        elements' ego query sees neither its past poses nor its motion memory, as if the ego had no past;
+        the memory transform still reads the past pose (the scene stays aligned)."""
         cfg = self.config
         obs = model_inputs(batch_obs)  # the model never reads ego_status
         b = obs["agents"].shape[0]
@@ -109,6 +113,11 @@ class SparseAD(nn.Module):
 
         motion_index = self._select_motion_instances(det)
         motion_in = self._motion_inputs(det, mp, state, motion_index, obs)
+        if drop_ego_past is not None:
+            keep = ~drop_ego_past.to(dev)[:, None]  # (B, 1)
+            motion_in = dataclasses.replace(motion_in, ego_hist=motion_in.ego_hist * keep[..., None],
+                                            ego_hist_valid=motion_in.ego_hist_valid & keep,
+                                            ego_mem_valid=motion_in.ego_mem_valid & keep)
         motion = self.motion_planner(motion_in)
 
         # chosen plan for the observation's command

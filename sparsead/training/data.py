@@ -98,11 +98,14 @@ def drive_off_frames(table: FrameTable) -> np.ndarray:
 class Clips:
     """One step's clips: rows (B, F) of the table, F = burn-in + trained frames; `fresh` (B, F): the frame
     starts its episode (memory cleared before it); `active` (B, F): the frame belongs to the clip (a clip
-    near its episode's start has fewer burn-in frames; inactive steps are run and forgotten)."""
+    near its episode's start has fewer burn-in frames; inactive steps are run and forgotten);
+    `drop_ego_past` (B, F): that frame's ego query sees no past (`SparseAD.forward`), all False without
+    the dropout."""
 
     rows: np.ndarray
     fresh: np.ndarray
     active: np.ndarray
+    drop_ego_past: np.ndarray
 
 
 class ClipSampler:
@@ -116,19 +119,27 @@ class ClipSampler:
     starts (a few per cent of them): the planner learns to read its motion from the ego's past alone.
 
     Clips with a drive-off frame among their trained frames (`drive_off_frames`) are drawn
-    `drive_off_weight` times as often as the others."""
+    `drive_off_weight` times as often as the others.
+
+    Each trained frame's ego query loses its past (poses and motion memory) with probability
+    `ego_past_dropout`: ChauffeurNet's past motion dropout (Bansal et al. 2018, their 50 %), against
+    behaviour cloning's inertia (a standing past predicts standing). Drawn from a stream of its own, so
+    the clips drawn are those of a run without it."""
 
     def __init__(self, table: FrameTable, batch: int, burn_in: int, train_frames: int, seed: int,
-                 memoryless_fraction: float = 0.0, drive_off_weight: float = 1.0):
+                 memoryless_fraction: float = 0.0, drive_off_weight: float = 1.0, ego_past_dropout: float = 0.0):
         if burn_in < 0 or train_frames < 1:
             raise ValueError("need burn_in >= 0 and train_frames >= 1")
         if not 0.0 <= memoryless_fraction <= 1.0:
             raise ValueError(f"memoryless_fraction must lie in [0, 1], got {memoryless_fraction}")
         if not (np.isfinite(drive_off_weight) and drive_off_weight > 0.0):
             raise ValueError(f"drive_off_weight must be a positive number, got {drive_off_weight}")
+        if not 0.0 <= ego_past_dropout <= 1.0:
+            raise ValueError(f"ego_past_dropout must lie in [0, 1], got {ego_past_dropout}")
         self.table, self.batch, self.burn_in, self.train_frames = table, batch, burn_in, train_frames
-        self.memoryless_fraction = memoryless_fraction
+        self.memoryless_fraction, self.ego_past_dropout = memoryless_fraction, ego_past_dropout
         self._rng = np.random.default_rng(seed)
+        self._dropout_rng = np.random.default_rng([seed, 1])
         episode = table.episode_of_row
         self._episode_start = table.starts[episode]
         last_row = table.starts[episode] + table.lengths[episode] - 1
@@ -158,4 +169,7 @@ class ClipSampler:
         # Clear only before the clip's first active frame (later duplicates of an inactive start are not it).
         first_active = np.argmax(active, axis=1)
         fresh &= np.arange(len(offsets))[None] == first_active[:, None]
-        return Clips(rows, fresh, active)
+        drop = np.zeros(rows.shape, dtype=bool)
+        if self.ego_past_dropout > 0.0:
+            drop[:, self.burn_in:] = self._dropout_rng.random((self.batch, self.train_frames)) < self.ego_past_dropout
+        return Clips(rows, fresh, active, drop)

@@ -58,6 +58,9 @@ class TrainConfig:
     # Clips with a frame where the ego stands and its label drives off are drawn this many times as
     # often (`sparsead.training.data.drive_off_frames`: behaviour cloning's inertia problem). 1: uniform.
     drive_off_clip_weight: float = 1.0
+    # Probability that a trained frame's ego query sees no past (ChauffeurNet's past motion dropout,
+    # `ClipSampler`). 0: off, the random streams as before.
+    ego_past_dropout: float = 0.0
     steps: int = 1400  # 63 min on 2 cores for `small` on 38k frames (measured; validation still falling at the end)
     lr: float = 1.5e-3
     weight_decay: float = 0.01
@@ -147,7 +150,8 @@ def _clip_step(model: SparseAD, loss_fn: SparseADLoss, table: FrameTable, sample
         agents_valid = obs["agents_mask"] > 0.5
         track_gt = track_gt_index(identities, obs["agent_ids"], agents_valid)
         if trained:
-            out = model(obs, state)
+            drop = torch.from_numpy(clips.drop_ego_past[:, k]) if cfg.ego_past_dropout > 0.0 else None
+            out = model(obs, state, drop_ego_past=drop)
             terms, matches = loss_fn.compute(out, _targets(obs, labels, model_cfg, track_gt))
             (terms["total"] / cfg.train_frames).backward()
             for name, value in terms.items():
@@ -234,7 +238,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     loss_fn = SparseADLoss(model_cfg)
     opt = torch.optim.AdamW(_param_groups(model, cfg, added), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed,
-                          cfg.memoryless_clip_fraction, cfg.drive_off_clip_weight)
+                          cfg.memoryless_clip_fraction, cfg.drive_off_clip_weight, cfg.ego_past_dropout)
     history, validation = [], []
     model.train()
     last = cfg.steps if cfg.stop_after_steps is None else min(cfg.steps, cfg.stop_after_steps)

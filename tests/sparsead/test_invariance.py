@@ -1,5 +1,7 @@
 """Padding invariance, permutation equivariance and the no-ego-status rule (eval mode, noise off)."""
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -131,3 +133,25 @@ def test_ego_query_reads_past_poses_unless_ablated(rng):
         model = build_model("tiny", ego_history_query=with_history)
         a, b = (_run(model, [o])[0] for o in (obs, other))
         assert torch.equal(a.plans, b.plans) != with_history
+
+
+def test_dropping_the_ego_past_hides_poses_and_motion_memory_from_those_rows_only(tiny_model, rng):
+    """`drop_ego_past` (ChauffeurNet's past motion dropout, training only): a dropped row's plan depends
+    on neither its past poses nor its ego motion memory, and equals the zero-history ablation's with the
+    same weights; the row beside it keeps both."""
+    obs = random_observation(rng)
+    other = {k: v.copy() for k, v in obs.items()}
+    other["ego_history"][:-1, 0] *= 3.0  # all but the previous frame's pose: the memory transform is unmoved
+    drop = torch.tensor([True, False])
+    with torch.inference_mode():
+        a, b = (tiny_model(stack_observations([o, o]), drop_ego_past=drop) for o in (obs, other))
+        assert torch.equal(a.plans[0], b.plans[0]) and not torch.equal(a.plans[1], b.plans[1])
+        ablation = build_model("tiny", ego_history_query=False)
+        torch.testing.assert_close(a.plans[0], ablation(stack_observations([obs]), drop_ego_past=None).plans[0],
+                                   atol=ATOL, rtol=0)
+        # a second frame: the state carries an ego motion memory, which only the kept row reads
+        state = tiny_model(stack_observations([obs, obs])).state
+        forgotten = dataclasses.replace(state, ego_motion_valid=torch.zeros_like(state.ego_motion_valid))
+        assert state.ego_motion_valid.any()
+        c, d = (tiny_model(stack_observations([obs, obs]), s, drop_ego_past=drop) for s in (state, forgotten))
+        assert torch.equal(c.plans[0], d.plans[0]) and not torch.equal(c.plans[1], d.plans[1])

@@ -115,6 +115,30 @@ def test_drive_off_clips_are_drawn_by_their_weight():
         ClipSampler(table, batch=4, burn_in=1, train_frames=2, seed=0, drive_off_weight=0.0)
 
 
+def test_ego_past_dropout_drops_trained_frames_at_its_rate_without_changing_the_clips(data_root):
+    table = FrameTable.from_episodes(load_episodes(data_root, ["train"]))
+    plain = ClipSampler(table, batch=500, burn_in=2, train_frames=3, seed=0).sample()
+    assert not plain.drop_ego_past.any()  # off by default
+    half = ClipSampler(table, batch=500, burn_in=2, train_frames=3, seed=0, ego_past_dropout=0.5).sample()
+    np.testing.assert_array_equal(half.rows, plain.rows)  # a stream of its own: the same clips as without it
+    assert not half.drop_ego_past[:, :2].any()  # burn-in frames keep their past
+    assert abs(half.drop_ego_past[:, 2:].mean() - 0.5) < 0.05  # 1500 draws: the binomial sd is 0.013
+    every = ClipSampler(table, batch=8, burn_in=2, train_frames=3, seed=0, ego_past_dropout=1.0).sample()
+    assert every.drop_ego_past[:, 2:].all()
+    with pytest.raises(ValueError, match="ego_past_dropout"):
+        ClipSampler(table, batch=4, burn_in=2, train_frames=3, seed=0, ego_past_dropout=-0.1)
+
+
+def test_training_with_ego_past_dropout_changes_the_model_and_stays_finite(data_root):
+    base = tiny_config(data_root)
+    cfg = dataclasses.replace(base, steps=3, val_every_steps=100)
+    plain = train(cfg, plan_metric=l2_errors)
+    dropped = train(dataclasses.replace(cfg, ego_past_dropout=1.0), plan_metric=l2_errors)
+    assert all(np.isfinite(row["total"]) for row in dropped.history)
+    assert dropped.history[0]["total"] != plain.history[0]["total"]  # the first step already sees no past
+    assert np.isfinite(dropped.validation[-1]["l2_avg__running_mean"])
+
+
 def test_ear_labels_of_the_table_match_per_frame_labels(data_root):
     from sparsead.config import get_config
     from sparsead.targets import ear_targets
