@@ -51,8 +51,18 @@ class RescoreConfig:
     # than that needs; at once where the first step collides). Not in SparseDrive: our addition, chosen
     # on validation seeds (README).
     stop_before_unavoidable_collision: bool = True
+    # Decide first whether to move at all: go when the modes that go (their 3 s waypoint beyond
+    # `stay_within_m` of the ego) hold more than `min_go_share` of the probability (softmax of the rescored
+    # logits), else stay; then take the best-scored mode of that group. The argmax alone lets one standing
+    # mode outvote go modes that share out more probability between them (they are speed bins). Not where
+    # every mode collides. Not in SparseDrive: our addition, measured on validation seeds (README).
+    stop_or_go_by_mass: bool = False
+    stay_within_m: float = 2.0
+    min_go_share: float = 0.5
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.min_go_share < 1.0:
+            raise ValueError(f"min_go_share must lie in [0, 1), got {self.min_go_share}")
         if self.all_collide_tie_break not in ALL_COLLIDE_TIE_BREAKS:
             raise ValueError(f"all_collide_tie_break must be one of {ALL_COLLIDE_TIE_BREAKS}, "
                              f"got {self.all_collide_tie_break!r}")
@@ -215,10 +225,25 @@ def rescore_output(
         departure = lane_departures(along, m.points, valid, lane_aware.lane_tolerance_m)
         rescored = rescored - lane_aware.lane_weight_per_m * departure
     mode = rescored.argmax(-1)
+    if config.stop_or_go_by_mass:
+        mode = stop_or_go_mode(rescored, out.command_plans, collisions.any(-1).all(-1), config.stay_within_m,
+                               config.min_go_share)
     plan = out.command_plans[ar, mode]
     if config.stop_before_unavoidable_collision:
         plan = stop_before_collision(plan, collisions[ar, mode], collisions.any(-1).all(-1))
     return plan, mode, rescored
+
+
+def stop_or_go_mode(logits: Tensor, plans: Tensor, all_collide: Tensor, stay_within_m: float,
+                    min_go_share: float = 0.5) -> Tensor:
+    """(B,) the mode: the best of the group, staying or going, that the probability mass decides
+    (`RescoreConfig.stop_or_go_by_mass`). logits (B, K) rescored; plans (B, K, P, 2) ego frame;
+    all_collide (B,) bool: there the argmax stands."""
+    stays = plans[:, :, -1].norm(dim=-1) <= stay_within_m  # (B, K)
+    go = (torch.softmax(logits, -1) * ~stays).sum(-1) > min_go_share  # (B,)
+    group = torch.where(go[:, None], ~stays, stays)
+    masked = torch.where(group, logits, torch.full_like(logits, -torch.inf))
+    return torch.where(all_collide | ~group.any(-1), logits.argmax(-1), masked.argmax(-1))
 
 
 def stop_before_collision(plan: Tensor, collisions: Tensor, stop: Tensor) -> Tensor:

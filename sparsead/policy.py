@@ -52,6 +52,8 @@ class SparseADPolicy:
         lane_tolerance_m: float = LaneAwareConfig.lane_tolerance_m,
         all_collide_tie_break: Literal["shortest-path", "learned"] = RescoreConfig.all_collide_tie_break,
         stop_before_unavoidable_collision: bool = RescoreConfig.stop_before_unavoidable_collision,
+        stop_or_go_by_mass: bool = RescoreConfig.stop_or_go_by_mass,
+        min_go_share: float = RescoreConfig.min_go_share,
     ):
         """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
         against SparseAD's own detections and predictions first (`collision-aware`, SparseDrive's
@@ -61,7 +63,9 @@ class SparseADPolicy:
         calibrate on validation seeds. `lane_weight_per_m`, `lane_tolerance_m`: the `lane-aware` cost
         (`sparsead.plan_selection.LaneAwareConfig`). `all_collide_tie_break`: where every mode collides,
         which of the latest-colliding modes the rescore takes, and `stop_before_unavoidable_collision`:
-        whether it then holds short of the collision (`sparsead.plan_selection.RescoreConfig`)."""
+        whether it then holds short of the collision; `stop_or_go_by_mass`: whether the rescore first
+        decides to stay or go, going where the modes that go hold more than `min_go_share` of the
+        probability (`sparsead.plan_selection.RescoreConfig`)."""
         if track_birth_score is not None:
             if not 0.0 < track_birth_score < 1.0:
                 raise ValueError(f"track_birth_score must be in (0, 1), got {track_birth_score}")
@@ -81,7 +85,9 @@ class SparseADPolicy:
             raise ValueError(f"plan_selection must be one of {PLAN_SELECTIONS}, not {plan_selection!r}")
         self.plan_selection = plan_selection
         self.rescore_config = RescoreConfig(all_collide_tie_break=all_collide_tie_break,
-                                            stop_before_unavoidable_collision=bool(stop_before_unavoidable_collision))
+                                            stop_before_unavoidable_collision=bool(stop_before_unavoidable_collision),
+                                            stop_or_go_by_mass=bool(stop_or_go_by_mass),
+                                            min_go_share=float(min_go_share))
         costs = dict(lane_weight_per_m=lane_weight_per_m, lane_tolerance_m=lane_tolerance_m)
         negative = {k: v for k, v in costs.items() if not v >= 0.0}
         if negative:

@@ -14,6 +14,7 @@ from sparsead.plan_selection import (
     path_points_at,
     plan_collisions,
     stop_before_collision,
+    stop_or_go_mode,
 )
 
 
@@ -147,6 +148,37 @@ def test_a_plan_held_short_of_a_stopped_car_is_tracked_to_a_stop_before_it():
         v = max(0.0, v + accel * 0.1)
         x += v * 0.1
     assert v == 0.0 and x + 2.0 < 7.0  # at rest, its front short of the car's back
+
+
+def _logits(probs):
+    return torch.log(torch.tensor([probs], dtype=torch.float64))
+
+
+def test_stop_or_go_goes_when_the_go_modes_hold_more_probability_than_the_staying_ones():
+    # 3 s ends at 0, 2.0 (stays: within 2 m, inclusive), 2.01, 6 and 15 m
+    plans = straight_plans([0.0, 2.0 / 3.0, 2.01 / 3.0, 2.0, 5.0])
+    no = torch.tensor([False])
+    # the argmax stands (0.35); the go modes share 0.55 -> the best go mode, the 2.01 m one
+    assert int(stop_or_go_mode(_logits([0.35, 0.1, 0.25, 0.2, 0.1]), plans, no, 2.0)) == 2
+    # the argmax goes (0.35), but staying holds 0.3 + 0.25 = 0.55: stay, by the best staying mode
+    assert int(stop_or_go_mode(_logits([0.3, 0.25, 0.35, 0.05, 0.05]), plans, no, 2.0)) == 0
+    assert int(stop_or_go_mode(_logits([0.25, 0.3, 0.35, 0.05, 0.05]), plans, no, 2.0)) == 1  # 2.0 m stays
+    # a higher bar: 0.55 is not more than 0.6, so it stays
+    assert int(stop_or_go_mode(_logits([0.35, 0.1, 0.25, 0.2, 0.1]), plans, no, 2.0, min_go_share=0.6)) == 0
+    # every mode colliding: the rescore's own argmax, whatever the masses say
+    assert int(stop_or_go_mode(_logits([0.35, 0.1, 0.25, 0.2, 0.1]), plans, torch.tensor([True]), 2.0)) == 0
+    # moving: no mode stays, so the argmax is kept
+    moving = straight_plans([8.0, 10.0, 12.0])
+    assert int(stop_or_go_mode(_logits([0.2, 0.5, 0.3]), moving, no, 2.0)) == 1
+
+
+def test_stop_or_go_is_off_by_default_and_switched_by_the_policy_option():
+    from eval.policies import make_policy
+
+    assert RescoreConfig().stop_or_go_by_mass is False
+    assert make_policy("sparsead", stop_or_go_by_mass=True).rescore_config.stop_or_go_by_mass is True
+    with pytest.raises(ValueError, match="min_go_share"):
+        make_policy("sparsead", stop_or_go_by_mass=True, min_go_share=1.0)
 
 
 def test_lane_departure_is_the_mean_excess_beyond_the_tolerance_from_the_nearest_valid_centerline():
