@@ -39,6 +39,17 @@ class ComfortBounds:
     max_abs_yaw_rate_radps: float = 0.95
     max_abs_yaw_acceleration_radps2: float = 1.93
 
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """Series name -> (lowest, highest) value within bounds, both inclusive."""
+        return {
+            "lon_acceleration": (self.min_lon_acceleration_mps2, self.max_lon_acceleration_mps2),
+            "lat_acceleration": (-self.max_abs_lat_acceleration_mps2, self.max_abs_lat_acceleration_mps2),
+            "jerk": (-np.inf, self.max_abs_jerk_mps3),  # a norm: never below 0
+            "lon_jerk": (-self.max_abs_lon_jerk_mps3, self.max_abs_lon_jerk_mps3),
+            "yaw_rate": (-self.max_abs_yaw_rate_radps, self.max_abs_yaw_rate_radps),
+            "yaw_acceleration": (-self.max_abs_yaw_acceleration_radps2, self.max_abs_yaw_acceleration_radps2),
+        }
+
 
 @dataclass(frozen=True, eq=False)
 class ComfortResult:
@@ -108,21 +119,13 @@ class Comfort:
     def compute(self, log: EpisodeLog) -> ComfortResult:
         return self.within_bounds(self.kinematics(log))
 
+    def out_of_bounds(self, s: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Series name -> (T,) bool: the ticks where `kinematics` series `s` leave their bound (NaN does)."""
+        return {name: ~((s[name] >= lo) & (s[name] <= hi)) for name, (lo, hi) in self.bounds.ranges().items()}
+
     def within_bounds(self, s: dict[str, np.ndarray]) -> ComfortResult:
         """The verdict on `kinematics` series."""
-        b = self.bounds
-        within = {
-            "lon_acceleration": np.all(
-                (s["lon_acceleration"] >= b.min_lon_acceleration_mps2)
-                & (s["lon_acceleration"] <= b.max_lon_acceleration_mps2)
-            ),
-            "lat_acceleration": np.all(np.abs(s["lat_acceleration"]) <= b.max_abs_lat_acceleration_mps2),
-            "jerk": np.all(s["jerk"] <= b.max_abs_jerk_mps3),
-            "lon_jerk": np.all(np.abs(s["lon_jerk"]) <= b.max_abs_lon_jerk_mps3),
-            "yaw_rate": np.all(np.abs(s["yaw_rate"]) <= b.max_abs_yaw_rate_radps),
-            "yaw_acceleration": np.all(np.abs(s["yaw_acceleration"]) <= b.max_abs_yaw_acceleration_radps2),
-        }
-        failed = tuple(name for name, ok in within.items() if not ok)
+        failed = tuple(name for name, out in self.out_of_bounds(s).items() if out.any())
         return ComfortResult(comfort=float(not failed), failed_bounds=failed, series=s)
 
 

@@ -72,3 +72,22 @@ def test_the_cached_filter_matrix_of_short_series_is_scipy_filter(ticks):
     expected = savgol_filter(speed, window, 2, deriv=1, delta=DT_S)
     np.testing.assert_allclose(series["lon_acceleration"], expected, rtol=0, atol=1e-9)
     np.testing.assert_allclose(series["yaw_rate"], savgol_filter(yaw, window, 2, deriv=1, delta=DT_S), rtol=0, atol=1e-9)
+
+
+def test_out_of_bounds_marks_the_ticks_beyond_each_inclusive_bound_and_nan():
+    series = {
+        "lon_acceleration": np.array([2.40, 2.41, -4.05, -4.06]),
+        "lat_acceleration": np.array([4.89, -4.89, -4.90, 0.0]),
+        "jerk": np.array([8.37, 8.38, 0.0, 0.0]),
+        "lon_jerk": np.array([-4.13, 4.14, 0.0, np.nan]),
+        "yaw_rate": np.array([0.95, -0.96, 0.0, 0.0]),
+        "yaw_acceleration": np.array([-1.93, 1.94, 0.0, 0.0]),
+    }
+    out = Comfort().out_of_bounds(series)
+    expected = {"lon_acceleration": [0, 1, 0, 1], "lat_acceleration": [0, 0, 1, 0], "jerk": [0, 1, 0, 0],
+                "lon_jerk": [0, 1, 0, 1], "yaw_rate": [0, 1, 0, 0], "yaw_acceleration": [0, 1, 0, 0]}
+    for name, ticks in expected.items():
+        np.testing.assert_array_equal(out[name], np.array(ticks, bool), err_msg=name)
+    assert Comfort().within_bounds(series).failed_bounds == tuple(expected)
+    calm = {name: np.zeros(4) for name in series}
+    assert Comfort().within_bounds(calm).comfort == 1.0
