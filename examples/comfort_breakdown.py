@@ -72,7 +72,7 @@ def main() -> None:
             episodes += 1
             failed[scenario] += not row["comfortable"]
             start_only[scenario] += row["start_only"]
-            bounds.update(row["failed"])
+            bounds.update(row["failed"].keys())
         env.close()
     total_failed = sum(failed.values())
     print(f"{args.policy}: comfort passed in {episodes - total_failed} of {episodes} episodes; of the "
