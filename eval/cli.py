@@ -152,8 +152,8 @@ def _prepare_run_dir(plan, out: Path, args: argparse.Namespace) -> dict[str, dic
     options = plan_policy_options(plan)
     if args.fresh:
         if out.exists():
-            print(f"--fresh: removing the {episode_file_count(out)} episode files, summary.json and the recorded "
-                  f"policy options of {out}", file=sys.stderr)
+            print(f"--fresh: removing the {episode_file_count(out)} episode files, summary.json, the recorded "
+                  f"policy options and package versions of {out}", file=sys.stderr)
             reset_run_dir(out)
         return options
     try:
@@ -163,6 +163,24 @@ def _prepare_run_dir(plan, out: Path, args: argparse.Namespace) -> dict[str, dic
     if conflict:
         raise UsageError(conflict)
     return options
+
+
+def _check_software(plan, out: Path) -> dict[str, str]:
+    """Refuse a run that would mix results of other package versions into `out` or into its expert logs
+    (`eval.provenance`), before anything runs; returns this run's package versions. Checked after
+    --fresh has emptied `out`; expert logs outlive --fresh, so they are named to be removed."""
+    from eval.provenance import package_versions, software_conflict
+
+    packages = package_versions()
+    conflict = software_conflict(out, packages)
+    if conflict:
+        raise UsageError(f"{conflict}; pass --fresh to start it over, or choose another --out")
+    if plan.needs_expert_logs:
+        conflict = software_conflict(plan.expert_logs_dir, packages)
+        if conflict:
+            raise UsageError(f"{conflict}; remove that directory (its expert logs are then recorded again), "
+                             "or pass another --expert-logs")
+    return packages
 
 
 def _report_waiting(work, keep_failed: bool, console) -> None:
@@ -189,7 +207,11 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     from eval.store import ResultsStore
     from eval.summary import write_summary
 
+    from eval.provenance import claim_software, software
+
     policy_options = _prepare_run_dir(plan, out, args)
+    packages = _check_software(plan, out)
+    claim_software(out, packages)
     store = ResultsStore(out)  # damaged episode files are moved aside and named on stderr as they are found
     executor, workers = _executor(args)
     start = time.perf_counter()
@@ -200,6 +222,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
             bar = tqdm(total=len(need), unit="log", dynamic_ncols=True)
             ensure_expert_logs(plan, executor, lambda r: bar.update(1))
             bar.close()
+        claim_software(plan.expert_logs_dir, packages)
     before = work_list(plan, store, args.keep_failed)
     total = len(before.done) + len(before.to_run) + len(before.waiting)
     missing = total - len(before.done)
@@ -228,6 +251,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
         "metric_choices": METRIC_CHOICES, "open_loop_choices": OPEN_LOOP_CHOICES,
         "perception_choices": PERCEPTION_CHOICES, "observation_choices": observation_choices(ObservationConfig()),
         "wall_time_s": time.perf_counter() - start,
+        "software": software(),
         "expert_logs": plan.expert_logs_dir,
         "policy_options": policy_options,
         "not_scored_yet": [dict(zip(("policy", "scenario", "seed", "agents"), t.key)) for t in after.waiting],
@@ -562,8 +586,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _add_resume_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fresh", action="store_true",
-                        help="start the run directory over: remove its episodes, summary.json and recorded policy "
-                             "options first (expert logs and recordings stay)")
+                        help="start the run directory over: remove its episodes, summary.json, recorded policy "
+                             "options and package versions first (expert logs and recordings stay)")
     parser.add_argument("--keep-failed", action="store_true",
                         help="keep failed episode records on resume instead of running those episodes again")
 

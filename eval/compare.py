@@ -238,6 +238,7 @@ def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) ->
     from envs.observation import ObservationConfig, observation_choices
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES, REDUCTIONS
+    from eval.provenance import software
 
     metrics = [m for m, _ in OPEN_LOOP_TABLE] + list(CONVENTION_METRICS)
     metrics = list(dict.fromkeys(metrics + [m + PUBLISHED_SUFFIX for m in metrics]))
@@ -251,6 +252,7 @@ def compare_summary(records: list[dict], n_boot: int = CONVENTIONS_BOOTSTRAP) ->
         "open_loop_choices": OPEN_LOOP_CHOICES,
         "perception_choices": PERCEPTION_CHOICES,
         "observation_choices": observation_choices(ObservationConfig()),
+        "software": software(),
     }
 
 

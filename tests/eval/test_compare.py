@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from eval.cli import main
+from eval.provenance import package_versions
 from eval.recording import read_back_summary
 from eval.runner import LocalExecutor, RunPlan, plan_tasks, run
 from eval.store import ResultsStore
@@ -69,6 +70,7 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert {"open_loop_choices", "perception_choices", "observation_choices", "conventions", "perception",
             "open_loop"} <= set(saved)
     assert set(saved["open_loop"]) == {"pooled_over_frames", "mean_of_episode_rates"}
+    assert saved["software"]["packages"] == package_versions()  # the versions these numbers came from
     assert saved["open_loop_choices"]["reduction"]["used"] == "pooled_over_frames"
     assert "fifth" in saved["perception_choices"]["nds"]
     assert {a["reduction"] for a in saved["audit"]} == {"pooled_over_frames"}

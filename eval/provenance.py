@@ -1,0 +1,95 @@
+"""What produced a run's numbers: the versions of the packages that decide them, and the code's revision.
+
+Every `summary.json` and `compare.json` carries `software()`. A run directory (and an expert logs
+directory) records the package versions its episodes were made with (`software.json`), and a run that
+would add episodes made with other versions is refused (`software_conflict`): a SUMO or highway-env
+release changes traffic, and one store must not mix two. The code's revision is reported, never
+checked: resuming a run after a code change is how development goes.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+from eval.store import SOFTWARE_FILE, atomic_write_text
+
+# The distributions whose release can change an episode's numbers: the simulators, the model's
+# numerics, the geometry of the metrics.
+RESULT_PACKAGES = ("torch", "numpy", "gymnasium", "highway-env", "libsumo", "eclipse-sumo", "sumolib", "shapely")
+NOT_INSTALLED = "not installed"
+_REPO_DIR = Path(__file__).resolve().parents[1]
+
+
+def package_versions(names: tuple[str, ...] = RESULT_PACKAGES) -> dict[str, str]:
+    """{distribution: installed version}, `NOT_INSTALLED` for one that is missing."""
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = NOT_INSTALLED
+    return out
+
+
+def code_revision(repo_dir: Path = _REPO_DIR) -> str:
+    """The git commit of the code that ran, "+modified" when tracked files differ from it; "unknown"
+    outside a git checkout (an installed wheel) or without git."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(repo_dir), *args], capture_output=True, text=True, check=True,
+                              timeout=10).stdout.strip()
+
+    try:
+        commit = git("rev-parse", "HEAD")
+        modified = bool(git("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit + ("+modified" if modified else "")
+
+
+def software() -> dict:
+    """Python, the result-deciding packages' versions and the code's revision, for a run's outputs."""
+    return {"python": platform.python_version(), "packages": package_versions(), "code_revision": code_revision()}
+
+
+def recorded_packages(directory: str | Path) -> dict[str, str] | None:
+    """The package versions recorded in `directory`'s `software.json`; None when it has none."""
+    path = Path(directory) / SOFTWARE_FILE
+    if not path.exists():
+        return None
+    try:
+        packages = json.loads(path.read_text())["packages"]
+        if not isinstance(packages, dict):
+            raise TypeError("'packages' is not an object")
+        return packages
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{path} is unreadable ({type(err).__name__}: {err})") from None
+
+
+def software_conflict(directory: str | Path, packages: dict[str, str]) -> str | None:
+    """Why results made with `packages` cannot join those in `directory` (one line), or None. A
+    package the record does not name (added to `RESULT_PACKAGES` since) is not a conflict."""
+    try:
+        recorded = recorded_packages(directory)
+    except ValueError as err:
+        return str(err)
+    if recorded is None:
+        return None
+    diff = [f"{name} {recorded[name]} there, {version} now" for name, version in packages.items()
+            if name in recorded and recorded[name] != version]
+    if not diff:
+        return None
+    return f"{directory} holds results made with other package versions ({'; '.join(diff)})"
+
+
+def claim_software(directory: str | Path, packages: dict[str, str]) -> None:
+    """Record `packages` as the versions of `directory`'s results (kept if it already has a record;
+    `software_conflict` is the check)."""
+    directory = Path(directory)
+    if (directory / SOFTWARE_FILE).exists():
+        return
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(directory / SOFTWARE_FILE, json.dumps({"packages": packages}, indent=1, sort_keys=True))
