@@ -73,6 +73,11 @@ class SimulatorBackend(abc.ABC):
         """True on the tick the ego crosses a stop line whose signal is red."""
         return False
 
+    def scenario_parameters(self) -> dict:
+        """What this episode's seed drew for the scenario (a scripted event's gap, deceleration, ...) and
+        what was measured of it, JSON-serialisable; empty for scenarios without such parameters."""
+        return {}
+
     def close(self) -> None:  # noqa: B027 (a default: a backend holding nothing has nothing to release)
         """Release the simulation."""
 

@@ -15,6 +15,7 @@ again (unless `keep_failed`), and an episode stored against another reference is
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
@@ -74,7 +75,7 @@ def run_episode(task: EpisodeTask) -> dict:
     start = time.perf_counter()
     try:
         spec = get_scenario(task.scenario)
-        record.update(family=spec.family, simulator=spec.simulator)
+        record.update(family=spec.family, simulator=spec.simulator, tags=",".join(spec.tags))
         policy_key = (task.policy, task.policy_options)
         policy = _POLICIES.get(policy_key)
         if policy is None:
@@ -94,6 +95,7 @@ def run_episode(task: EpisodeTask) -> dict:
             options = {"replay_log": LoggedAgents(load_episode_log(task.expert_log), scenario=task.scenario)}
         result = rollout(env, policy, task.seed, keep_plans=task.record_dir is not None, reset_options=options)
         record.update(steps=result.steps, end_reason=result.end_reason, act_time_s=result.act_time_s)
+        record["scenario_parameters"] = json.dumps(env.unwrapped.backend.scenario_parameters(), sort_keys=True)
         if result.log is None:
             record["error"] = result.error
             _ENVS.pop(task.scenario, None)  # a failed simulator is not reused
@@ -138,7 +140,7 @@ def _record(task: EpisodeTask, env, result, ticks_per_plan: int) -> str:
 def failed_record(task: EpisodeTask, error: str) -> dict:
     """The record of an episode that produced nothing (the base every record starts from)."""
     return {"policy": task.policy, "scenario": task.scenario, "seed": task.seed, "agents": task.agents,
-            "family": "", "simulator": "", "status": "failed", "error": error, "end_reason": "error",
+            "family": "", "simulator": "", "tags": "", "scenario_parameters": "{}", "status": "failed", "error": error, "end_reason": "error",
             "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
             "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
             "worker_pid": -1}

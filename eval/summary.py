@@ -1,4 +1,5 @@
-"""Aggregates of episode records: per policy, per (policy, family), and the printed table."""
+"""Aggregates of episode records: per policy, per (policy, family), per (policy, scenario tag), and the
+printed table."""
 
 from __future__ import annotations
 
@@ -32,21 +33,28 @@ def _isnan(x) -> bool:
     return isinstance(x, float) and math.isnan(x)
 
 
+def record_tags(record: dict) -> list[str]:
+    """A record's scenario tags (stored comma-joined; records from before tags have none)."""
+    return [t for t in (record.get("tags") or "").split(",") if t]
+
+
 def _summarize_mode(records: list[dict]) -> dict:
-    per_policy, per_family = {}, {}
+    per_policy, per_family, per_tag = {}, {}, {}
     for policy in sorted({r["policy"] for r in records}):
         mine = [r for r in records if r["policy"] == policy]
         per_policy[policy] = _aggregate(mine)
         per_family[policy] = {f: _aggregate([r for r in mine if r["family"] == f])
                               for f in sorted({r["family"] for r in mine})}
-    return {"per_policy": per_policy, "per_family": per_family}
+        per_tag[policy] = {t: _aggregate([r for r in mine if t in record_tags(r)])
+                           for t in sorted({t for r in mine for t in record_tags(r)})}
+    return {"per_policy": per_policy, "per_family": per_family, "per_tag": per_tag}
 
 
-AGGREGATE_KEYS = ("episodes", "per_policy", "per_family", "by_agents", "seed_variance")  # the rest is the run's meta
+AGGREGATE_KEYS = ("episodes", "per_policy", "per_family", "per_tag", "by_agents", "seed_variance")  # the rest: meta
 
 
 def summarize(records: list[dict]) -> dict:
-    """Closed-loop aggregates: {'per_policy', 'per_family'} for reactive agents (the default mode), the
+    """Closed-loop aggregates: {'per_policy', 'per_family', 'per_tag'} for reactive agents (the default mode), the
     same under 'by_agents' for every closed-loop agents mode present, and 'seed_variance' (the spread
     over seeds and the pairwise ranking stability, `eval.seed_variance`)."""
     from eval.seed_variance import seed_variance_summary
@@ -54,7 +62,7 @@ def summarize(records: list[dict]) -> dict:
     closed = [r for r in records if r.get("agents", "reactive") != "open-loop"]
     modes = sorted({r.get("agents", "reactive") for r in closed})
     by_agents = {m: _summarize_mode([r for r in closed if r.get("agents", "reactive") == m]) for m in modes}
-    reactive = by_agents.get("reactive", {"per_policy": {}, "per_family": {}})
+    reactive = by_agents.get("reactive", {"per_policy": {}, "per_family": {}, "per_tag": {}})
     return {**reactive, "by_agents": by_agents, "seed_variance": seed_variance_summary(closed)}
 
 
@@ -97,7 +105,9 @@ def print_table(summary: dict, policies: list[str], console=None, agents: str = 
     for policy in policies:
         if policy not in summary["per_policy"]:
             continue
-        rows = list(summary["per_family"][policy].items()) + [("ALL", summary["per_policy"][policy])]
+        # Tags below the families (a "#" marks them: a tag spans families, so they do not add up to ALL).
+        tags = [(f"#{t}", agg) for t, agg in summary.get("per_tag", {}).get(policy, {}).items()]
+        rows = list(summary["per_family"][policy].items()) + tags + [("ALL", summary["per_policy"][policy])]
         for family, agg in rows:
             cells = [col.format(agg[col.key]) for col in SUMMARY_TABLE]
             style = "bold" if family == "ALL" else None

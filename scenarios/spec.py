@@ -32,6 +32,7 @@ class ScenarioError(ValueError):
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_TAG = re.compile(r"[a-z0-9_]+")  # a scenario tag
 
 
 def toml_key(key: str) -> str:
@@ -81,6 +82,10 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.config.ego_spacing": FieldRange(0.5, 10.0, "x highway-env's default gap ahead of the ego"),
         "params.config.initial_vehicle_count": FieldRange(0, 50, "vehicles", integer=True),
         "params.config.spawn_probability": FieldRange(0.0, 1.0, "(probability per spawn period)"),
+        "params.event.onset_s[]": FieldRange(0.0, 600.0, "s after the start"),
+        "params.event.gap_m[]": FieldRange(0.0, 100.0, "m, bumper to bumper, at the onset"),
+        "params.event.deceleration_mps2[]": FieldRange(0.5, 10.0, "m/s^2"),
+        "params.event.relative_speed_mps[]": FieldRange(-10.0, 15.0, "m/s slower than the ego"),
     },
     "sumo": {
         "params.ego_depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
@@ -149,6 +154,9 @@ class ScenarioSpec:
     sim_hz: float = 10.0
     plan_hz: float = 2.0
     description: str = ""
+    # What kind of situation it is, as nuPlan's scenario types ("cut_in", "lead_brake", ...): the
+    # summary aggregates per tag as well as per family.
+    tags: tuple[str, ...] = ()
     params: dict[str, Any] = field(default_factory=dict)  # simulator-specific, checked by the backend
     source: str = "<memory>"
 
@@ -159,6 +167,9 @@ class ScenarioSpec:
         checked_string(self.simulator, src, "scenario.simulator", SIMULATORS)
         if not isinstance(self.description, str):
             raise ScenarioError(src, "scenario.description", f"must be a string, got {self.description!r}")
+        if not isinstance(self.tags, tuple) or not all(isinstance(t, str) and _TAG.fullmatch(t) for t in self.tags):
+            raise ScenarioError(src, "scenario.tags", f"must be a list of lower-case words (a-z, 0-9, _), "
+                                f"got {list(self.tags) if isinstance(self.tags, tuple) else self.tags!r}")
         for name in ("duration_s", "sim_hz", "plan_hz"):
             checked_number(getattr(self, name), src, "scenario", f"scenario.{name}")
         ratio = self.sim_hz / self.plan_hz  # both finite and positive by now
@@ -175,7 +186,7 @@ class ScenarioSpec:
         return int(round(self.sim_hz / self.plan_hz))
 
 
-_SCENARIO_KEYS = {"name", "family", "simulator", "duration_s", "sim_hz", "plan_hz", "description"}
+_SCENARIO_KEYS = {"name", "family", "simulator", "duration_s", "sim_hz", "plan_hz", "description", "tags"}
 
 
 def parse_scenario(data: dict[str, Any], source: str | Path) -> ScenarioSpec:
@@ -195,6 +206,8 @@ def parse_scenario(data: dict[str, Any], source: str | Path) -> ScenarioSpec:
     params = data.get("params", {})
     if not isinstance(params, dict):
         raise ScenarioError(source, "params", "must be a table")
+    if isinstance(table.get("tags"), list):
+        table = {**table, "tags": tuple(table["tags"])}
     spec = ScenarioSpec(**table, params=dict(params), source=str(source))
     validate_params(spec)
     return spec

@@ -13,6 +13,7 @@ from highway_env.vehicle.objects import Landmark
 
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
+from envs.highway.events import ONSET_FIELDS, stage_event
 from envs.highway.map import build_route, build_static_map, route_lanes, to_world
 from scenarios.highway_params import HighwayParams
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap
@@ -108,6 +109,8 @@ class HighwayBackend(SimulatorBackend):
         self._next_spawn_s = 0.0
         self._next_id = 1
         self._traffic = True
+        self._seed = 0
+        self._event_car = None
 
     @property
     def highway_env(self):
@@ -121,6 +124,12 @@ class HighwayBackend(SimulatorBackend):
             raise SimulatorError(f"highway-env reset failed: {err!r}") from err
         self._ego = self._env.unwrapped.vehicle
         self._ego.action = {"acceleration": 0.0, "steering": 0.0}
+        self._seed = int(seed)
+        self._event_car = None
+        if self._traffic and self.params.event is not None:
+            # Replayed (non-reactive) episodes get the event from the log, as every other agent.
+            self._event_car = stage_event(self._env.road, self._ego, self.params.event.draw(self._seed),
+                                          lambda: self._time_s, self.sim_dt_s)
         if not self._traffic:
             # Built as usual (the same seed draws the same ego start), then emptied: an IDM car would
             # brake for the ego, and an obstacle would crash it (highway-env then stops the car).
@@ -203,6 +212,15 @@ class HighwayBackend(SimulatorBackend):
 
     def static_map(self) -> StaticMap:
         return self._static_map
+
+    def scenario_parameters(self) -> dict:
+        """The scripted event's drawn parameters and, where it was staged, the gap and the ego's speed at
+        its onset (None before the onset, and in replayed episodes, where the log plays it)."""
+        if self.params.event is None:
+            return {}
+        if self._event_car is not None:
+            return self._event_car.outcome()
+        return {**self.params.event.draw(self._seed), **dict.fromkeys(ONSET_FIELDS)}
 
     def route(self) -> Route:
         return self._route

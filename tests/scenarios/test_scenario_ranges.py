@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from scenarios.highway_params import ALLOWED_CONFIG, HIGHWAY_ENV_DEFAULT_LANES_COUNT, HighwayParams
+from scenarios.highway_params import ALLOWED_CONFIG, EVENT_RANGES, HIGHWAY_ENV_DEFAULT_LANES_COUNT, HighwayParams
 from scenarios.sumo_params import FlowParams, RandomTripsParams, SumoParams
 from scenarios.spec import FIELD_RANGES, ScenarioSpec
 
@@ -33,6 +33,7 @@ def _expected_keys() -> dict[str, set[str]]:
         keys[section] |= {prefix + f.name for f in _numeric_fields(cls)}
     for layout_keys in ALLOWED_CONFIG.values():
         keys["highway-env"] |= {f"params.config.{k}" for k, choices in layout_keys.items() if choices is None}
+    keys["highway-env"] |= {f"params.event.{name}[]" for names in EVENT_RANGES.values() for name in names}
     keys["suite"] = {"suite.seeds[]"}
     return keys
 

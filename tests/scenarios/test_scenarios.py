@@ -122,3 +122,41 @@ def test_undecodable_file_names_the_file(tmp_path):
     with pytest.raises(ScenarioError) as err:
         load_scenario(path)
     assert err.value.field_name == "<file>" and str(path) in str(err.value)
+
+
+EVENT = GOOD.replace("config = { vehicles_count = 3 }", """config = { lanes_count = 3, vehicles_count = 3 }
+event = { kind = "cut_in", onset_s = [1.0, 2.0], gap_m = [5.0, 15.0], relative_speed_mps = [0.0, 4.0] }""")
+
+
+def test_tags_and_an_event_load_and_draw_per_seed_within_their_ranges(tmp_path):
+    from scenarios.highway_params import HighwayParams
+
+    spec = load_scenario(write(tmp_path, EVENT.replace('duration_s = 5.0', 'duration_s = 5.0\ntags = ["cut_in", "critical"]')))
+    assert spec.tags == ("cut_in", "critical")
+    event = HighwayParams.from_spec(spec).event
+    draws = [event.draw(seed) for seed in range(40)]
+    assert draws == [event.draw(seed) for seed in range(40)]  # same seed, same draw
+    for draw in draws:
+        assert draw["kind"] == "cut_in" and 1.0 <= draw["onset_s"] <= 2.0 and 5.0 <= draw["gap_m"] <= 15.0
+        assert 0.0 <= draw["relative_speed_mps"] <= 4.0
+    assert {d["side"] for d in draws} == {"left", "right"} and len({d["gap_m"] for d in draws}) == 40
+
+
+@pytest.mark.parametrize("old, new, field, problem", [
+    ('duration_s = 5.0', 'duration_s = 5.0\ntags = ["Cut In"]', "scenario.tags", "lower-case words"),
+    ('duration_s = 5.0', 'duration_s = 5.0\ntags = "cut_in"', "scenario.tags", "a list"),
+    ('kind = "cut_in"', 'kind = "meteor"', "params.event.kind", "one of ['lead_brake', 'cut_in']"),
+    ("gap_m = [5.0, 15.0]", "gap_m = [15.0, 5.0]", "params.event.gap_m", "low must not exceed high"),
+    ("gap_m = [5.0, 15.0]", "gap_m = 5.0", "params.event.gap_m", "a [low, high] pair"),
+    ("gap_m = [5.0, 15.0]", "gap_m = [5.0, 1e9]", "params.event.gap_m[1]", "[0, 100] m"),
+    ("relative_speed_mps", "deceleration_mps2", "params.event.deceleration_mps2", "unknown field for kind 'cut_in'"),
+    ("lanes_count = 3", "lanes_count = 1", "params.event", "lanes_count >= 2"),
+    ('layout = "highway"', 'layout = "merge"', "params.event", "only for layout 'highway'"),
+])
+def test_a_malformed_event_or_tag_names_its_field(tmp_path, old, new, field, problem):
+    text = EVENT.replace(old, new)
+    if 'layout = "merge"' in text:
+        text = text.replace("config = { lanes_count = 3, vehicles_count = 3 }\n", "")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, text))
+    assert err.value.field_name == field and problem in str(err.value), str(err.value)
