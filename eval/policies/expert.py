@@ -93,7 +93,8 @@ class ExpertConfig:
     lane_merge_gap_m: float = 6.0  # a lane ending with nothing ahead merges into a parallel one starting this close
     max_predicted_accel_mps2: float = 6.0  # agents speeding up are predicted to keep doing so, within this,
     accel_horizon_s: float = 1.5  # for this long
-    erratic_speed_mps: float = 2.0  # an agent whose motion differs this much from its heading and speed slides
+    erratic_speed_mps: float = 2.0  # an agent whose motion differs this much from its heading and speed slides,
+    max_plausible_accel_mps2: float = 9.81  # unless it brakes along its heading, within what tyres allow (1 g)
     # Leaders are rolled out braking for `leader_brake_horizon_s` as hard as they were seen braking, or as
     # IDM says they must for their own leader (the car two ahead: highway-env spawns cars close behind
     # others, and they brake hard at once), within `leader_max_brake_mps2`.
@@ -101,6 +102,13 @@ class ExpertConfig:
     leader_idm_accel_mps2: float = 3.0  # a typical IDM maximum acceleration, which scales its braking term
     leader_max_brake_mps2: float = 6.0
     contact_margin_m: float = 0.3  # a rollout coming this close to a leader's back counts as a contact
+    # Beyond the plan's horizon (off by default): a leader seen braking hard (at least
+    # `terminal_stop_min_brake_mps2`) brakes on to a stop as hard, and a proposal must leave the ego able to
+    # stop behind it at the proposal's own deceleration. Without it a gentle proposal passes whenever the
+    # contact lies past the horizon (lead-brake: 2 at-fault collisions in 10 tuning seeds against 0); with
+    # it the expert brakes sooner behind highway-env's merging cars too (merge: comfort 32 -> 24 of 40).
+    terminal_stop_check: bool = False
+    terminal_stop_min_brake_mps2: float = 4.0
     # Following and yielding.
     corridor_margin_m: float = 0.4  # added to the half widths of ego and agent
     same_direction_rad: float = np.pi / 6  # an agent heading along the path within this merges, not crosses
@@ -145,11 +153,15 @@ class ExpertPolicy:
     privileged = True
 
     def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True,
-                 merge_headway_s: float | None = None):
+                 merge_headway_s: float | None = None, terminal_stop_check: bool | None = None):
         """`merge_headway_s`: given, it replaces the config's (`ExpertConfig.merge_headway_s`: merge with
-        traffic that joins the path instead of yielding to it as to crossing traffic)."""
+        traffic that joins the path instead of yielding to it as to crossing traffic); so does
+        `terminal_stop_check` (`ExpertConfig.terminal_stop_check`: stop behind hard-braking leaders
+        beyond the plan's horizon)."""
         if merge_headway_s is not None:
             config = dataclasses.replace(config, merge_headway_s=float(merge_headway_s))
+        if terminal_stop_check is not None:
+            config = dataclasses.replace(config, terminal_stop_check=bool(terminal_stop_check))
         self.config = config
         self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
         self._env = None
@@ -360,7 +372,22 @@ class ExpertPolicy:
                 overrun = max(overrun, float(np.max(c.contact_margin_m - (gaps - s)[ahead])))
             out_s.append(s)
             out_v.append(speed)
+        if c.terminal_stop_check and ahead.any():
+            overrun = max(overrun, self._terminal_overrun(s, speed, gaps[ahead], speeds[ahead], braking[ahead],
+                                                          max_decel))
         return np.array(out_s), np.array(out_v), overrun
+
+    def _terminal_overrun(self, s: float, speed: float, gaps: np.ndarray, speeds: np.ndarray,
+                          braking: np.ndarray, max_decel: float) -> float:
+        """How far (m) the ego, stopping at `max_decel` from the rollout's end (at `s` m, `speed` m/s), runs
+        within `contact_margin_m` of where leaders seen braking hard (`braking` m/s^2) stop; 0 if nowhere."""
+        c = self.config
+        stopping = braking <= -c.terminal_stop_min_brake_mps2
+        if not stopping.any():
+            return 0.0
+        leader_stop = gaps[stopping] + speeds[stopping] ** 2 / (2.0 * -braking[stopping])
+        ego_stop = s + speed**2 / (2.0 * max_decel)
+        return float(max(0.0, np.max(ego_stop + c.contact_margin_m - leader_stop)))
 
     def _acc(self, v: float, v_desired: float, gaps_m: np.ndarray, obstacle_speeds: np.ndarray, a: float) -> float:
         """ACC model acceleration (Treiber & Kesting, Traffic Flow Dynamics 11.3) with maximum acceleration
@@ -406,8 +433,10 @@ class ExpertPolicy:
             turn = wrap_angle(agents.boxes[j, 2] - past[2])
             moved = (agents.boxes[j, :2] - past[:2]) / HISTORY_DT_S
             mean_heading = past[2] + turn / 2  # the chord of a turn at constant rate
-            expected = agents.speeds_mps[j] * np.array([np.cos(mean_heading), np.sin(mean_heading)])
-            if np.linalg.norm(moved - expected) > c.erratic_speed_mps:
+            direction = np.array([np.cos(mean_heading), np.sin(mean_heading)])
+            expected = agents.speeds_mps[j] * direction
+            if np.linalg.norm(moved - expected) > c.erratic_speed_mps and not self._braking_hard(moved, direction,
+                                                                                              agents.speeds_mps[j]):
                 velocity[j], erratic[j] = moved, True
                 observed_accel[j] = 0.0
             else:
@@ -427,6 +456,16 @@ class ExpertPolicy:
         if not futures:
             return np.zeros(0, dtype=int), np.zeros((0, len(times), 4)), observed_accel
         return np.array(owner), np.concatenate(futures), observed_accel
+
+    def _braking_hard(self, moved: np.ndarray, direction: np.ndarray, speed_mps: float) -> bool:
+        """Whether motion unlike an agent's heading and speed (`moved`: its mean velocity over the last
+        history frame, m/s) is a hard brake along its heading rather than a slide: the mean speed over
+        the frame is the speed at its middle, so braking at 8 m/s^2 puts it 2 m/s above the speed now."""
+        c = self.config
+        along = float(moved @ direction)
+        sideways = float(np.linalg.norm(moved - along * direction))
+        accel = (speed_mps - along) / (HISTORY_DT_S / 2)
+        return sideways <= c.erratic_speed_mps and -c.max_plausible_accel_mps2 <= accel < 0.0
 
     def _obstacles(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, owner: np.ndarray,
                    predicted: np.ndarray, times: np.ndarray, junction: np.ndarray | None,

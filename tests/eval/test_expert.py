@@ -97,6 +97,19 @@ def test_expert_has_no_at_fault_collision_where_it_once_had(scenario, seed, seco
     assert compute_closed_loop_metrics(result.log, None)["collisions_at_fault"] == 0
 
 
+@pytest.mark.parametrize("seed, terminal_stop_check", [(108, False), (102, True), (108, True)])
+def test_expert_stops_behind_a_lead_car_braking_hard(seed, terminal_stop_check):
+    """lead-brake seeds of the tuning range (100-109) where the expert ran into the braking car. At 7.3 and
+    7.6 m/s^2 it took the car for a sliding wreck (its mean speed over the last history frame lay 2 m/s
+    above its speed now) and ignored its braking; fixed, it still hits it on seed 102 unless a proposal
+    must leave room to stop beyond the plan's 3 s (`terminal_stop_check`, off by default)."""
+    env = ClosedLoopEnv(dataclasses.replace(get_scenario("lead-brake"), duration_s=9.0))
+    result = rollout(env, make_policy("expert", terminal_stop_check=terminal_stop_check), seed)
+    assert result.log is not None, result.error
+    assert compute_closed_loop_metrics(result.log, None)["collisions_at_fault"] == 0
+    assert env.backend.scenario_parameters()["deceleration_mps2"] > 7.0
+
+
 def _merging_expert(headway_s: float = 0.5):
     from eval.policies.expert import ExpertPolicy
 
