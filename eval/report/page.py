@@ -11,7 +11,8 @@ from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, best_predictors, corr
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
 from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
 from eval.report.tables import (CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard,
-                                _headline, _open_detail, _per_scenario, _perception, _pseudo_sim, _seed_pairs)
+                                _headline, _open_detail, _per_scenario, _per_tag, _perception, _pseudo_sim,
+                                _seed_pairs)
 from eval.seed_variance import SEED_VARIANCE_CHOICES, seed_variance_summary
 
 
@@ -62,7 +63,7 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     correlations = list(correlations)
     nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("conventions", "Conventions"),
            ("perception", "Perception"), ("pseudo", "Pseudo-simulation"), ("scatter", "Open vs closed"),
-           ("families", "Per family"), ("scenarios", "Per scenario"), ("seeds", "Seed variance"),
+           ("families", "Per family"), ("scenarios", "Per scenario"), ("tags", "Per tag"), ("seeds", "Seed variance"),
            ("audit", "Ground-truth audit"),
            ("headline", "Best predictor"), ("correlations", "Correlation table"), ("choices", "Metric choices")]
     perception = perception_pooled(records)
@@ -130,6 +131,10 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     parts.append("<h2 id='scenarios'>Per-scenario outcomes</h2><p class='note'>Mean episode score over seeds; "
                  "R: reactive agents, NR: non-reactive (log replay); ✗n: failed episodes.</p>")
     parts.append(_per_scenario(records, policies, modes))
+    parts.append("<h2 id='tags'>Per scenario tag</h2><p class='note'>Scenario types (<code>[scenario] tags</code>, "
+                 "as nuPlan's): mean episode score over the ok episodes of the scenarios that carry the tag; in "
+                 "brackets, the episodes with an at-fault collision. A tag spans families and scenarios.</p>")
+    parts.append(_per_tag(records, policies, modes))
     parts.append(_failures(records))
 
     seeds = seed_variance_summary(records)

@@ -267,6 +267,37 @@ def _per_scenario(records: list[dict], policies: list[str], modes: list[str]) ->
             f"<tbody>{''.join(body)}</tbody></table></div>")
 
 
+def _per_tag(records: list[dict], policies: list[str], modes: list[str]) -> str:
+    """Mean episode score and at-fault collisions (summed) per scenario tag, policy and agents mode."""
+    from eval.summary import record_tags
+
+    tagged = [r for r in records if r.get("agents") in modes and record_tags(r)]
+    tags = sorted({t for r in tagged for t in record_tags(r)})
+    if not tags:
+        return "<p class='note'>No tagged scenarios in this run.</p>"
+    short = {"reactive": "R", "non-reactive": "NR"}
+    head1 = "<th class='name' rowspan='2'>tag</th><th rowspan='2'>scenarios</th>" + "".join(
+        f"<th colspan='{len(modes)}'>{_e(p)}</th>" for p in policies)
+    head2 = "".join(f"<th class='grp-{_e(m)}' title='{_e(m)}'>{_e(short.get(m, m))}</th>"
+                    for _ in policies for m in modes)
+    body = []
+    for tag in tags:
+        mine = [r for r in tagged if tag in record_tags(r)]
+        cells = [f"<td class='name'><code>{_e(tag)}</code></td>",
+                 f"<td class='name'>{_e(', '.join(sorted({str(r.get('scenario')) for r in mine})))}</td>"]
+        for p in policies:
+            for m in modes:
+                okv = [r for r in mine if str(r.get("policy")) == p and r.get("agents") == m
+                       and r.get("status", "ok") == "ok"]
+                v = _mean(r.get("episode_score") for r in okv)
+                faults = sum(int(r.get("collisions_at_fault") or 0) > 0 for r in okv)
+                note = f" <span class='note' title='episodes with an at-fault collision'>({faults})</span>" if okv else ""
+                cells.append(f"<td class='num'{_heat(v)}>{_fmt(v, 2)}{note}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return (f"<div class='scroll'><table><thead><tr>{head1}</tr><tr>{head2}</tr></thead>"
+            f"<tbody>{''.join(body)}</tbody></table></div>")
+
+
 def _failures(records: list[dict], limit: int = 200) -> str:
     failed = [r for r in records if r.get("status", "ok") != "ok"]
     if not failed:

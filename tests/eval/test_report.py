@@ -213,3 +213,19 @@ def test_report_pools_open_loop_shows_conventions_perception_and_choices(tmp_pat
 def _header_rows(text: str) -> str:
     start = text.index("<h2 id='meta'>")
     return text[start:text.index("<h2 id='leaderboard'>")]
+
+
+def test_report_aggregates_per_scenario_tag(tmp_path):
+    records = [r for r in synthetic_records(seeds=(0, 1)) if r["agents"] != "open-loop"]
+    for r in records:
+        r["tags"] = "critical,cut_in" if r["scenario"] == "highway-dense" else ""
+    text = write_report(tmp_path, records, None, None, {}).read_text(encoding="utf-8")
+    section = text.split("<h2 id='tags'>", 1)[1].split("<h2", 1)[0]
+    assert "<code>critical</code>" in section and "<code>cut_in</code>" in section
+    # expert, reactive, on the tagged scenario: the mean of its two seeds' scores, at-fault episodes counted.
+    mine = [r for r in records if r["policy"] == "expert" and r["agents"] == "reactive" and r["tags"]]
+    expected = f"{np.mean([r['episode_score'] for r in mine]):.2f}"
+    faults = sum(r["collisions_at_fault"] > 0 for r in mine)
+    assert f">{expected} <span class='note' title='episodes with an at-fault collision'>({faults})</span>" in section
+    untagged = write_report(tmp_path / "u", [{**r, "tags": ""} for r in records], None, None, {})
+    assert "No tagged scenarios in this run" in untagged.read_text(encoding="utf-8")
