@@ -34,6 +34,8 @@ _KNOWN = ("layout", "config", "spawn_period_s", "speed_limit_mps", "route_ahead_
 EVENT_RANGES = {
     "lead_brake": ("onset_s", "gap_m", "deceleration_mps2"),  # the car ahead brakes to a stop
     "cut_in": ("onset_s", "gap_m", "relative_speed_mps"),  # a slower car from the next lane cuts in
+    # the car ahead brakes to a crawl and speeds up again, over and over: a stop-and-go wave
+    "stop_and_go": ("onset_s", "gap_m", "deceleration_mps2", "low_speed_mps", "acceleration_mps2"),
 }
 EVENT_SEED_STREAM = 0x5CE7E  # the event's draws come from rng([seed, this]): highway-env's stay untouched
 

@@ -86,6 +86,8 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.event.gap_m[]": FieldRange(0.0, 100.0, "m, bumper to bumper, at the onset"),
         "params.event.deceleration_mps2[]": FieldRange(0.5, 10.0, "m/s^2"),
         "params.event.relative_speed_mps[]": FieldRange(-10.0, 15.0, "m/s slower than the ego"),
+        "params.event.low_speed_mps[]": FieldRange(0.0, 40.0, "m/s"),
+        "params.event.acceleration_mps2[]": FieldRange(0.5, 5.0, "m/s^2"),
     },
     "sumo": {
         "params.ego_depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),

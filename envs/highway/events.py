@@ -1,4 +1,5 @@
-"""Scripted safety-critical events on highway-env's highway: a lead car that brakes hard, a cut-in.
+"""Scripted safety-critical events on highway-env's highway: a lead car that brakes hard, one in
+stop-and-go traffic, a cut-in.
 
 `stage_event` places one scripted car relative to the ego right after highway-env built the scene, and
 clears the ego's lane (and the cutter's) of other traffic around them, so that the event is the one
@@ -7,6 +8,8 @@ changes; from then on it plays the event:
 
 - lead_brake: it starts in the ego's lane `gap_m` ahead at the ego's speed and brakes at
   `deceleration_mps2` to a stop (never backwards), then stands.
+- stop_and_go: as lead_brake, but it brakes only to `low_speed_mps`, then speeds up at
+  `acceleration_mps2` to the speed it had at the onset, brakes again, and so on: a stop-and-go wave.
 - cut_in: it starts in the next lane (`side`), `relative_speed_mps` slower than the ego (and holds
   that until the onset, a scripted speed within `SCRIPTED_ACCEL_MPS2`), placed so
   that it is `gap_m` ahead (bumper to bumper) at `onset_s` if the ego holds its speed. The onset is the
@@ -51,6 +54,7 @@ class EventVehicle(IDMVehicle):
         self._dt_s = sim_dt_s
         self._cut_in_lane = cut_in_lane
         self._at_onset: dict[str, float] | None = None
+        self._cruise_mps, self._braking = float(speed), True
 
     def act(self, action=None) -> None:
         if self.crashed:
@@ -65,6 +69,7 @@ class EventVehicle(IDMVehicle):
                                                             -SCRIPTED_ACCEL_MPS2, SCRIPTED_ACCEL_MPS2))
             return
         if self._at_onset is None:
+            self._cruise_mps, self._braking = float(self.speed), True  # stop_and_go's upper speed
             self._at_onset = {"onset_at_s": round(self._clock_s(), 3), "gap_at_onset_m": round(self.gap_to_ego_m(), 3),
                               "ego_speed_at_onset_mps": round(float(self._ego.speed), 3),
                               "closing_speed_at_onset_mps": round(float(self._ego.speed - self.speed), 3)}
@@ -72,18 +77,32 @@ class EventVehicle(IDMVehicle):
             self.target_lane_index = self._cut_in_lane
             super().act()
             return
-        # lead_brake: keep the lane, brake to a stop within this tick at most
+        # lead_brake and stop_and_go: keep the lane, follow the scripted speed
         self.follow_road()
         steering = float(np.clip(self.steering_control(self.target_lane_index), -self.MAX_STEERING_ANGLE,
                                  self.MAX_STEERING_ANGLE))
-        braking = min(self.event["deceleration_mps2"], max(self.speed, 0.0) / self._dt_s)
-        Vehicle.act(self, {"steering": steering, "acceleration": -braking})
+        Vehicle.act(self, {"steering": steering, "acceleration": self._scripted_acceleration()})
+
+    def _scripted_acceleration(self) -> float:
+        """m/s^2. lead_brake: brake at the drawn rate to a stop (within this tick at most, never backwards).
+        stop_and_go: brake to `low_speed_mps`, speed up to the speed it had at the onset, and again."""
+        speed = max(float(self.speed), 0.0)
+        if self.event["kind"] == "lead_brake":
+            return -min(self.event["deceleration_mps2"], speed / self._dt_s)
+        low, high = self.event["low_speed_mps"], self._cruise_mps
+        if self._braking and speed <= low + 1e-6:
+            self._braking = False
+        elif not self._braking and speed >= high - 1e-6:
+            self._braking = True
+        if self._braking:
+            return -min(self.event["deceleration_mps2"], (speed - low) / self._dt_s)
+        return min(self.event["acceleration_mps2"], (high - speed) / self._dt_s)
 
     def _onset_now(self) -> bool:
-        """lead_brake: at `onset_s`. cut_in: once the ego has closed to `gap_m` (at `onset_s` if it held
-        its speed), from `CUT_IN_EARLIEST_S` on and at `onset_s + CUT_IN_MAX_WAIT_S` at the latest."""
+        """lead_brake, stop_and_go: at `onset_s`. cut_in: once the ego has closed to `gap_m` (at `onset_s`
+        if it held its speed), from `CUT_IN_EARLIEST_S` on and at `onset_s + CUT_IN_MAX_WAIT_S` at the latest."""
         t = self._clock_s() + 1e-9
-        if self.event["kind"] == "lead_brake":
+        if self.event["kind"] != "cut_in":
             return t >= self.event["onset_s"]
         if t < CUT_IN_EARLIEST_S:
             return False

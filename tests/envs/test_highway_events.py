@@ -38,6 +38,21 @@ def test_the_lead_car_brakes_at_the_drawn_rate_to_a_stop():
     assert compute_closed_loop_metrics(log, None)["collisions_at_fault"] == 0  # the expert stops behind it
 
 
+def test_the_stop_and_go_car_brakes_to_the_low_speed_and_speeds_up_again():
+    params, log, slot, speeds = _event_run("stop-and-go", 100, 25.0, "expert")
+    onset_tick = round(params["onset_at_s"] / log.dt_s)
+    after = speeds[onset_tick:]
+    accel = np.diff(after) / log.dt_s
+    low_tick = int(np.argmin(after))
+    assert abs(after[low_tick] - params["low_speed_mps"]) < 1e-6  # down to its low speed, not below
+    np.testing.assert_allclose(-accel[: low_tick - 1], params["deceleration_mps2"], atol=1e-6)
+    back = low_tick + int(np.argmax(after[low_tick:] >= after[0] - 1e-6))  # up again to its speed at the onset
+    assert back > low_tick + 1
+    np.testing.assert_allclose(accel[low_tick + 1 : back - 1], params["acceleration_mps2"], atol=1e-6)
+    assert (accel[back + 1 :] < 0).any()  # and the next wave begins
+    assert compute_closed_loop_metrics(log, None)["collisions_at_fault"] == 0
+
+
 def test_the_cut_in_starts_at_the_drawn_gap_and_closing_speed_and_ends_in_the_ego_lane():
     params, log, slot, speeds = _event_run("cut-in", 101, 9.0, "expert")
     closing = params["closing_speed_at_onset_mps"]
