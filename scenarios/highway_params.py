@@ -36,6 +36,7 @@ EVENT_RANGES = {
     "cut_in": ("onset_s", "gap_m", "relative_speed_mps"),  # a slower car from the next lane cuts in
     # the car ahead brakes to a crawl and speeds up again, over and over: a stop-and-go wave
     "stop_and_go": ("onset_s", "gap_m", "deceleration_mps2", "low_speed_mps", "acceleration_mps2"),
+    "stopped_car": ("gap_m", "ego_speed_mps"),  # a car stands in the ego's lane ahead from the start
 }
 EVENT_SEED_STREAM = 0x5CE7E  # the event's draws come from rng([seed, this]): highway-env's stay untouched
 

@@ -88,6 +88,7 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.event.relative_speed_mps[]": FieldRange(-10.0, 15.0, "m/s slower than the ego"),
         "params.event.low_speed_mps[]": FieldRange(0.0, 40.0, "m/s"),
         "params.event.acceleration_mps2[]": FieldRange(0.5, 5.0, "m/s^2"),
+        "params.event.ego_speed_mps[]": FieldRange(1.0, 40.0, "m/s, the ego's at the start"),
     },
     "sumo": {
         "params.ego_depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),

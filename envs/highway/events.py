@@ -1,5 +1,5 @@
 """Scripted safety-critical events on highway-env's highway: a lead car that brakes hard, one in
-stop-and-go traffic, a cut-in.
+stop-and-go traffic, a car stopped in the lane, a cut-in.
 
 `stage_event` places one scripted car relative to the ego right after highway-env built the scene, and
 clears the ego's lane (and the cutter's) of other traffic around them, so that the event is the one
@@ -10,6 +10,8 @@ changes; from then on it plays the event:
   `deceleration_mps2` to a stop (never backwards), then stands.
 - stop_and_go: as lead_brake, but it brakes only to `low_speed_mps`, then speeds up at
   `acceleration_mps2` to the speed it had at the onset, brakes again, and so on: a stop-and-go wave.
+- stopped_car: a car stands in the ego's lane `gap_m` ahead from the start (a highway-env obstacle,
+  STATIC in the scene), the ego starting at `ego_speed_mps`; there is no onset, the gap is the start's.
 - cut_in: it starts in the next lane (`side`), `relative_speed_mps` slower than the ego (and holds
   that until the onset, a scripted speed within `SCRIPTED_ACCEL_MPS2`), placed so
   that it is `gap_m` ahead (bumper to bumper) at `onset_s` if the ego holds its speed. The onset is the
@@ -24,11 +26,13 @@ the onset beside the drawn parameters.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Obstacle
 
 CLEAR_BEHIND_M = 20.0  # other traffic removed from the event's lanes this far behind the ego ...
 CLEAR_AHEAD_M = 60.0  # ... and this far ahead of the event's car
@@ -119,9 +123,24 @@ class EventVehicle(IDMVehicle):
         return {**self.event, **(self._at_onset or dict.fromkeys(ONSET_FIELDS))}
 
 
-def stage_event(road, ego: Vehicle, event: dict, clock_s: Callable[[], float], sim_dt_s: float) -> EventVehicle:
+@dataclass(frozen=True)
+class StoppedCar:
+    """stopped_car: a car standing in the ego's lane from the start, a highway-env `Obstacle` (so the scene
+    has it as a STATIC agent), `gap_m` ahead of the ego, which starts at `ego_speed_mps`."""
+
+    obstacle: Obstacle
+    at_start: dict
+
+    def outcome(self) -> dict:
+        return dict(self.at_start)
+
+
+def stage_event(road, ego: Vehicle, event: dict, clock_s: Callable[[], float],
+                sim_dt_s: float) -> EventVehicle | StoppedCar:
     """Put the event's car on `road` relative to `ego`, clear its lanes around the two, and return it.
     A cut-in from a side the road does not have comes from the other side (`side` says which)."""
+    if event["kind"] == "stopped_car":
+        return _stage_stopped_car(road, ego, event)
     network = road.network
     ego_from, ego_to, ego_lane_id = ego.lane_index
     lanes_here = len(network.graph[ego_from][ego_to])
@@ -152,3 +171,23 @@ def stage_event(road, ego: Vehicle, event: dict, clock_s: Callable[[], float], s
 
     road.vehicles = [v for v in road.vehicles if not in_the_way(v)] + [car]
     return car
+
+
+def _stage_stopped_car(road, ego: Vehicle, event: dict) -> StoppedCar:
+    ego.speed = float(event["ego_speed_mps"])
+    lane = road.network.get_lane(ego.lane_index)
+    ego_s = lane.local_coordinates(ego.position)[0]
+    s = ego_s + (Vehicle.LENGTH + ego.LENGTH) / 2.0 + event["gap_m"]
+    obstacle = Obstacle(road, lane.position(s, 0.0), lane.heading_at(s))
+    obstacle.LENGTH, obstacle.WIDTH = Vehicle.LENGTH, Vehicle.WIDTH  # a parked car, not highway-env's 2 m cube
+
+    def in_the_way(vehicle) -> bool:
+        if vehicle is ego or vehicle.lane_index != ego.lane_index:
+            return False
+        return ego_s - CLEAR_BEHIND_M <= lane.local_coordinates(vehicle.position)[0] <= s + CLEAR_AHEAD_M
+
+    road.vehicles = [v for v in road.vehicles if not in_the_way(v)]
+    road.objects.append(obstacle)
+    speed = float(ego.speed)
+    return StoppedCar(obstacle, {**event, "onset_at_s": 0.0, "gap_at_onset_m": round(float(event["gap_m"]), 3),
+                                 "ego_speed_at_onset_mps": round(speed, 3), "closing_speed_at_onset_mps": round(speed, 3)})

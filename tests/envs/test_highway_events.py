@@ -53,6 +53,23 @@ def test_the_stop_and_go_car_brakes_to_the_low_speed_and_speeds_up_again():
     assert compute_closed_loop_metrics(log, None)["collisions_at_fault"] == 0
 
 
+def test_the_stopped_car_is_a_static_agent_at_the_drawn_gap_and_the_expert_stops_behind_it():
+    from envs.scene import AgentClass
+
+    env = ClosedLoopEnv(get_scenario("stopped-car"))
+    result = rollout(env, make_policy("expert"), 102)
+    assert result.log is not None, result.error
+    log, params = result.log, env.backend.scenario_parameters()
+    slot = int(np.flatnonzero(log.agent_ids == env.backend._event_car.obstacle._sparsead_id)[0])
+    assert log.agent_classes[slot] == AgentClass.STATIC and log.agent_valid[:, slot].all()
+    assert (log.agent_boxes[:, slot, :3] == log.agent_boxes[0, slot, :3]).all()  # it never moves
+    assert abs(log.ego_speed_mps[0] - params["ego_speed_mps"]) < 1e-9
+    gap0 = log.agent_boxes[0, slot, 0] - log.ego_boxes[0, 0] - (log.agent_boxes[0, slot, 3] + log.ego_boxes[0, 3]) / 2
+    assert abs(gap0 - params["gap_m"]) < 1e-6 and params["gap_at_onset_m"] == round(params["gap_m"], 3)
+    metrics = compute_closed_loop_metrics(log, None)
+    assert metrics["collisions_total"] == 0 and log.ego_speed_mps[-1] < 0.1  # standing behind it at the end
+
+
 def test_the_cut_in_starts_at_the_drawn_gap_and_closing_speed_and_ends_in_the_ego_lane():
     params, log, slot, speeds = _event_run("cut-in", 101, 9.0, "expert")
     closing = params["closing_speed_at_onset_mps"]

@@ -145,7 +145,7 @@ def test_tags_and_an_event_load_and_draw_per_seed_within_their_ranges(tmp_path):
 @pytest.mark.parametrize("old, new, field, problem", [
     ('duration_s = 5.0', 'duration_s = 5.0\ntags = ["Cut In"]', "scenario.tags", "lower-case words"),
     ('duration_s = 5.0', 'duration_s = 5.0\ntags = "cut_in"', "scenario.tags", "a list"),
-    ('kind = "cut_in"', 'kind = "meteor"', "params.event.kind", "one of ['lead_brake', 'cut_in', 'stop_and_go']"),
+    ('kind = "cut_in"', 'kind = "meteor"', "params.event.kind", "one of ['lead_brake', 'cut_in', 'stop_and_go', 'stopped_car']"),
     ("gap_m = [5.0, 15.0]", "gap_m = [15.0, 5.0]", "params.event.gap_m", "low must not exceed high"),
     ("gap_m = [5.0, 15.0]", "gap_m = 5.0", "params.event.gap_m", "a [low, high] pair"),
     ("gap_m = [5.0, 15.0]", "gap_m = [5.0, 1e9]", "params.event.gap_m[1]", "[0, 100] m"),
