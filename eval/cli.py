@@ -204,10 +204,9 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
     from eval.runner import ensure_expert_logs, missing_expert_logs, plan_keys, run, work_list
+    from eval.provenance import claim_software, software
     from eval.store import ResultsStore
     from eval.summary import write_summary
-
-    from eval.provenance import claim_software, software
 
     policy_options = _prepare_run_dir(plan, out, args)
     packages = _check_software(plan, out)

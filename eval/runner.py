@@ -140,7 +140,8 @@ def _record(task: EpisodeTask, env, result, ticks_per_plan: int) -> str:
 def failed_record(task: EpisodeTask, error: str) -> dict:
     """The record of an episode that produced nothing (the base every record starts from)."""
     return {"policy": task.policy, "scenario": task.scenario, "seed": task.seed, "agents": task.agents,
-            "family": "", "simulator": "", "tags": "", "scenario_parameters": "{}", "status": "failed", "error": error, "end_reason": "error",
+            "family": "", "simulator": "", "tags": "", "scenario_parameters": "{}", "status": "failed",
+            "error": error, "end_reason": "error",
             "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
             "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
             "worker_pid": -1}

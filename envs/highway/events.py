@@ -161,16 +161,20 @@ def stage_event(road, ego: Vehicle, event: dict, clock_s: Callable[[], float],
     s = ego_s + (Vehicle.LENGTH + ego.LENGTH) / 2.0 + event["gap_m"] + closing_m
     car = EventVehicle(road, lane.position(s, 0.0), lane.heading_at(s), speed, event, ego, clock_s, sim_dt_s,
                        cut_in_lane=ego.lane_index)
-    event_lanes = {ego.lane_index, lane_index}
-
-    def in_the_way(vehicle) -> bool:
-        if vehicle is ego or vehicle.lane_index not in event_lanes:
-            return False
-        v_s = lane.local_coordinates(vehicle.position)[0]
-        return ego_s - CLEAR_BEHIND_M <= v_s <= s + CLEAR_AHEAD_M
-
-    road.vehicles = [v for v in road.vehicles if not in_the_way(v)] + [car]
+    _clear_traffic(road, ego, {ego.lane_index, lane_index}, lane, ego_s, s)
+    road.vehicles.append(car)
     return car
+
+
+def _clear_traffic(road, ego: Vehicle, lanes: set, lane, ego_s: float, event_s: float) -> None:
+    """Remove the other vehicles on `lanes` from `CLEAR_BEHIND_M` behind the ego (at `ego_s` along
+    `lane`) to `CLEAR_AHEAD_M` beyond the event's car (at `event_s`); the highway's lanes run parallel."""
+    def in_the_way(vehicle) -> bool:
+        if vehicle is ego or vehicle.lane_index not in lanes:
+            return False
+        return ego_s - CLEAR_BEHIND_M <= lane.local_coordinates(vehicle.position)[0] <= event_s + CLEAR_AHEAD_M
+
+    road.vehicles = [v for v in road.vehicles if not in_the_way(v)]
 
 
 def _stage_stopped_car(road, ego: Vehicle, event: dict) -> StoppedCar:
@@ -180,13 +184,7 @@ def _stage_stopped_car(road, ego: Vehicle, event: dict) -> StoppedCar:
     s = ego_s + (Vehicle.LENGTH + ego.LENGTH) / 2.0 + event["gap_m"]
     obstacle = Obstacle(road, lane.position(s, 0.0), lane.heading_at(s))
     obstacle.LENGTH, obstacle.WIDTH = Vehicle.LENGTH, Vehicle.WIDTH  # a parked car, not highway-env's 2 m cube
-
-    def in_the_way(vehicle) -> bool:
-        if vehicle is ego or vehicle.lane_index != ego.lane_index:
-            return False
-        return ego_s - CLEAR_BEHIND_M <= lane.local_coordinates(vehicle.position)[0] <= s + CLEAR_AHEAD_M
-
-    road.vehicles = [v for v in road.vehicles if not in_the_way(v)]
+    _clear_traffic(road, ego, {ego.lane_index}, lane, ego_s, s)
     road.objects.append(obstacle)
     speed = float(ego.speed)
     return StoppedCar(obstacle, {**event, "onset_at_s": 0.0, "gap_at_onset_m": round(float(event["gap_m"]), 3),

@@ -238,6 +238,15 @@ def _choices(meta: dict) -> str:
     return "".join(out)
 
 
+def _policy_mode_header(leading: str, policies: list[str], modes: list[str]) -> tuple[str, str]:
+    """The two header rows of a table with a column per (policy, agents mode) after the `leading` cells."""
+    short = {"reactive": "R", "non-reactive": "NR"}
+    head1 = leading + "".join(f"<th colspan='{len(modes)}'>{_e(p)}</th>" for p in policies)
+    head2 = "".join(f"<th class='grp-{_e(m)}' title='{_e(m)}'>{_e(short.get(m, m))}</th>"
+                    for _ in policies for m in modes)
+    return head1, head2
+
+
 def _per_scenario(records: list[dict], policies: list[str], modes: list[str]) -> str:
     scen = {}
     for r in records:
@@ -245,11 +254,8 @@ def _per_scenario(records: list[dict], policies: list[str], modes: list[str]) ->
             scen.setdefault(str(r.get("scenario")), str(r.get("family") or DASH))
     if not scen:
         return "<p class='note'>No closed-loop episodes.</p>"
-    head1 = "<th class='name' rowspan='2'>family</th><th class='name' rowspan='2'>scenario</th>" + "".join(
-        f"<th colspan='{len(modes)}'>{_e(p)}</th>" for p in policies)
-    short = {"reactive": "R", "non-reactive": "NR"}
-    head2 = "".join(f"<th class='grp-{_e(m)}' title='{_e(m)}'>{_e(short.get(m, m))}</th>"
-                    for _ in policies for m in modes)
+    head1, head2 = _policy_mode_header("<th class='name' rowspan='2'>family</th>"
+                                       "<th class='name' rowspan='2'>scenario</th>", policies, modes)
     body = []
     for scenario, family in sorted(scen.items(), key=lambda kv: (kv[1], kv[0])):
         cells = [f"<td class='name'>{_e(family)}</td><td class='name'>{_e(scenario)}</td>"]
@@ -275,11 +281,8 @@ def _per_tag(records: list[dict], policies: list[str], modes: list[str]) -> str:
     tags = sorted({t for r in tagged for t in record_tags(r)})
     if not tags:
         return "<p class='note'>No tagged scenarios in this run.</p>"
-    short = {"reactive": "R", "non-reactive": "NR"}
-    head1 = "<th class='name' rowspan='2'>tag</th><th rowspan='2'>scenarios</th>" + "".join(
-        f"<th colspan='{len(modes)}'>{_e(p)}</th>" for p in policies)
-    head2 = "".join(f"<th class='grp-{_e(m)}' title='{_e(m)}'>{_e(short.get(m, m))}</th>"
-                    for _ in policies for m in modes)
+    head1, head2 = _policy_mode_header("<th class='name' rowspan='2'>tag</th><th rowspan='2'>scenarios</th>",
+                                       policies, modes)
     body = []
     for tag in tags:
         mine = [r for r in tagged if tag in record_tags(r)]
