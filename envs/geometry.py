@@ -118,6 +118,45 @@ def resample_polyline(points_xy: np.ndarray, count: int) -> np.ndarray:
     return np.stack([np.interp(target, s, points_xy[:, 0]), np.interp(target, s, points_xy[:, 1])], -1)
 
 
+def resample_polylines(points_xy: np.ndarray, point_counts: np.ndarray, count: int) -> np.ndarray:
+    """`resample_polyline` of many polylines at once, value for value (the same float operations in
+    the same order as its `np.interp`): points_xy (E, K, 2), polyline e its first point_counts[e] >= 1
+    points (the rest ignored) -> (E, count, 2), count >= 2."""
+    e, k = points_xy.shape[:2]
+    if count < 2:
+        raise ValueError(f"resample_polylines needs count >= 2, got {count}")
+    n = np.asarray(point_counts, dtype=np.int64)
+    # Pad every polyline with its last point: zero-length segments leave its arclength as it was
+    # (x + 0.0 == x), so the padded rows' cumulative sums equal the unpadded ones bit for bit.
+    last = np.take_along_axis(points_xy, (n - 1)[:, None, None].repeat(2, axis=2), axis=1)  # (E, 1, 2)
+    padded = np.where((np.arange(k)[None, :] < n[:, None])[..., None], points_xy, last)
+    s = np.zeros((e, k))
+    s[:, 1:] = np.cumsum(np.linalg.norm(np.diff(padded, axis=1), axis=2), axis=1)  # (E, K)
+    total = s[:, -1]
+    degenerate = (n == 1) | (total <= 0.0)  # one point, or no length: every sample is the first point
+    out = np.repeat(padded[:, :1], count, axis=1)
+    rows = np.flatnonzero(~degenerate)
+    if len(rows) == 0:
+        return out
+    s, p, total = s[rows], padded[rows], total[rows]
+    # np.linspace(0, total, count): arange * (total / (count - 1)), its last sample the total itself
+    t = np.arange(count, dtype=np.float64)[None, :] * (total / (count - 1))[:, None]
+    t[:, -1] = total
+    # np.interp: the last knot at or below t; at it exactly, or at the last knot, its value; else
+    # slope * (t - s[j]) + y[j]
+    j = (s[:, None, :] <= t[:, :, None]).sum(axis=2) - 1  # (R, count): searchsorted(side="right") - 1
+    j1 = np.minimum(j + 1, k - 1)
+    sj, sj1 = np.take_along_axis(s, j, axis=1), np.take_along_axis(s, j1, axis=1)
+    at_knot = (j == k - 1) | (sj == t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for c in range(2):
+            y = p[:, :, c]
+            yj, yj1 = np.take_along_axis(y, j, axis=1), np.take_along_axis(y, j1, axis=1)
+            slope = (yj1 - yj) / (sj1 - sj)
+            out[rows, :, c] = np.where(at_knot, yj, slope * (t - sj) + yj)
+    return out
+
+
 def project_on_polyline(point_xy: np.ndarray, points_xy: np.ndarray) -> tuple[float, float, float]:
     """Closest point of a polyline to `point_xy`.
 

@@ -7,7 +7,7 @@ from collections import deque
 import numpy as np
 import shapely
 
-from envs.geometry import polyline_arclength, resample_polyline, world_to_ego
+from envs.geometry import polyline_arclength, resample_polylines, world_to_ego
 from envs.scene import (
     HISTORY_DT_S,
     HISTORY_FRAMES,
@@ -25,6 +25,7 @@ from envs.scene import (
 COMMAND_LATERAL_THRESHOLD_M = 2.0  # METRICS.md: |final lateral offset| >= 2 m is a turn
 COMMAND_HORIZON_S = 3.0
 COMMAND_MIN_LOOKAHEAD_M = 10.0  # a stopped ego still needs to know where the route turns
+_LINE_TYPE_IDS = np.array([int(shapely.GeometryType.LINESTRING), int(shapely.GeometryType.LINEARRING)])
 
 
 class HistoryBuffer:
@@ -72,6 +73,7 @@ class SceneBuilder:
         self.points_per_element = points_per_element
         self._lines = np.array([shapely.LineString(p.points_xy_m) for p in static_map.polylines], dtype=object)
         shapely.prepare(self._lines)
+        self._tree = shapely.STRtree(self._lines)
         self._route_s = polyline_arclength(route.points_xy_m)
 
     def command(self, ego: EgoState, route_progress_m: float) -> Command:
@@ -87,26 +89,32 @@ class SceneBuilder:
         return Command.STRAIGHT
 
     def map_in_range(self, ego: EgoState, lights: dict[str, TrafficLight]) -> MapElementsInRange:
+        """Every map element that enters the perception range (a 64-gon circle), clipped to it (a line
+        leaving and re-entering the range keeps its longer part) and resampled to P points. One
+        vectorised GEOS call per step over the elements the tree finds near the ego, instead of one
+        Python-level clip per element: the same pieces and the same points, value for value
+        (`tests/envs/test_scene_builder.py` checks it against the per-element clip)."""
         area = shapely.Point(ego.x_m, ego.y_m).buffer(self.range_m, quad_segs=16)
-        near = shapely.intersects(self._lines, area)
-        types, points, ids, states = [], [], [], []
-        for k in np.flatnonzero(near):
-            clipped = shapely.intersection(self._lines[k], area)
-            parts = [g for g in shapely.get_parts(clipped) if isinstance(g, shapely.LineString) and g.length > 0]
-            if not parts:
-                continue
-            piece = max(parts, key=lambda g: g.length)  # a line leaving and re-entering the range: keep the longer part
-            line = self.static_map.polylines[k]
-            types.append(int(line.element_type))
-            points.append(resample_polyline(np.asarray(piece.coords)[:, :2], self.points_per_element))
-            ids.append(line.element_id)
-            states.append(int(lights.get(line.element_id, TrafficLight.NONE)))
+        near = np.sort(self._tree.query(area, predicate="intersects"))
+        parts, owner = shapely.get_parts(shapely.intersection(self._lines[near], area), return_index=True)
+        lengths = shapely.length(parts)
+        keep = np.flatnonzero(np.isin(shapely.get_type_id(parts), _LINE_TYPE_IDS) & (lengths > 0))
+        # per element, its longest part (the first of equally long ones, as Python's max)
+        order = keep[np.lexsort((keep, -lengths[keep], owner[keep]))]
+        first = np.r_[True, owner[order][1:] != owner[order][:-1]] if len(order) else np.zeros(0, bool)
+        pieces, elements = parts[order[first]], near[owner[order[first]]]
         p = self.points_per_element
+        coords, piece_of = shapely.get_coordinates(pieces, return_index=True)
+        counts = np.bincount(piece_of, minlength=len(pieces))
+        padded = np.zeros((len(pieces), int(counts.max()) if len(pieces) else 1, 2))
+        padded[piece_of, np.arange(len(coords)) - np.repeat(np.cumsum(counts) - counts, counts)] = coords
+        lines = [self.static_map.polylines[k] for k in elements]
         return MapElementsInRange(
-            types=np.array(types, dtype=np.int64),
-            points_xy_m=np.array(points).reshape(len(points), p, 2),
-            element_ids=tuple(ids),
-            traffic_lights=np.array(states, dtype=np.int64),
+            types=np.array([int(line.element_type) for line in lines], dtype=np.int64),
+            points_xy_m=resample_polylines(padded, counts, p) if lines else np.zeros((0, p, 2)),
+            element_ids=tuple(line.element_id for line in lines),
+            traffic_lights=np.array([int(lights.get(line.element_id, TrafficLight.NONE)) for line in lines],
+                                    dtype=np.int64),
         )
 
     def build(self, time_s: float, ego: EgoState, agents: AgentsSnapshot, history: HistoryBuffer,
