@@ -2,13 +2,14 @@
 
 The backend's tick is what the closed-loop env pays per simulation tick: `set_ego_control` + `tick`
 (bicycle integration, `moveToXY`, the SUMO step, departures, collision and red-light checks) +
-`ego_state` + `agents()`, plus the static-map scene pieces (map elements within the perception
-range of the ego, every tick) and `traffic_lights()` at the 2 Hz planning rate.
+`ego_state` + `agents()` every tick, and at the 2 Hz planning rate, as the env, the scene's map
+(`SceneBuilder.map_in_range`: the elements within the perception range, clipped and resampled) with
+`traffic_lights()`.
 
 Both loops run from the same reset state (same network, demand, seed and warm-up) on the 3 x 3
 signalised urban grid, with seeded random trips dense enough for about 50 and about 200 vehicles.
 
-    .venv/bin/python bench/bench_sumo.py [--ticks 500] [--seed 0]
+    .venv/bin/python bench/bench_sumo.py [--ticks 500] [--seed 0] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -23,9 +24,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.sumo.backend import SumoBackend, libsumo  # noqa: E402
+from envs.scene_builder import SceneBuilder  # noqa: E402
 from scenarios.spec import ScenarioSpec  # noqa: E402
 
 PERCEPTION_RANGE_M = 51.2
+POINTS_PER_ELEMENT = 20  # ObservationConfig's default
+TICKS_PER_PLAN = 5  # 10 Hz simulation, 2 Hz planning
 DENSITIES = {  # target vehicles -> random-trip period (s) and warm-up (s) on the urban grid
     50: (1.6, 90.0),
     200: (0.5, 120.0),
@@ -51,19 +55,6 @@ def grid_spec(period_s: float, warmup_s: float, duration_s: float) -> ScenarioSp
     )
 
 
-class MapInRange:
-    """Map elements with a point within the perception range (what the env gathers per frame)."""
-
-    def __init__(self, static_map):
-        lines = static_map.polylines
-        self.points = np.concatenate([p.points_xy_m for p in lines])
-        self.owner = np.concatenate([np.full(len(p.points_xy_m), i) for i, p in enumerate(lines)])
-
-    def __call__(self, xy: np.ndarray) -> np.ndarray:
-        near = ((self.points - xy) ** 2).sum(1) <= PERCEPTION_RANGE_M**2
-        return np.unique(self.owner[near])
-
-
 def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
     period_s, warmup_s = DENSITIES[target]
     backend = SumoBackend(grid_spec(period_s, warmup_s, duration_s=ticks * 0.1 + 10.0))
@@ -81,9 +72,8 @@ def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
 
         # the backend from the same reset state
         backend.reset(seed)
-        in_range = MapInRange(backend.static_map())
         route = backend.route()
-        ticks_per_plan = 5
+        builder = SceneBuilder(backend.static_map(), route, PERCEPTION_RANGE_M, POINTS_PER_ELEMENT)
         n_elements = n_agents = 0
         t0 = time.perf_counter()
         for k in range(ticks):
@@ -91,13 +81,12 @@ def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
             backend.tick()
             ego = backend.ego_state()
             agents = backend.agents()
-            n_elements += len(in_range(ego.xy))
             near = np.linalg.norm(agents.boxes[:, :2] - ego.xy, axis=1) <= PERCEPTION_RANGE_M
             n_agents += int(near.sum())
-            if k % ticks_per_plan == 0:
-                backend.traffic_lights()
-                backend.simulator_collision()
-                backend.ego_ran_red_light()
+            backend.simulator_collision()
+            backend.ego_ran_red_light()
+            if k % TICKS_PER_PLAN == 0:  # the scene's map and lights, at the planning rate as the env
+                n_elements += len(builder.map_in_range(ego, backend.traffic_lights()).element_ids)
         ours_s = time.perf_counter() - t0
         assert route.length_m > 0
     finally:
@@ -108,7 +97,7 @@ def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
         "raw_steps_per_s": ticks / raw_s,
         "ours_ticks_per_s": ticks / ours_s,
         "agents_in_range": n_agents / ticks,
-        "map_elements_in_range": n_elements / ticks,
+        "map_elements_in_range": n_elements / -(-ticks // TICKS_PER_PLAN),
     }
 
 
@@ -116,11 +105,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="runs per density; the median ratio is printed")
     args = parser.parse_args()
     print(f"SUMO backend benchmark: {args.ticks} ticks of 0.1 s per run, seed {args.seed}, urban grid")
     print(f"{'vehicles':>9} {'raw steps/s':>12} {'backend ticks/s':>16} {'backend/raw':>12} {'agents<51m':>11} {'map elems<51m':>14}")
     for target in DENSITIES:
-        r = bench(target, args.ticks, args.seed)
+        runs = [bench(target, args.ticks, args.seed) for _ in range(args.repeats)]
+        r = sorted(runs, key=lambda x: x["ours_ticks_per_s"] / x["raw_steps_per_s"])[len(runs) // 2]
         print(f"{r['vehicles']:9.0f} {r['raw_steps_per_s']:12.0f} {r['ours_ticks_per_s']:16.0f} "
               f"{r['ours_ticks_per_s'] / r['raw_steps_per_s']:12.2f} {r['agents_in_range']:11.1f} "
               f"{r['map_elements_in_range']:14.1f}")

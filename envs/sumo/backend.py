@@ -170,7 +170,10 @@ class SumoBackend(AutopilotBackend):
         self._vehicles: dict[str, tuple[int, int, float, float]] = {}  # sumo id -> (agent id, class, length, width)
         self._persons: dict[str, tuple[int, int, float, float]] = {}
         self._agents_cache: AgentsSnapshot | None = None
-        self._lights_cache: dict[str, TrafficLight] | None = None
+        # the lane lights of one signal state: (that state, lights); the agents' layout per domain ("v", "p"):
+        # (SUMO's subscribed ids, ours among them, their static rows)
+        self._lights_cache: tuple[dict[str, str], dict[str, TrafficLight]] | None = None
+        self._layouts: dict[str, tuple[tuple, list, list]] = {}
         self._tls_state: dict[str, str] = {}
         self._ego_lane = ""
         self._ran_red = False
@@ -382,7 +385,6 @@ class SumoBackend(AutopilotBackend):
             ls.simulationStep()
             self._sim_time_s = ls.simulation.getTime()
             self._agents_cache = None
-            self._lights_cache = None
             if self._traffic:
                 for vid in ls.simulation.getDepartedIDList():
                     if vid != EGO_ID:
@@ -433,29 +435,43 @@ class SumoBackend(AutopilotBackend):
         static_rows: list[tuple[int, int, float, float]] = []
         dynamic_rows: list[tuple[float, float, float, float]] = []
         with self._sumo_call("agents"):
-            for static, domain in ((self._vehicles, ls.vehicle), (self._persons, ls.person)):
+            for static, domain, kind in ((self._vehicles, ls.vehicle, "v"), (self._persons, ls.person, "p")):
                 if not static:
                     continue
-                for sid, r in domain.getAllSubscriptionResults().items():
-                    info = static.get(sid)
-                    if info is None or pos_key not in r:
-                        continue  # the ego, or not subscribed by us
-                    x, y = r[pos_key]
-                    if x < _INVALID_POS or y < _INVALID_POS:
-                        continue  # not on the road (teleporting)
-                    static_rows.append(info)
-                    dynamic_rows.append((x, y, r[angle_key], r[speed_key]))
+                results = domain.getAllSubscriptionResults()
+                ids, rows = self._tracked_layout(kind, results, static, pos_key)
+                static_rows += rows
+                dynamic_rows += [(*r[pos_key], r[angle_key], r[speed_key]) for r in map(results.__getitem__, ids)]
         if not static_rows:
             self._agents_cache = AgentsSnapshot.empty()
             return self._agents_cache
         st = np.array(static_rows, dtype=np.float64)
         dy = np.array(dynamic_rows, dtype=np.float64)
+        on_road = (dy[:, 0] >= _INVALID_POS) & (dy[:, 1] >= _INVALID_POS)  # off it while teleporting
+        if not on_road.all():
+            st, dy = st[on_road], dy[on_road]
+            if not len(st):
+                self._agents_cache = AgentsSnapshot.empty()
+                return self._agents_cache
         order = np.argsort(st[:, 0], kind="stable")
         st, dy = st[order], dy[order]
         boxes = convert.sumo_to_box(dy[:, 0], dy[:, 1], dy[:, 2], st[:, 2], st[:, 3])
         velocities = convert.sumo_velocity(dy[:, 3], dy[:, 2])
         self._agents_cache = AgentsSnapshot(st[:, 0].astype(np.int64), st[:, 1].astype(np.int64), boxes, velocities)
         return self._agents_cache
+
+    def _tracked_layout(self, kind: str, results: dict, static: dict, pos_key: int) -> tuple[list, list]:
+        """The subscribed road users of one domain that are ours (not the ego), in the order SUMO lists them,
+        and their static rows; rebuilt only when SUMO's list of subscribed ids changes (a departure or
+        an arrival), not at every tick."""
+        keys = tuple(results)
+        cached = self._layouts.get(kind)
+        if cached is not None and cached[0] == keys:
+            return cached[1], cached[2]
+        ids = [sid for sid in keys if sid in static and pos_key in results[sid]]
+        layout = (keys, ids, [static[sid] for sid in ids])
+        self._layouts[kind] = layout
+        return layout[1], layout[2]
 
     def static_map(self) -> StaticMap:
         return self._index.static_map()
@@ -477,8 +493,8 @@ class SumoBackend(AutopilotBackend):
         """Per signalised lane: internal lanes carry the state of their own link; an incoming lane the
         state of its link onto the ego's route where it has one, else its most permissive link's."""
         self._require_episode()
-        if self._lights_cache is not None:
-            return dict(self._lights_cache)
+        if self._lights_cache is not None and self._lights_cache[0] == self._tls_state:
+            return dict(self._lights_cache[1])  # the signals have not changed since they were mapped
         per_tls = {tls: [_SIGNAL.get(ch, TrafficLight.NONE) for ch in state] for tls, state in self._tls_state.items()}
 
         def light(link: Link) -> TrafficLight:
@@ -492,7 +508,7 @@ class SumoBackend(AutopilotBackend):
                 out[via] = value
         for lane, links in self._lane_light_links.items():
             out[lane] = max((light(l) for l in links), key=_PERMISSIVENESS.__getitem__)
-        self._lights_cache = out
+        self._lights_cache = (self._tls_state, out)
         return dict(out)
 
     def simulator_collision(self) -> bool:
