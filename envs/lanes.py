@@ -14,6 +14,12 @@ from envs.scene import StaticMap
 
 LANE_HEADING_TOLERANCE_RAD = np.pi / 2  # a lane counts as "the ego's" only if not opposing its heading
 CORNER_REACH_SLACK_M = 1e-6  # beyond half the ego's diagonal, for rounding, when preselecting segments
+# `query` looks only at the segments filed under the grid cell of the ego's centre: each segment is filed
+# under every cell its bounding box, widened by half its lane width plus GRID_MARGIN_M, touches. That
+# holds every segment the answer can depend on while the ego's reach (half its diagonal) stays within
+# half the margin (beyond: every segment, as without the grid).
+GRID_CELL_M = 20.0
+GRID_MARGIN_M = 8.0
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,28 @@ class LaneLocator:
         self._last = np.concatenate([self._lane[1:] != self._lane[:-1], [True]]) if len(self._lane) else np.zeros(0, bool)
         self._ab = self._b - self._a  # (S, 2), static: computed once, not at every tick
         self._length = np.maximum(np.linalg.norm(self._ab, axis=1), 1e-9)
+        self._grid = self._file_segments()
+
+    def _file_segments(self) -> dict[tuple[int, int], np.ndarray]:
+        """Grid cell (ix, iy) -> the ascending indices of the segments filed under it (`GRID_CELL_M`)."""
+        if not len(self._a):
+            return {}
+        pad = (self._width / 2.0 + GRID_MARGIN_M)[:, None]
+        lo = np.floor((np.minimum(self._a, self._b) - pad) / GRID_CELL_M).astype(np.int64)
+        hi = np.floor((np.maximum(self._a, self._b) + pad) / GRID_CELL_M).astype(np.int64)
+        cells: dict[tuple[int, int], list[int]] = {}
+        for k, ((x0, y0), (x1, y1)) in enumerate(zip(lo.tolist(), hi.tolist())):
+            for ix in range(x0, x1 + 1):
+                for iy in range(y0, y1 + 1):
+                    cells.setdefault((ix, iy), []).append(k)
+        return {cell: np.array(ks, dtype=np.int64) for cell, ks in cells.items()}
+
+    def _segments_near(self, centre: np.ndarray, reach_m: float) -> np.ndarray | None:
+        """The segments `query` must test for an ego centred at `centre` (2,) with this reach; None: all."""
+        if self._grid is None or 2.0 * reach_m > GRID_MARGIN_M:
+            return None
+        ix, iy = np.floor(centre / GRID_CELL_M).astype(np.int64).tolist()
+        return self._grid.get((ix, iy), np.zeros(0, dtype=np.int64))
 
     def _inside(self, points: np.ndarray, segments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Q, 2) points -> (Q, S') bool 'point lies on segment's lane strip', (Q, S') |lateral| m and (Q, S')
@@ -68,17 +96,18 @@ class LaneLocator:
         on_segment |= (along >= length) & self._last[sel] & (along < length + 1e-6)
         return on_segment & (lateral <= self._width[sel] / 2.0), lateral, along
 
-    def _best_segments(self, inside: np.ndarray, yaws: np.ndarray) -> np.ndarray:
-        """(Q,) index of the segment each point lies on (`_inside`'s (Q, S) mask), -1 where none: among lanes
-        under a point (overlaps in junctions), the one best matching the heading `yaws` (Q,), a lane not
-        opposing it first."""
+    def _best_segments(self, inside: np.ndarray, yaws: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
+        """(Q,) index of the segment each point lies on (`_inside`'s (Q, S') mask over `segments`, ascending;
+        None: all S), -1 where none: among lanes under a point (overlaps in junctions), the one best matching
+        the heading `yaws` (Q,), a lane not opposing it first."""
         cols = np.flatnonzero(inside.any(0))  # only segments holding some point (a few of the map's)
         if not len(cols):
             return np.full(len(inside), -1)
-        diff = np.abs(wrap_angle(self._heading[cols][None] - np.asarray(yaws, dtype=np.float64)[:, None]))
+        index = cols if segments is None else segments[cols]
+        diff = np.abs(wrap_angle(self._heading[index][None] - np.asarray(yaws, dtype=np.float64)[:, None]))
         rank = np.where(inside[:, cols], diff + np.where(diff <= LANE_HEADING_TOLERANCE_RAD, 0.0, 2.0 * np.pi), np.inf)
         best = rank.argmin(-1)  # (Q,) the lowest index among equals, as before
-        return np.where(np.isfinite(rank[np.arange(len(best)), best]), cols[best], -1)
+        return np.where(np.isfinite(rank[np.arange(len(best)), best]), index[best], -1)
 
     def headings(self, points: np.ndarray, yaws: np.ndarray) -> np.ndarray:
         """(Q,) driving direction of the lane under each point (Q, 2) for a vehicle heading `yaws` (Q,), as
@@ -93,18 +122,22 @@ class LaneLocator:
         if len(self._a) == 0:
             return LaneQuery(float("nan"), False, float("nan"))
         centre = np.asarray(ego_box[:2], dtype=np.float64)[None]
-        inside, lateral, along = self._inside(centre)
-        best = int(self._best_segments(inside, np.array([ego_box[2]]))[0])
+        # A corner lies within half the box's diagonal of the centre: only segments whose strip, widened by
+        # that, holds the centre can hold a corner (the same answer as testing every segment).
+        reach = 0.5 * float(np.hypot(ego_box[3], ego_box[4])) + CORNER_REACH_SLACK_M
+        candidates = self._segments_near(centre[0], reach)  # the grid's cell: the same answer as all segments
+        inside, lateral, along = self._inside(centre, candidates)
+        best = int(self._best_segments(inside, np.array([ego_box[2]]), candidates)[0])
         if best >= 0:
             heading = float(self._heading[best])
             limit = float(self._limits[self._lane[best]])
         else:
             heading, limit = float("nan"), float("nan")
-        # A corner lies within half the box's diagonal of the centre: only segments whose strip, widened by
-        # that, holds the centre can hold a corner (the same answer as testing every segment).
-        reach = 0.5 * float(np.hypot(ego_box[3], ego_box[4])) + CORNER_REACH_SLACK_M
-        near = np.flatnonzero((lateral[0] <= self._width / 2.0 + reach) & (along[0] >= -reach)
-                              & (along[0] <= self._length + reach))
+        sel = slice(None) if candidates is None else candidates
+        near = np.flatnonzero((lateral[0] <= self._width[sel] / 2.0 + reach) & (along[0] >= -reach)
+                              & (along[0] <= self._length[sel] + reach))
+        if candidates is not None:
+            near = candidates[near]
         corners = box_corners(np.asarray(ego_box, dtype=np.float64))  # (4, 2)
         corner_inside, _, _ = self._inside(corners, near)
         aligned_near = np.abs(wrap_angle(self._heading[near] - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
@@ -112,6 +145,14 @@ class LaneLocator:
         roads = [self._roads[k] for k in lanes_hit]
         multiple = len(roads) != len(set(roads))
         return LaneQuery(heading, multiple, limit)
+
+    def query_every_segment(self, ego_box: np.ndarray) -> LaneQuery:
+        """`query` without the grid (every segment tested): the reference it is checked against."""
+        grid, self._grid = self._grid, None
+        try:
+            return self.query(ego_box)
+        finally:
+            self._grid = grid
 
 
 class RouteTracker:

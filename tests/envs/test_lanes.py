@@ -30,3 +30,31 @@ def test_the_preselected_segments_give_the_answer_of_all_segments():
         assert locator.query(box).in_multiple_lanes == expected
         seen += expected
     assert 0 < seen < 1500  # both answers occur
+
+
+def _same(a, b) -> bool:
+    return (a.in_multiple_lanes == b.in_multiple_lanes
+            and np.array_equal([a.heading_rad, a.speed_limit_mps], [b.heading_rad, b.speed_limit_mps], equal_nan=True))
+
+
+def test_the_grid_gives_the_answer_of_every_segment_on_both_simulators():
+    from envs.sumo.backend import SumoBackend
+
+    for backend in (HighwayBackend(get_scenario("intersection")), SumoBackend(get_scenario("sumo-grid-light"))):
+        try:
+            backend.reset(0)
+            locator = LaneLocator(backend.static_map())
+            points = np.concatenate([c.points_xy_m for c in backend.static_map().centerlines()])
+            rng = np.random.default_rng(1)
+            found = 0
+            for k in range(800):
+                # boxes on lanes and between them, near cell borders, and one too long for the grid
+                p = points[rng.integers(len(points))] + rng.normal(0.0, 3.0, 2)
+                length = 9.0 if k == 0 else rng.uniform(3.0, 6.0)
+                box = np.array([p[0], p[1], rng.uniform(-np.pi, np.pi), length, rng.uniform(1.6, 2.6)])
+                got, every = locator.query(box), locator.query_every_segment(box)
+                assert _same(got, every), (k, box, got, every)
+                found += np.isfinite(got.heading_rad)
+            assert 0 < found < 800  # on a lane and off every lane both occur
+        finally:
+            backend.close()
