@@ -1,8 +1,9 @@
 """Harness overhead: wall time per simulated second of our env (expert policy, scene and observation
 building, per-tick logging and collision checks, metrics) against raw highway-env stepping the same
-configuration at the same simulator rate. Prints the ratio from one run.
+configuration at the same simulator rate. Prints the ratios, with and without the expert's own planning
+time (the harness overhead), from medians of alternating runs.
 
-    .venv/bin/python bench/bench_harness.py [--scenario highway] [--seconds 20]
+    .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -47,14 +48,21 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--scenario", default="highway")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="alternating runs of each; medians are printed")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
-    ours, policy_share = ours_seconds_per_sim_second(spec, spec.duration_s, args.seed)
-    raw = raw_seconds_per_sim_second(spec, spec.duration_s, args.seed)
-    print(f"scenario {spec.name} ({spec.sim_hz:g} Hz simulation, {spec.plan_hz:g} Hz planning)")
-    print(f"raw highway-env : {raw * 1e3:8.1f} ms wall per simulated second")
-    print(f"our env + expert: {ours * 1e3:8.1f} ms wall per simulated second (expert planning {policy_share * 1e3:.1f} ms of it)")
-    print(f"ratio ours / raw: {ours / raw:.2f}x")
+    ours, policy, raw = [], [], []
+    for _ in range(args.repeats):
+        o, p = ours_seconds_per_sim_second(spec, spec.duration_s, args.seed)
+        ours.append(o), policy.append(p), raw.append(raw_seconds_per_sim_second(spec, spec.duration_s, args.seed))
+    ours_s, policy_s, raw_s = (float(np.median(x)) for x in (ours, policy, raw))
+    harness_s = float(np.median(np.subtract(ours, policy)))
+    print(f"scenario {spec.name} ({spec.sim_hz:g} Hz simulation, {spec.plan_hz:g} Hz planning), "
+          f"medians of {args.repeats} runs")
+    print(f"raw highway-env : {raw_s * 1e3:8.1f} ms wall per simulated second")
+    print(f"our env + expert: {ours_s * 1e3:8.1f} ms wall per simulated second (expert planning {policy_s * 1e3:.1f} ms of it)")
+    print(f"ratio ours / raw: {ours_s / raw_s:.2f}x; without the expert's planning (harness overhead): "
+          f"{harness_s / raw_s:.2f}x")
 
 
 if __name__ == "__main__":
