@@ -245,11 +245,20 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
         _report_waiting(after, args.keep_failed, console)
     keys = plan_keys(plan) - after.waiting_keys  # an episode without its reference is not scored yet
     records = [r for key, r in after.stored.items() if key in keys]
+    wall_s = time.perf_counter() - start
+    ran = [r for key, r in after.stored.items() if key in keys and key not in before.done]
+    rss = [r.get("worker_peak_rss_mb") for r in ran]
+    throughput = {  # of this invocation: the episodes it ran over its whole wall time (references included)
+        "episodes_run": len(ran), "wall_time_s": wall_s, "workers": workers, "executor": args.executor,
+        "episodes_per_min": 60.0 * len(ran) / wall_s if ran else 0.0,
+        "worker_peak_rss_mb": max((x for x in rss if x is not None and x == x), default=None),
+    }
     summary = write_summary(out / "summary.json", records, {
         "suite": suite_name, "seeds": list(plan.seeds), "policies": list(plan.policies), "agents": list(plan.agents),
         "metric_choices": METRIC_CHOICES, "open_loop_choices": OPEN_LOOP_CHOICES,
         "perception_choices": PERCEPTION_CHOICES, "observation_choices": observation_choices(ObservationConfig()),
-        "wall_time_s": time.perf_counter() - start,
+        "wall_time_s": wall_s,
+        "throughput": throughput,
         "software": software(),
         "expert_logs": plan.expert_logs_dir,
         "policy_options": policy_options,
@@ -285,9 +294,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         else:
             print_table(summary, shown, console, agents=mode)
             print_pair_stability(summary["seed_variance"]["pairs"], console, agents=mode)
+    _print_throughput(summary["throughput"], console)
     console.print(f"store: {out / 'episodes'}  summary: {out / 'summary.json'}"
                   + (f"  recordings: {plan.record_dir}" if plan.record_dir else ""))
     return 0
+
+
+def _print_throughput(throughput: dict, console) -> None:
+    if not throughput["episodes_run"]:
+        return
+    rss = throughput["worker_peak_rss_mb"]
+    console.print(f"ran {throughput['episodes_run']} episodes in {throughput['wall_time_s']:.0f} s "
+                  f"({throughput['episodes_per_min']:.1f} episodes/min, {throughput['workers']} "
+                  f"{throughput['executor']} workers)" + (f"; peak RSS of a worker {rss:.0f} MB" if rss else ""))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ again (unless `keep_failed`), and an episode stored against another reference is
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing
@@ -83,6 +84,7 @@ def run_episode(task: EpisodeTask) -> dict:
         if task.agents == OPEN_LOOP:  # no simulator: the policy plans along the expert's log
             record.update(_open_loop(task, policy))
             record["wall_time_s"] = time.perf_counter() - start
+            record["worker_peak_rss_mb"] = peak_rss_mb()
             return record
         env = _ENVS.get(task.scenario)
         if env is None:
@@ -110,7 +112,15 @@ def run_episode(task: EpisodeTask) -> dict:
         record["error"] = f"{type(err).__name__}: {err}"
         _ENVS.pop(task.scenario, None)
     record["wall_time_s"] = time.perf_counter() - start
+    record["worker_peak_rss_mb"] = peak_rss_mb()
     return record
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MB (a worker's, when a worker runs it)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 def _open_loop(task: EpisodeTask, policy) -> dict:
@@ -144,7 +154,7 @@ def failed_record(task: EpisodeTask, error: str) -> dict:
             "error": error, "end_reason": "error",
             "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
             "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
-            "worker_pid": -1}
+            "worker_pid": -1, "worker_peak_rss_mb": 0.0}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -153,6 +163,22 @@ def _init_worker() -> None:
     # OpenMP threads made a 25 ms SparseAD step take over a second.
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["MKL_NUM_THREADS"] = "1"
+
+
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Episodes run in this process on one torch thread, as `_init_worker` makes every worker's: float
+    reductions differ with the thread count and closed loop amplifies that (the shipped SparseAD drives
+    a different distance on sumo-roundabout-dense seed 9 on two threads), so one worker must give the
+    records of many. The caller's thread count is restored afterwards."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _call(fn: Callable, task, on_failure: Callable) -> dict:
@@ -178,8 +204,9 @@ class LocalExecutor:
         """Run `fn(task)` for every task (each has a `key`); `on_failure(task, message)` makes the
         record of a task that could not run."""
         if self.workers == 1:
-            for task in tasks:
-                on_done(_call(fn, task, on_failure))
+            with _one_torch_thread():  # as in every worker: the same records with 1 worker as with N
+                for task in tasks:
+                    on_done(_call(fn, task, on_failure))
             return
         pending = deque(tasks)
         deaths: Counter = Counter()

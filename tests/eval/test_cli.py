@@ -45,7 +45,19 @@ def test_run_writes_store_and_summary(tmp_path, capsys):
     brake = next(e for e in summary["episodes"] if e["policy"] == "brake")
     for metric in ("episode_score", "no_at_fault_collision", "progress", "ttc_within_bound", "driving_score"):
         assert metric in brake
-    assert "brake" in capsys.readouterr().out
+    printed = " ".join(capsys.readouterr().out.split())  # rich wraps long lines to the console's width
+    assert "brake" in printed
+    # throughput of the invocation, and the peak memory of the process that ran each episode (in-process
+    # here, one worker): this test process's, so at least what torch and the simulators take
+    t = summary["throughput"]
+    assert t["episodes_run"] == 2 and t["workers"] == 1  # brake and its expert reference and t["executor"] == "local"
+    assert t["episodes_per_min"] == pytest.approx(120.0 / t["wall_time_s"])
+    assert 50.0 < brake["worker_peak_rss_mb"] <= t["worker_peak_rss_mb"] < 64_000
+    assert "ran 2 episodes in" in printed and "peak RSS of a worker" in printed
+    # a rerun finds everything done: it runs nothing and says nothing of throughput
+    assert main(["run", "--suite", str(suite), "--policy", "brake", "--out", str(out), "--workers", "1"]) == 0
+    assert json.loads((out / "summary.json").read_text())["throughput"]["episodes_run"] == 0
+    assert "ran " not in capsys.readouterr().out
 
 
 def test_bad_suite_file_gives_one_clear_line(tmp_path, capsys):

@@ -23,8 +23,8 @@ SUITE = '[suite]\nname = "kill"\nscenarios = ["merge", "sumo-merge-light"]\nseed
 EPISODES = 4  # 2 scenarios x 1 seed x (expert reference + constant-velocity)
 # Wall-clock fields, different on every run: how long things took and which process ran them.
 # `expert_logs` is a path inside the run directory, which differs between the two runs compared.
-VOLATILE_TOP = {"wall_time_s", "expert_logs"}
-VOLATILE_EPISODE = {"wall_time_s", "act_time_s", "worker_pid"}
+VOLATILE_TOP = {"wall_time_s", "throughput", "expert_logs"}
+VOLATILE_EPISODE = {"wall_time_s", "act_time_s", "worker_pid", "worker_peak_rss_mb"}
 
 # argv: KILL_AT ('landed:K:N': the N-th audit event after the K-th episode file lands, or the summary
 # write if that comes first; 'summary': at the rename of summary.json into place), then the CLI's arguments.

@@ -21,7 +21,7 @@ import pytest
 pytest.importorskip("ray")
 
 RAY = str(Path(sys.executable).with_name("ray"))
-VOLATILE = {"wall_time_s", "act_time_s", "worker_pid"}
+VOLATILE = {"wall_time_s", "act_time_s", "worker_pid", "worker_peak_rss_mb"}
 START_TIMEOUT_S = 120
 KILL_AFTER_EPISODES = 2
 

@@ -11,7 +11,7 @@ import pytest
 from eval.runner import EpisodeTask, LocalExecutor, RunPlan, failed_record, run, run_episode
 from eval.store import ResultsStore
 
-VOLATILE = {"wall_time_s", "act_time_s", "worker_pid"}
+VOLATILE = {"wall_time_s", "act_time_s", "worker_pid", "worker_peak_rss_mb"}
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -248,3 +248,19 @@ def test_an_expert_log_recorded_with_another_ego_past_is_recorded_again(tmp_path
     assert load_episode(stale.path).meta.ego_history_at_start == current and expert_log_is_current(stale.path)
     kept = stale.path.stat().st_mtime_ns
     assert ensure_expert_logs(plan, LocalExecutor(1)) == [] and stale.path.stat().st_mtime_ns == kept
+
+
+def test_one_worker_gives_the_records_of_two(tmp_path):
+    """In-process (1 worker) episodes run on one torch thread as pool workers do; on two threads the shipped
+    SparseAD drives another distance on this episode (float reductions, amplified in closed loop)."""
+    import torch
+
+    task = EpisodeTask("sumo-roundabout-dense", 9, "sparsead")
+    torch.set_num_threads(2)
+    one, two = [], []
+    LocalExecutor(1).map([task], one.append)
+    assert torch.get_num_threads() == 2  # the caller's thread count is restored
+    LocalExecutor(2).map([task], two.append)
+    assert one[0]["status"] == "ok" and two[0]["status"] == "ok"
+    assert one[0]["worker_pid"] == os.getpid() != two[0]["worker_pid"]
+    assert _same(one[0], two[0])
