@@ -127,11 +127,13 @@ class RoadMap:
         return marked
 
     def lane_futures(self, agents, eligible: np.ndarray, times: np.ndarray, travelled: np.ndarray, speed: np.ndarray,
-                     max_heading_error_rad: float, max_offset_m: float, max_routes: int) -> list[np.ndarray | None]:
+                     max_heading_error_rad: float, max_offset_m: float, max_routes: int,
+                     lane_change_heading_rad: float | None = None) -> list[np.ndarray | None]:
         """Per agent, (H, T, 4) centre x, y, yaw and speed at `times`, having driven `travelled` (N, T) at `speed`
         (N, T) along each of up to `max_routes` ways through the lane graph from the lane it is on; None for
         one on no lane (or not `eligible`). On a lane: its centerline within `max_offset_m`, heading within
-        `max_heading_error_rad`."""
+        `max_heading_error_rad`. With `lane_change_heading_rad`, an agent on a lane heading off it by more
+        than that (a lane change under way) also gets one hypothesis straight along its heading."""
         out: list[np.ndarray | None] = [None] * len(agents)
         if not len(agents) or not len(self._a):
             return out
@@ -154,6 +156,11 @@ class RoadMap:
                 course = np.interp(s_at, 0.5 * (s_points[:-1] + s_points[1:]), heading)
                 futures.append(np.concatenate([along_polyline(points, s_points, s_at), course[:, None],
                                                speed[j, :, None]], axis=1))
+            off_lane = abs(float(wrap_angle(yaw[j] - self.heading[m])))
+            if lane_change_heading_rad is not None and off_lane > lane_change_heading_rad:
+                direction = np.array([np.cos(yaw[j]), np.sin(yaw[j])])
+                straight = xy[j] + travelled[j][:, None] * direction
+                futures.append(np.concatenate([straight, np.full((len(times), 1), yaw[j]), speed[j, :, None]], axis=1))
             out[j] = np.stack(futures)
         return out
 

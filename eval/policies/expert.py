@@ -88,6 +88,10 @@ class ExpertConfig:
     lane_match_heading_rad: float = np.pi / 9  # an agent this well aligned with a lane it is on
     on_lane_m: float = 1.0  # (its centerline this close) follows the lane graph
     max_hypotheses: int = 4  # ways through the lane graph per agent
+    # An agent on a lane heading off it by more than this (a lane change under way) is also predicted straight
+    # along its heading (`RoadMap.lane_futures`). None (the default): lane-following only while it is within
+    # `lane_match_heading_rad` and `on_lane_m` of a lane, which misses a cut-in's first 0.5 s (README).
+    lane_change_heading_rad: float | None = None
     lane_successor_gap_m: float = 8.0  # a lane starting this close ahead of another's end (within the angle
     lane_successor_angle_rad: float = np.pi / 4  # of its direction, heading within twice it) continues it
     lane_merge_gap_m: float = 6.0  # a lane ending with nothing ahead merges into a parallel one starting this close
@@ -146,6 +150,9 @@ class ExpertConfig:
     def __post_init__(self) -> None:
         if self.merge_headway_s is not None and not self.merge_headway_s >= 0.0:
             raise ValueError(f"merge_headway_s must be >= 0 s, got {self.merge_headway_s}")
+        if self.lane_change_heading_rad is not None and not 0.0 < self.lane_change_heading_rad < self.lane_match_heading_rad:
+            raise ValueError(f"lane_change_heading_rad must lie in (0, lane_match_heading_rad = "
+                             f"{self.lane_match_heading_rad:.3f}) rad, got {self.lane_change_heading_rad}")
 
 
 class ExpertPolicy:
@@ -153,15 +160,19 @@ class ExpertPolicy:
     privileged = True
 
     def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True,
-                 merge_headway_s: float | None = None, terminal_stop_check: bool | None = None):
+                 merge_headway_s: float | None = None, terminal_stop_check: bool | None = None,
+                 lane_change_heading_rad: float | None = None):
         """`merge_headway_s`: given, it replaces the config's (`ExpertConfig.merge_headway_s`: merge with
         traffic that joins the path instead of yielding to it as to crossing traffic); so does
         `terminal_stop_check` (`ExpertConfig.terminal_stop_check`: stop behind hard-braking leaders
-        beyond the plan's horizon)."""
+        beyond the plan's horizon) and `lane_change_heading_rad` (`ExpertConfig.lane_change_heading_rad`:
+        agents changing lanes also predicted straight on)."""
         if merge_headway_s is not None:
             config = dataclasses.replace(config, merge_headway_s=float(merge_headway_s))
         if terminal_stop_check is not None:
             config = dataclasses.replace(config, terminal_stop_check=bool(terminal_stop_check))
+        if lane_change_heading_rad is not None:
+            config = dataclasses.replace(config, lane_change_heading_rad=float(lane_change_heading_rad))
         self.config = config
         self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
         self._env = None
@@ -447,7 +458,8 @@ class ExpertPolicy:
         distance, speed = travel(np.linalg.norm(velocity, axis=1), accel, times, c.accel_horizon_s)
         ctrv = predict_ctrv(agents, velocity, yaw_rate, times, distance, speed)
         on_lanes = [None] * len(agents) if road is None else road.lane_futures(
-            agents, ~erratic, times, distance, speed, c.lane_match_heading_rad, c.on_lane_m, c.max_hypotheses)
+            agents, ~erratic, times, distance, speed, c.lane_match_heading_rad, c.on_lane_m, c.max_hypotheses,
+            c.lane_change_heading_rad)
         owner, futures = [], []
         for j, lanes in enumerate(on_lanes):
             hypotheses = ctrv[j][None] if lanes is None else lanes

@@ -166,3 +166,46 @@ def test_merging_enters_a_dense_roundabout_where_crossing_gap_acceptance_waits()
         assert metrics["collisions_at_fault"] == 0
         progress[headway] = metrics["ego_progress_m"]
     assert progress[None] < 120.0 < 150.0 < progress[0.5]
+
+
+@pytest.mark.parametrize("lane_change_heading_rad, at_fault", [(None, 1), (0.087, 0)])
+def test_a_lane_change_hypothesis_sees_the_cut_in_it_missed(lane_change_heading_rad, at_fault):
+    """cut-in seed 103 (tuning range): 0.2 s after the onset the cutter heads 11.8 degrees towards the ego's
+    lane but is still within 1 m and 20 degrees of its own lane, so lane-following alone predicts it stays
+    there and the expert brakes too late; predicted straight along its heading as well, it does not."""
+    env = ClosedLoopEnv("cut-in")
+    result = rollout(env, make_policy("expert", lane_change_heading_rad=lane_change_heading_rad), 103)
+    assert result.log is not None, result.error
+    assert compute_closed_loop_metrics(result.log, None)["collisions_at_fault"] == at_fault
+
+
+def test_an_agent_heading_off_its_lane_is_also_predicted_straight_on():
+    import shapely
+
+    from envs.scene import AgentsSnapshot, MapElementType, MapPolyline, StaticMap
+    from eval.policies.agent_prediction import RoadMap
+
+    lane = MapPolyline(MapElementType.CENTERLINE, np.array([[0.0, 0.0], [200.0, 0.0]]), "lane0", lane_width_m=4.0)
+    road = RoadMap(StaticMap((lane,), shapely.box(0.0, -10.0, 200.0, 10.0)), 8.0, np.pi / 4)
+    yaw = np.deg2rad([10.0, 2.0])  # one changing lanes, one wobbling along its lane
+    boxes = np.array([[50.0, 0.5, yaw[0], 5.0, 2.0], [80.0, -0.3, yaw[1], 5.0, 2.0]])
+    agents = AgentsSnapshot(np.array([1, 2]), np.zeros(2, dtype=np.int64), boxes, np.zeros((2, 2)))
+    times = np.array([1.0, 2.0])
+    travelled = np.array([[10.0, 20.0], [10.0, 20.0]])
+    speed = np.full((2, 2), 10.0)
+    args = (agents, np.ones(2, bool), times, travelled, speed, np.pi / 9, 1.0, 4)
+    plain, with_it = road.lane_futures(*args), road.lane_futures(*args, lane_change_heading_rad=np.deg2rad(5.0))
+    assert [len(h) for h in plain] == [1, 1] and [len(h) for h in with_it] == [2, 1]
+    np.testing.assert_allclose(with_it[0][0], plain[0][0])  # the lane's hypothesis stays as it was
+    straight = with_it[0][1]  # 10 and 20 m along 10 degrees from (50, 0.5), yaw held, the given speed
+    np.testing.assert_allclose(straight[:, :2], [[50 + 10 * np.cos(yaw[0]), 0.5 + 10 * np.sin(yaw[0])],
+                                                 [50 + 20 * np.cos(yaw[0]), 0.5 + 20 * np.sin(yaw[0])]])
+    np.testing.assert_allclose(straight[:, 2:], [[yaw[0], 10.0], [yaw[0], 10.0]])
+
+
+def test_the_lane_change_hypothesis_is_an_option_off_by_default():
+    assert make_policy("expert").config.lane_change_heading_rad is None
+    assert make_policy("expert", lane_change_heading_rad=0.087).config.lane_change_heading_rad == 0.087
+    for bad in (0.0, -0.1, 0.5):  # at most lane_match_heading_rad (20 degrees): beyond it no agent is on a lane
+        with pytest.raises(ValueError, match="lane_change_heading_rad"):
+            make_policy("expert", lane_change_heading_rad=bad)

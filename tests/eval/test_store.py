@@ -156,6 +156,7 @@ def test_a_rerun_with_other_policy_options_is_refused_until_fresh(run_dir, rerun
     assert rerun("--policy-option", "expert:use_autopilot=false", "--fresh") == 0
     assert "removing the 2 episode files" in capsys.readouterr().err
     assert _summary(run_dir)["policy_options"] == {"brake": {}, "expert": {"merge_headway_s": None,
+                                                                          "lane_change_heading_rad": None,
                                                                           "terminal_stop_check": None,
                                                                           "use_autopilot": False}}
     assert rerun("--policy-option", "expert:use_autopilot=false") == 0  # the same options resume
