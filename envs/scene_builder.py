@@ -72,7 +72,6 @@ class SceneBuilder:
         self.range_m = perception_range_m
         self.points_per_element = points_per_element
         self._lines = np.array([shapely.LineString(p.points_xy_m) for p in static_map.polylines], dtype=object)
-        shapely.prepare(self._lines)
         self._tree = shapely.STRtree(self._lines)
         self._route_s = polyline_arclength(route.points_xy_m)
 

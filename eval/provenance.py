@@ -15,7 +15,7 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-from eval.store import SOFTWARE_FILE, atomic_write_text
+from eval.store import SOFTWARE_FILE, atomic_write_text, read_json_object
 
 # The distributions whose release can change an episode's numbers: the simulators, the model's
 # numerics, the geometry of the metrics.
@@ -57,16 +57,7 @@ def software() -> dict:
 
 def recorded_packages(directory: str | Path) -> dict[str, str] | None:
     """The package versions recorded in `directory`'s `software.json`; None when it has none."""
-    path = Path(directory) / SOFTWARE_FILE
-    if not path.exists():
-        return None
-    try:
-        packages = json.loads(path.read_text())["packages"]
-        if not isinstance(packages, dict):
-            raise TypeError("'packages' is not an object")
-        return packages
-    except (ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"{path} is unreadable ({type(err).__name__}: {err})") from None
+    return read_json_object(Path(directory) / SOFTWARE_FILE, "packages")
 
 
 def software_conflict(directory: str | Path, packages: dict[str, str]) -> str | None:

@@ -27,6 +27,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from envs.provenance import peak_rss_mb
 from eval.store import ResultsStore, episode_key
 
 REFERENCE_POLICY = "expert"
@@ -114,13 +115,6 @@ def run_episode(task: EpisodeTask) -> dict:
     record["wall_time_s"] = time.perf_counter() - start
     record["worker_peak_rss_mb"] = peak_rss_mb()
     return record
-
-
-def peak_rss_mb() -> float:
-    """This process's peak resident memory so far, MB (a worker's, when a worker runs it)."""
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 def _open_loop(task: EpisodeTask, policy) -> dict:

@@ -127,19 +127,27 @@ class OptionsConflictError(Exception):
     """A run directory holds results made with other policy options (the message is one line)."""
 
 
+def read_json_object(path: Path, key: str) -> dict | None:
+    """The JSON object under `key` of the record file `path`; None when there is no such file, a
+    ValueError naming the file when it is unreadable."""
+    if not path.exists():
+        return None
+    try:
+        value = json.loads(path.read_text())[key]
+        if not isinstance(value, dict):
+            raise TypeError(f"'{key}' is not an object")
+        return value
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{path} is unreadable ({type(err).__name__}: {err})") from None
+
+
 def read_policy_options(run_dir: str | Path) -> dict[str, dict]:
     """The options recorded for each policy of a run directory ({} when none are)."""
-    path = Path(run_dir) / OPTIONS_FILE
-    if not path.exists():
-        return {}
     try:
-        recorded = json.loads(path.read_text())["policies"]
-        if not isinstance(recorded, dict):
-            raise TypeError("'policies' is not an object")
-        return recorded
-    except (ValueError, KeyError, TypeError) as err:
-        raise OptionsConflictError(f"{path} is unreadable ({type(err).__name__}: {err}); "
-                                   f"pass --fresh to start the run directory over") from None
+        recorded = read_json_object(Path(run_dir) / OPTIONS_FILE, "policies")
+    except ValueError as err:
+        raise OptionsConflictError(f"{err}; pass --fresh to start the run directory over") from None
+    return {} if recorded is None else recorded
 
 
 def stored_policies(run_dir: str | Path) -> set[str]:

@@ -156,8 +156,7 @@ class RoadMap:
                 course = np.interp(s_at, 0.5 * (s_points[:-1] + s_points[1:]), heading)
                 futures.append(np.concatenate([along_polyline(points, s_points, s_at), course[:, None],
                                                speed[j, :, None]], axis=1))
-            off_lane = abs(float(wrap_angle(yaw[j] - self.heading[m])))
-            if lane_change_heading_rad is not None and off_lane > lane_change_heading_rad:
+            if lane_change_heading_rad is not None and abs(float(wrap_angle(yaw[j] - self.heading[m]))) > lane_change_heading_rad:
                 direction = np.array([np.cos(yaw[j]), np.sin(yaw[j])])
                 straight = xy[j] + travelled[j][:, None] * direction
                 futures.append(np.concatenate([straight, np.full((len(times), 1), yaw[j]), speed[j, :, None]], axis=1))

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from envs.provenance import git_commit
+from envs.provenance import git_commit, peak_rss_mb
 from sparsead.checkpoint import load_into, read_config, read_metadata, tensors_added_by
 from sparsead.config import additive_fields, get_config, loss_fields
 from envs.shards import load_episodes, read_manifest
@@ -107,12 +107,6 @@ def cosine_lr(step: int, cfg: TrainConfig) -> float:
 
 def detach_state(state: MemoryState) -> MemoryState:
     return dataclasses.replace(state, **{f.name: getattr(state, f.name).detach() for f in dataclasses.fields(state)})
-
-
-def peak_rss_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _targets(obs, labels, config, track_gt=None):

@@ -16,16 +16,26 @@ def _multiple_lanes_over_every_segment(locator: LaneLocator, box: np.ndarray) ->
     return len(roads) != len(set(roads))
 
 
-def test_the_preselected_segments_give_the_answer_of_all_segments():
-    backend = HighwayBackend(get_scenario("roundabout"))  # curved lanes, junctions, many roads
+def _locator_and_boxes(backend, count: int, spread_m: float, seed: int, first_length_m: float | None = None):
+    """The lane locator of `backend`'s map after a reset, and `count` seeded ego boxes scattered `spread_m`
+    around points of its centerlines (the first `first_length_m` long, when given)."""
     backend.reset(0)
     locator = LaneLocator(backend.static_map())
     points = np.concatenate([c.points_xy_m for c in backend.static_map().centerlines()])
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for k in range(count):
+        p = points[rng.integers(len(points))] + rng.normal(0.0, spread_m, 2)
+        length = first_length_m if k == 0 and first_length_m is not None else rng.uniform(3.0, 6.0)
+        boxes.append(np.array([p[0], p[1], rng.uniform(-np.pi, np.pi), length, rng.uniform(1.6, 2.6)]))
+    return locator, boxes
+
+
+def test_the_preselected_segments_give_the_answer_of_all_segments():
+    # curved lanes, junctions, many roads
+    locator, boxes = _locator_and_boxes(HighwayBackend(get_scenario("roundabout")), 1500, 2.0, seed=0)
     seen = 0
-    for _ in range(1500):
-        p = points[rng.integers(len(points))] + rng.normal(0.0, 2.0, 2)
-        box = np.array([p[0], p[1], rng.uniform(-np.pi, np.pi), rng.uniform(3.0, 6.0), rng.uniform(1.6, 2.6)])
+    for box in boxes:
         expected = _multiple_lanes_over_every_segment(locator, box)
         assert locator.query(box).in_multiple_lanes == expected
         seen += expected
@@ -42,16 +52,10 @@ def test_the_grid_gives_the_answer_of_every_segment_on_both_simulators():
 
     for backend in (HighwayBackend(get_scenario("intersection")), SumoBackend(get_scenario("sumo-grid-light"))):
         try:
-            backend.reset(0)
-            locator = LaneLocator(backend.static_map())
-            points = np.concatenate([c.points_xy_m for c in backend.static_map().centerlines()])
-            rng = np.random.default_rng(1)
+            # boxes on lanes and between them, near cell borders, and one too long for the grid
+            locator, boxes = _locator_and_boxes(backend, 800, 3.0, seed=1, first_length_m=9.0)
             found = 0
-            for k in range(800):
-                # boxes on lanes and between them, near cell borders, and one too long for the grid
-                p = points[rng.integers(len(points))] + rng.normal(0.0, 3.0, 2)
-                length = 9.0 if k == 0 else rng.uniform(3.0, 6.0)
-                box = np.array([p[0], p[1], rng.uniform(-np.pi, np.pi), length, rng.uniform(1.6, 2.6)])
+            for k, box in enumerate(boxes):
                 got, every = locator.query(box), locator.query_every_segment(box)
                 assert _same(got, every), (k, box, got, every)
                 found += np.isfinite(got.heading_rad)
