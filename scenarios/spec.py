@@ -108,6 +108,12 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.flows[].depart_speed": FieldRange(0.0, 50.0, "m/s"),
         "params.flows[].begin_s": FieldRange(0.0, 36_000.0, "s"),
         "params.flows[].end_s": FieldRange(0.0, 36_000.0, "s"),  # and after begin_s
+        "params.pedestrian_flows[].persons_per_hour": FieldRange(1.0, 10_000.0, "persons/h"),
+        "params.pedestrian_flows[].depart_pos_m": FieldRange(0.0, 10_000.0, "m (along from_edge)"),
+        "params.pedestrian_flows[].arrival_pos_m": FieldRange(0.0, 10_000.0, "m (along to_edge)"),
+        "params.pedestrian_flows[].begin_s": FieldRange(0.0, 36_000.0, "s"),
+        "params.pedestrian_flows[].end_s": FieldRange(0.0, 36_000.0, "s"),  # and after begin_s
+        "params.jaywalk_probability": FieldRange(0.0, 1.0, "(probability per decision)"),
         "params.random_trips.period_s": FieldRange(0.1, 60.0, "s"),
         "params.random_trips.fringe_factor": FieldRange(1.0, 100.0),
         "params.random_trips.min_distance_m": FieldRange(0.0, 10_000.0, "m"),

@@ -20,6 +20,13 @@ Example (see scenarios/sumo/*.toml):
     to_edge = "main_out"
     vehicles_per_hour = 400.0
 
+pedestrians walk between the sidewalks of two edges, through the network's crossings (routed by SUMO):
+
+    [[params.pedestrian_flows]]
+    from_edge = "Z_J"
+    to_edge = "J_Z"
+    persons_per_hour = 300.0
+
 or, instead of (or beside) flows, seeded random trips between fringe edges:
 
     [params.random_trips]
@@ -96,6 +103,20 @@ class FlowParams:
 
 
 @dataclass(frozen=True)
+class PedestrianFlowParams:
+    """One stream of pedestrians: Poisson departures at `persons_per_hour`, each walking from a point of
+    `from_edge`'s sidewalk to a point of `to_edge`'s (SUMO's pedestrian router picks the crossings)."""
+
+    persons_per_hour: float
+    from_edge: str
+    to_edge: str
+    depart_pos_m: float = 0.0  # along from_edge, from its start
+    arrival_pos_m: float = 0.0  # along to_edge, from its start
+    begin_s: float = 0.0
+    end_s: float = 36000.0
+
+
+@dataclass(frozen=True)
 class RandomTripsParams:
     """`randomTrips.py` demand between (mostly fringe) edges, routed by duarouter."""
 
@@ -123,6 +144,11 @@ class SumoParams:
     speed_dev: float = 0.1  # spread of the traffic's desired speed around the limit (SUMO speedDev)
     randomize_signal_offsets: bool = True  # start each traffic light at a seeded random point of its cycle
     flows: tuple[FlowParams, ...] = ()
+    pedestrian_flows: tuple[PedestrianFlowParams, ...] = ()
+    # Jaywalking: SUMO's junction model on the pedestrians' type (jmIgnoreFoeProb, every foe ignored at
+    # whatever speed, and jmDriveAfterRedTime): the chance, per decision at a crossing, that a pedestrian
+    # steps out regardless of approaching vehicles, and goes on red. 0: pedestrians keep the rules.
+    jaywalk_probability: float = 0.0
     random_trips: RandomTripsParams | None = None
 
     @staticmethod
@@ -143,7 +169,7 @@ class SourceEdge:
 
     from_node: str
     to_node: str
-    lanes: int | None  # None when the source leaves it to netconvert's types or defaults
+    lanes: int | None  # SUMO lanes (a sidewalk and a bike lane count); None when left to netconvert's types
 
 
 @dataclass(frozen=True)
@@ -190,7 +216,10 @@ def source_network(network: str) -> SourceNetwork | None:
     for path in sorted(source_dir.glob("*.edg.xml")):
         for edge in ElementTree.parse(path).getroot().iter("edge"):
             lanes = edge.get("numLanes")
-            edges[edge.get("id")] = SourceEdge(edge.get("from", ""), edge.get("to", ""), None if lanes is None else int(lanes))
+            # netconvert adds a sidewalk (lane 0) and a bike lane (next) to the edge's numLanes
+            extra = sum(1 for side in ("sidewalkWidth", "bikeLaneWidth") if float(edge.get(side, "0")) > 0.0)
+            edges[edge.get("id")] = SourceEdge(edge.get("from", ""), edge.get("to", ""),
+                                               None if lanes is None else int(lanes) + extra)
     explicit: dict[str, set[str]] = {}
     for path in sorted(source_dir.glob("*.con.xml")):
         for connection in ElementTree.parse(path).getroot().iter("connection"):
@@ -328,6 +357,15 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "begin_s": c.number,
         "end_s": c.number,
     }
+    pedestrian_convert = {
+        "persons_per_hour": c.number,
+        "from_edge": c.edge,
+        "to_edge": c.edge,
+        "depart_pos_m": c.number,
+        "arrival_pos_m": c.number,
+        "begin_s": c.number,
+        "end_s": c.number,
+    }
     trips_convert = {"period_s": c.number, "fringe_factor": c.number, "min_distance_m": c.number, "end_s": c.number}
 
     def flows(v: Any, name: str) -> tuple[FlowParams, ...]:
@@ -349,6 +387,20 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
             out.append(flow)
         return tuple(out)
 
+    def pedestrian_flows(v: Any, name: str) -> tuple[PedestrianFlowParams, ...]:
+        if not isinstance(v, list):
+            c.fail(name, f"must be an array of tables ([[params.pedestrian_flows]]), got {v!r}")
+        out = []
+        for i, table in enumerate(v):
+            fname = f"{name}[{i}]"
+            kw = c.table(table, fname, PedestrianFlowParams, ("persons_per_hour", "from_edge", "to_edge"),
+                         pedestrian_convert)
+            flow = PedestrianFlowParams(**kw)
+            if flow.end_s <= flow.begin_s:
+                c.fail(f"{fname}.end_s", f"must be > begin_s ({flow.begin_s}), got {flow.end_s}")
+            out.append(flow)
+        return tuple(out)
+
     def random_trips(v: Any, name: str) -> RandomTripsParams:
         return RandomTripsParams(**c.table(v, name, RandomTripsParams, ("period_s",), trips_convert))
 
@@ -358,9 +410,11 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "ego_route": c.edges,
         **{name: c.number for name in ("ego_depart_lane", "ego_depart_pos_m", "ego_depart_speed_mps", "ego_length_m",
                                        "ego_width_m", "ego_wheelbase_m", "ego_max_speed_mps", "warmup_s",
-                                       "ego_insert_timeout_s", "max_vehicles", "time_to_teleport_s", "speed_dev")},
+                                       "ego_insert_timeout_s", "max_vehicles", "time_to_teleport_s", "speed_dev",
+                                       "jaywalk_probability")},
         "randomize_signal_offsets": c.boolean,
         "flows": flows,
+        "pedestrian_flows": pedestrian_flows,
         "random_trips": random_trips,
     }
     if not isinstance(params, dict):
@@ -413,3 +467,6 @@ def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
             if not net.reachable(flow.from_edge, flow.to_edge):
                 c.fail(f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}' in network '{network}'")
         lane(flow.depart_lane, flow.route[0] if flow.route else flow.from_edge, f"{name}.depart_lane")
+    for i, walk in enumerate(params.pedestrian_flows):
+        known(walk.from_edge, f"params.pedestrian_flows[{i}].from_edge")
+        known(walk.to_edge, f"params.pedestrian_flows[{i}].to_edge")

@@ -134,11 +134,13 @@ class SumoBackend(AutopilotBackend):
         problem = idx.check_route(p.ego_route)
         if problem:
             raise ScenarioError(src, "params.ego_route", f"{problem} (network '{p.network}')")
-        lanes = idx.edge_lanes[p.ego_route[0]]
-        if p.ego_depart_lane >= len(lanes):
+        depart_lane = idx.car_lane(p.ego_route[0], p.ego_depart_lane)
+        if depart_lane is None:
+            car_lanes = [idx.lanes[l].index for l in idx.edge_lanes[p.ego_route[0]]]
             raise ScenarioError(src, "params.ego_depart_lane",
-                                f"edge '{p.ego_route[0]}' has {len(lanes)} lane(s), got index {p.ego_depart_lane}")
-        length = float(np.linalg.norm(np.diff(idx.lanes[lanes[p.ego_depart_lane]].shape_xy_m, axis=0), axis=1).sum())
+                                f"edge '{p.ego_route[0]}' has no lane {p.ego_depart_lane} that cars may use "
+                                f"(those are {car_lanes})")
+        length = float(np.linalg.norm(np.diff(idx.lanes[depart_lane].shape_xy_m, axis=0), axis=1).sum())
         if p.ego_depart_pos_m > length:
             raise ScenarioError(src, "params.ego_depart_pos_m",
                                 f"edge '{p.ego_route[0]}' is {length:.1f} m long, got {p.ego_depart_pos_m}")
@@ -157,8 +159,8 @@ class SumoBackend(AutopilotBackend):
                     raise ScenarioError(src, f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}'")
             if isinstance(flow.depart_lane, int):
                 first = flow.route[0] if flow.route else flow.from_edge
-                if flow.depart_lane >= len(idx.edge_lanes[first]):
-                    raise ScenarioError(src, f"{name}.depart_lane", f"edge '{first}' has {len(idx.edge_lanes[first])} lane(s)")
+                if flow.depart_lane >= idx.edge_lane_count[first]:
+                    raise ScenarioError(src, f"{name}.depart_lane", f"edge '{first}' has {idx.edge_lane_count[first]} lane(s)")
 
     # ------------------------------------------------------------------------------ episode
 

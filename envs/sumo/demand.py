@@ -18,12 +18,15 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from envs.sumo.netbuild import BuiltNetwork, cache_root, sumo_home, tool_env
-from scenarios.sumo_params import FlowParams, SumoParams
+from scenarios.sumo_params import FlowParams, PedestrianFlowParams, SumoParams
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
 EGO_ROUTE = "ego_route"
 TRAFFIC_PREFIX = "traffic_"
+PEDESTRIAN_TYPE = "pedestrian_type"
+# A jaywalker ignores foes at any speed below this (m/s), i.e. all of them (SUMO's jmIgnoreFoeSpeed)
+_IGNORE_FOES_BELOW_MPS = 100.0
 
 
 class DemandError(RuntimeError):
@@ -48,6 +51,26 @@ def _flow_xml(i: int, flow: FlowParams) -> str:
     return "    <flow " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
 
 
+def _pedestrian_flow_xml(i: int, walk: PedestrianFlowParams) -> str:
+    rate_per_s = walk.persons_per_hour / 3600.0
+    return (
+        f'    <personFlow id="walkers{i}" type="{PEDESTRIAN_TYPE}" begin="{walk.begin_s:.3f}" end="{walk.end_s:.3f}" '
+        f'period="exp({rate_per_s:.9g})" departPos="{walk.depart_pos_m:.3f}">\n'
+        f'        <walk from={quoteattr(walk.from_edge)} to={quoteattr(walk.to_edge)} '
+        f'arrivalPos="{walk.arrival_pos_m:.3f}"/>\n'
+        "    </personFlow>"
+    )
+
+
+def _pedestrian_type_xml(params: SumoParams) -> str:
+    attrs = f'id="{PEDESTRIAN_TYPE}" vClass="pedestrian"'
+    if params.jaywalk_probability > 0.0:
+        # jmDriveAfterRedTime: how long after the light turned red one still goes (-1 = never; huge = always)
+        attrs += (f' jmIgnoreFoeProb="{params.jaywalk_probability:.6g}" jmIgnoreFoeSpeed="{_IGNORE_FOES_BELOW_MPS:g}"'
+                  ' jmDriveAfterRedTime="3600"')
+    return f"    <vType {attrs}/>"
+
+
 def routes_xml(params: SumoParams) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     classes = sorted({f.vehicle_class for f in params.flows} | {"passenger"})
@@ -61,8 +84,12 @@ def routes_xml(params: SumoParams) -> str:
         f'color="1,0,0"/>'
     )
     lines.append(f"    <route id={quoteattr(EGO_ROUTE)} edges={quoteattr(' '.join(params.ego_route))}/>")
+    if params.pedestrian_flows:
+        lines.append(_pedestrian_type_xml(params))
     for i, flow in enumerate(params.flows):
         lines.append(_flow_xml(i, flow))
+    for i, walk in enumerate(params.pedestrian_flows):
+        lines.append(_pedestrian_flow_xml(i, walk))
     lines.append("</routes>")
     return "\n".join(lines) + "\n"
 

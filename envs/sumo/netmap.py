@@ -83,14 +83,22 @@ class NetIndex:
         self.net_file = Path(net_file)
         net = sumolib.net.readNet(str(net_file), withInternal=True)
         self.lanes: dict[str, LaneInfo] = {}
-        self.edge_lanes: dict[str, tuple[str, ...]] = {}
+        self.edge_lanes: dict[str, tuple[str, ...]] = {}  # the lanes cars may use, rightmost first
+        self.edge_lane_count: dict[str, int] = {}  # all of SUMO's lanes (sidewalk and bike lane too)
+        self.crossings: dict[str, tuple[np.ndarray, float]] = {}  # crossing lane id -> (centreline (K, 2), width m)
         self.edge_nodes: dict[str, tuple[str, str]] = {}
         self.junction_shapes: dict[str, np.ndarray] = {}
         internal_next: dict[str, list[str]] = {}
         for edge in net.getEdges(withInternal=True):
             internal = edge.getFunction() == "internal"
+            if edge.getFunction() == "crossing":
+                for lane in edge.getLanes():
+                    shape = _dedupe(np.asarray(lane.getShape(), dtype=np.float64)[:, :2])
+                    if len(shape) >= 2:
+                        self.crossings[lane.getID()] = (shape, float(lane.getWidth()))
+                continue
             if edge.getFunction() not in ("", "normal", "internal"):
-                continue  # crossings, walking areas, connectors
+                continue  # walking areas, connectors
             lane_ids = []
             for lane in edge.getLanes():
                 if not lane.allows(VEHICLE_CLASS):
@@ -108,6 +116,7 @@ class NetIndex:
                     ]
             if not internal:
                 self.edge_lanes[edge.getID()] = tuple(lane_ids)
+                self.edge_lane_count[edge.getID()] = len(edge.getLanes())
                 self.edge_nodes[edge.getID()] = (edge.getFromNode().getID(), edge.getToNode().getID())
         for node in net.getNodes():
             shape = np.asarray(node.getShape(), dtype=np.float64)
@@ -120,6 +129,8 @@ class NetIndex:
                 out = []
                 for c in net.getLane(lane_id).getOutgoing():
                     to_lane = c.getToLane().getID()
+                    if to_lane not in self.lanes:
+                        continue  # onto a lane cars may not use (a bike lane)
                     chain: list[str] = []
                     nxt = c.getViaLaneID()
                     while nxt and nxt.startswith(":") and nxt not in chain and len(chain) < 8:
@@ -167,6 +178,13 @@ class NetIndex:
             elif len(left) >= 2:
                 polylines.append(MapPolyline(MapElementType.BOUNDARY, left, f"{edge_id}#boundary_left"))
 
+        for crossing_id, (centre, width) in self.crossings.items():
+            # a crossing as MapTR's ped_crossing: the outline of its surface, closed
+            outline = shapely.LineString(centre).buffer(0.5 * width, cap_style="flat", join_style="mitre")
+            if not outline.is_empty:
+                polylines.append(MapPolyline(MapElementType.CROSSING, np.asarray(outline.exterior.coords)[:, :2],
+                                             crossing_id))
+
         surfaces = [
             shapely.LineString(info.shape_xy_m).buffer(0.5 * info.width_m, cap_style="flat", join_style="mitre")
             for info in self.lanes.values()
@@ -203,10 +221,15 @@ class NetIndex:
                     frontier.append(nxt)
         return False
 
+    def car_lane(self, edge: str, index: int) -> str | None:
+        """The lane of `edge` with SUMO's lane index `index` if cars may use it (a sidewalk is index 0)."""
+        return next((l for l in self.edge_lanes.get(edge, ()) if self.lanes[l].index == index), None)
+
     def choose_route_lanes(self, edges: tuple[str, ...], depart_lane: int) -> RouteLaneChoice:
-        """Lanes along `edges` from `depart_lane` with the fewest lane changes (dynamic programme)."""
+        """Lanes along `edges` from `depart_lane` (SUMO's index on the first edge) with the fewest lane
+        changes (dynamic programme)."""
         first = self.edge_lanes[edges[0]]
-        start = first[min(depart_lane, len(first) - 1)]
+        start = self.car_lane(edges[0], depart_lane) or first[min(depart_lane, len(first) - 1)]
         # best[lane entered on edge i] = (cost, entry lane on edge i-1, exit lane on edge i-1, link)
         best: list[dict[str, tuple[int, str | None, str | None, Link | None]]] = [{start: (0, None, None, None)}]
         for i in range(len(edges) - 1):

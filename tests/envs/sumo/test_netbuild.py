@@ -1,5 +1,7 @@
 import multiprocessing as mp
 
+import numpy as np
+
 import pytest
 
 from envs.sumo import netbuild
@@ -8,7 +10,7 @@ from envs.sumo.netmap import net_index
 from scenarios.sumo_params import NETWORKS_DIR, available_networks
 from envs.scene import MapElementType
 
-NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid"]
+NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid", "urban_crossing"]
 
 
 def test_networks_are_sources_only():
@@ -95,3 +97,35 @@ def test_static_map_is_complete(name):
     for p in m.centerlines():  # every centerline lies on the drivable area
         mid = p.points_xy_m[len(p.points_xy_m) // 2]
         assert m.drivable_area.buffer(0.01).contains(shapely.Point(mid)), p.element_id
+
+
+def test_crossings_sidewalks_and_bike_lanes_on_the_urban_street():
+    """Crossings are CROSSING outlines (MapTR's ped_crossing: the closed outline of the surface); sidewalks
+    and bike lanes are no lanes of the map, and the right boundary of the street runs between the bike lane
+    and the first car lane."""
+    import shapely
+
+    idx = net_index(str(build_network("urban_crossing").net_file))
+    m = idx.static_map()
+    crossings = [p for p in m.polylines if p.element_type == MapElementType.CROSSING]
+    assert {p.element_id for p in crossings} == {":Z_c0_0", ":J_c0_0", ":J_c1_0", ":J_c2_0", ":J_c3_0"}
+    for p in crossings:
+        assert np.allclose(p.points_xy_m[0], p.points_xy_m[-1])  # closed
+        centre, width = idx.crossings[p.element_id]
+        assert width == pytest.approx(4.0)
+        # the outline is the crossing's surface: as long as its centreline and 4 m wide
+        surface = shapely.Polygon(p.points_xy_m)
+        assert surface.area == pytest.approx(4.0 * shapely.LineString(centre).length, rel=1e-6)
+    zebra = next(p for p in crossings if p.element_id == ":Z_c0_0")
+    assert np.abs(zebra.points_xy_m[:, 0]).max() < 6.0  # across the street at x = 0
+    assert idx.edge_lane_count["W_Z"] == 3 and [idx.lanes[l].index for l in idx.edge_lanes["W_Z"]] == [2]
+    assert idx.car_lane("W_Z", 2) == "W_Z_2" and idx.car_lane("W_Z", 1) is None and idx.car_lane("W_Z", 0) is None
+    assert not any(l.endswith(("_0", "_1")) and not l.startswith(":") for l in idx.lanes if l.startswith(("W_Z", "Z_J")))
+    right = next(p for p in m.polylines if p.element_id == "W_Z#boundary_right")
+    lane = idx.lanes["W_Z_2"]
+    # W_Z runs west to east; its right boundary lies half a lane (1.6 m) right of its car lane
+    assert np.allclose(right.points_xy_m[:, 1], lane.shape_xy_m[0, 1] - 0.5 * lane.width_m, atol=1e-6)
+    # the bike lane's centre (1.5 m lane, beside the car lane) is off the drivable area
+    bike_y = lane.shape_xy_m[0, 1] - 0.5 * lane.width_m - 0.75
+    assert not m.drivable_area.contains(shapely.Point(-100.0, bike_y))
+    assert m.drivable_area.contains(shapely.Point(-100.0, lane.shape_xy_m[0, 1]))

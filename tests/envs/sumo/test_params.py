@@ -48,6 +48,14 @@ def test_good_params():
         ({"flows": [{"route": ["ramp"], "vehicles_per_hour": 10.0, "depart_lane": "left"}]}, "params.flows[0].depart_lane"),
         ({"random_trips": {"fringe_factor": 2.0}}, "params.random_trips.period_s"),
         ({"random_trips": {"period_s": 0.0}}, "params.random_trips.period_s"),
+        ({"pedestrian_flows": {"from_edge": "ramp"}}, "params.pedestrian_flows"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "to_edge": "main_out"}]}, "params.pedestrian_flows[0].persons_per_hour"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "persons_per_hour": 10.0}]}, "params.pedestrian_flows[0].to_edge"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "to_edge": "main_out", "persons_per_hour": 10.0, "speed": 1}]},
+         "params.pedestrian_flows[0].speed"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "to_edge": "main_out", "persons_per_hour": 10.0,
+                                "begin_s": 5.0, "end_s": 5.0}]}, "params.pedestrian_flows[0].end_s"),
+        ({"jaywalk_probability": "often"}, "params.jaywalk_probability"),
     ],
 )
 def test_malformed_params_name_the_field(change, field):
@@ -84,6 +92,11 @@ FLOW = {"route": ["main_in", "merge", "main_out"], "vehicles_per_hour": 1000.0}
         ({"flows": [{**FLOW, "end_s": float("inf")}]}, "params.flows[0].end_s", "[0, 36000] s"),
         ({"random_trips": {"period_s": 1e-9}}, "params.random_trips.period_s", "[0.1, 60] s"),
         ({"random_trips": {"period_s": 1.0, "fringe_factor": float("nan")}}, "params.random_trips.fringe_factor", "[1, 100]"),
+        ({"jaywalk_probability": 1.5}, "params.jaywalk_probability", "[0, 1]"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "to_edge": "main_out", "persons_per_hour": 0.0}]},
+         "params.pedestrian_flows[0].persons_per_hour", "[1, 10000] persons/h"),
+        ({"pedestrian_flows": [{"from_edge": "ramp", "to_edge": "main_out", "persons_per_hour": 9.0,
+                                "depart_pos_m": -2.0}]}, "params.pedestrian_flows[0].depart_pos_m", "[0, 10000] m"),
     ],
 )
 def test_numbers_outside_their_stated_range_name_field_and_range(change, field, allowed):
@@ -125,6 +138,11 @@ def test_parse_scenario_validates_sumo_params():
         ({"network": "roundabout", "ego_route": ["S_in", "ring_S_E"],
           "flows": [{"from_edge": "N_in", "to_edge": "W_in", "vehicles_per_hour": 5.0}]},
          "params.flows[0].to_edge"),  # only by turning round at W's dead end
+        # the urban street: lane 0 is the sidewalk and 1 the bike lane, so its one car lane is 2
+        ({"network": "urban_crossing", "ego_route": ["W_Z", "Z_J"], "ego_depart_lane": 3}, "params.ego_depart_lane"),
+        ({"network": "urban_crossing", "ego_route": ["W_Z", "Z_J"],
+          "pedestrian_flows": [{"from_edge": "W_Z", "to_edge": "nowhere", "persons_per_hour": 5.0}]},
+         "params.pedestrian_flows[0].to_edge"),
     ],
 )
 def test_route_edges_are_checked_at_load_against_the_network_source(change, field, tmp_path, monkeypatch):
@@ -153,6 +171,18 @@ def test_source_networks_match_the_built_networks():
             assert (source.from_node, source.to_node) == (edge.getFromNode().getID(), edge.getToNode().getID())
             assert source.lanes in (None, edge.getLaneNumber()), edge.getID()
             assert declared.successors[edge.getID()] == {e.getID() for e in edge.getOutgoing()}, edge.getID()
+
+
+def test_a_sidewalk_is_no_lane_for_the_ego():
+    """SUMO's lane 0 of a street with a sidewalk exists (the sources count it), but the ego may not depart
+    on it: the backend names the lanes cars may use."""
+    from envs.sumo.backend import SumoBackend
+
+    params = {**GOOD, "network": "urban_crossing", "ego_route": ["W_Z", "Z_J"], "flows": [], "ego_depart_lane": 0}
+    SumoParams.from_spec(spec_with(params))  # lane 0 exists
+    with pytest.raises(ScenarioError) as info:
+        SumoBackend(spec_with(params))
+    assert info.value.field_name == "params.ego_depart_lane" and "[2]" in str(info.value)
 
 
 def test_lane_level_problems_are_checked_once_the_network_is_built():
