@@ -144,6 +144,7 @@ SPEC = MetricSpec(
         Column("no_at_fault_collision", "no at-fault coll."),
         Column("collisions_total", "coll.", unit="count", aggregation="sum"),
         Column("collisions_at_fault", "at-fault", unit="count", aggregation="sum"),
+        Column("collisions_at_fault_vru", "at-fault VRU", unit="count", aggregation="sum"),
     ),
     depends_on=("ego_boxes", "ego_speed_mps", "ego_in_multiple_lanes", "agent_boxes", "agent_velocities_xy_mps",
                 "agent_valid", "agent_classes", "drivable_area"),

@@ -50,6 +50,7 @@ class EpisodeScore:
     driving_score: float
     collisions_total: float
     collisions_at_fault: float
+    collisions_at_fault_vru: float  # of them with pedestrians and cyclists
     collisions_per_km: float
     time_to_first_collision_s: float
     min_ttc_s: float
@@ -97,6 +98,7 @@ def score_episode(log: EpisodeLog, expert_progress_m: float | None) -> EpisodeSc
         driving_score=prog.route_completion * collision_factor * RED_LIGHT_PENALTY**red_lights,
         collisions_total=collisions.num_total,
         collisions_at_fault=collisions.num_at_fault,
+        collisions_at_fault_vru=collisions.num_at_fault_vru,
         collisions_per_km=rates.collisions_per_km,
         time_to_first_collision_s=rates.time_to_first_collision_s,
         min_ttc_s=ttc_result.min_ttc_s,

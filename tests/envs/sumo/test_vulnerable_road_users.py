@@ -89,6 +89,7 @@ def test_a_pedestrian_collision_is_at_fault_by_the_vru_rule_and_halves_the_drivi
     assert score.red_light_violations == 0.0
     assert score.driving_score == pytest.approx(score.route_completion * 0.5, rel=1e-12)
     assert score.episode_score == 0.0
+    assert score.collisions_at_fault == score.collisions_at_fault_vru == 1.0
 
 
 def _crossing_entries_on_red(jaywalk_probability: float) -> tuple[int, int]:

@@ -36,7 +36,8 @@ def test_every_view_names_declared_columns():
 
 
 def test_summaries_and_choices_come_from_the_declarations():
-    assert set(summary.SUM_METRICS) == {"collisions_total", "collisions_at_fault", "red_light_violations"}
+    assert set(summary.SUM_METRICS) == {"collisions_total", "collisions_at_fault", "collisions_at_fault_vru",
+                                        "red_light_violations"}
     assert "episode_score" in summary.MEAN_METRICS and "min_ttc_s" not in summary.MEAN_METRICS  # not aggregated
     assert METRIC_CHOICES == {k: v for s in CLOSED_LOOP_SPECS for k, v in s.choices.items()}
     assert correlation.DEFAULT_CLOSED_METRICS[0] == "episode_score" and "pdms" in correlation.DEFAULT_OPEN_METRICS

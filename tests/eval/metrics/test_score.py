@@ -11,7 +11,7 @@ from tests.eval.metrics.log_builder import make_log, moving_agent, straight_ego
 KEYS = (
     "no_at_fault_collision, drivable_area_compliance, driving_direction_compliance, making_progress, progress, "
     "ttc_within_bound, speed_limit_compliance, comfort, episode_score, route_completion, driving_score, "
-    "collisions_total, collisions_at_fault, collisions_per_km, time_to_first_collision_s, min_ttc_s, "
+    "collisions_total, collisions_at_fault, collisions_at_fault_vru, collisions_per_km, time_to_first_collision_s, min_ttc_s, "
     "max_outside_drivable_m, max_wrong_way_m_per_1s, red_light_violations, distance_driven_m, ego_progress_m"
 ).split(", ")
 T = 31  # 3 s at 0.1 s, ego at 10 m/s: 30 m
@@ -54,7 +54,7 @@ def test_aggregate_with_static_hit_overspeed_and_red_lights():
     assert m["episode_score"] == pytest.approx(0.5 * (5 * 1.0 + 5 * 0.0 + 4 * 0.5 + 2 * 1.0) / 16)
     assert m["red_light_violations"] == 2.0
     assert m["driving_score"] == pytest.approx(0.3 * 0.65 * 0.7**2)
-    assert m["collisions_total"] == m["collisions_at_fault"] == 1.0
+    assert m["collisions_total"] == m["collisions_at_fault"] == 1.0 and m["collisions_at_fault_vru"] == 0.0
     assert m["time_to_first_collision_s"] == pytest.approx(1.8)  # ego front x + 2 passes 19.5 m at tick 18
     assert m["collisions_per_km"] == pytest.approx(1 / 0.030)
 
@@ -65,7 +65,7 @@ def test_driving_score_penalises_every_collision_at_fault_or_not():
     walker = moving_agent(0.0, -1.5, 5, velocity_xy_mps=(5.0, 0.0), agent_class=AgentClass.PEDESTRIAN,
                           length_m=0.5, width_m=1.0)  # alongside, lateral, not changing lanes
     m = compute_closed_loop_metrics(make_log(ego_xy, speed, agents=(follower, walker), route_length_m=2.0), None)
-    assert m["collisions_total"] == 2.0 and m["collisions_at_fault"] == 0.0
+    assert m["collisions_total"] == 2.0 and m["collisions_at_fault"] == m["collisions_at_fault_vru"] == 0.0
     assert m["no_at_fault_collision"] == 1.0
     assert m["driving_score"] == pytest.approx(1.0 * 0.60 * 0.50)
 
