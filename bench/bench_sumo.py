@@ -7,14 +7,17 @@ The backend's tick is what the closed-loop env pays per simulation tick: `set_eg
 `traffic_lights()`.
 
 Both loops run from the same reset state (same network, demand, seed and warm-up) on the 3 x 3
-signalised urban grid, with seeded random trips dense enough for about 50 and about 200 vehicles.
+signalised urban grid, with seeded random trips dense enough for about 50 and about 200 vehicles; or,
+with `--scenario`, on a shipped SUMO scenario (e.g. `sumo-crossing`: vehicles, cyclists and pedestrians),
+the ego holding its speed and heading as on the grid.
 
-    .venv/bin/python bench/bench_sumo.py [--ticks 500] [--seed 0] [--repeats 3]
+    .venv/bin/python bench/bench_sumo.py [--ticks 500] [--seed 0] [--repeats 3] [--scenario NAME]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -55,19 +58,19 @@ def grid_spec(period_s: float, warmup_s: float, duration_s: float) -> ScenarioSp
     )
 
 
-def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
-    period_s, warmup_s = DENSITIES[target]
-    backend = SumoBackend(grid_spec(period_s, warmup_s, duration_s=ticks * 0.1 + 10.0))
+def bench(spec: ScenarioSpec, ticks: int, seed: int) -> dict[str, float]:
+    backend = SumoBackend(spec)
     ls = libsumo()
     try:
         # raw libsumo from the reset state
         backend.reset(seed)
-        counts = []
+        counts, person_counts = [], []
         t0 = time.perf_counter()
         for k in range(ticks):
             ls.simulationStep()
             if k % 50 == 0:
                 counts.append(ls.vehicle.getIDCount())
+                person_counts.append(ls.person.getIDCount())
         raw_s = time.perf_counter() - t0
 
         # the backend from the same reset state
@@ -92,8 +95,8 @@ def bench(target: int, ticks: int, seed: int) -> dict[str, float]:
     finally:
         backend.close()
     return {
-        "target": target,
         "vehicles": float(np.mean(counts)),
+        "persons": float(np.mean(person_counts)),
         "raw_steps_per_s": ticks / raw_s,
         "ours_ticks_per_s": ticks / ours_s,
         "agents_in_range": n_agents / ticks,
@@ -106,13 +109,23 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="runs per density; the median ratio is printed")
+    parser.add_argument("--scenario", help="a shipped SUMO scenario instead of the urban grid's two densities")
     args = parser.parse_args()
-    print(f"SUMO backend benchmark: {args.ticks} ticks of 0.1 s per run, seed {args.seed}, urban grid")
-    print(f"{'vehicles':>9} {'raw steps/s':>12} {'backend ticks/s':>16} {'backend/raw':>12} {'agents<51m':>11} {'map elems<51m':>14}")
-    for target in DENSITIES:
-        runs = [bench(target, args.ticks, args.seed) for _ in range(args.repeats)]
+    duration_s = args.ticks * 0.1 + 10.0
+    if args.scenario:
+        from scenarios.catalog import get_scenario
+
+        specs = [dataclasses.replace(get_scenario(args.scenario), duration_s=duration_s)]
+    else:
+        specs = [grid_spec(period_s, warmup_s, duration_s) for period_s, warmup_s in DENSITIES.values()]
+    where = args.scenario or "urban grid"
+    print(f"SUMO backend benchmark: {args.ticks} ticks of 0.1 s per run, seed {args.seed}, {where}")
+    print(f"{'vehicles':>9} {'persons':>8} {'raw steps/s':>12} {'backend ticks/s':>16} {'backend/raw':>12} "
+          f"{'agents<51m':>11} {'map elems<51m':>14}")
+    for spec in specs:
+        runs = [bench(spec, args.ticks, args.seed) for _ in range(args.repeats)]
         r = sorted(runs, key=lambda x: x["ours_ticks_per_s"] / x["raw_steps_per_s"])[len(runs) // 2]
-        print(f"{r['vehicles']:9.0f} {r['raw_steps_per_s']:12.0f} {r['ours_ticks_per_s']:16.0f} "
+        print(f"{r['vehicles']:9.0f} {r['persons']:8.0f} {r['raw_steps_per_s']:12.0f} {r['ours_ticks_per_s']:16.0f} "
               f"{r['ours_ticks_per_s'] / r['raw_steps_per_s']:12.2f} {r['agents_in_range']:11.1f} "
               f"{r['map_elements_in_range']:14.1f}")
 

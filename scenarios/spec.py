@@ -108,6 +108,9 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.flows[].depart_speed": FieldRange(0.0, 50.0, "m/s"),
         "params.flows[].begin_s": FieldRange(0.0, 36_000.0, "s"),
         "params.flows[].end_s": FieldRange(0.0, 36_000.0, "s"),  # and after begin_s
+        "params.ego_starts[].depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
+        "params.ego_starts[].depart_pos_m": FieldRange(0.0, 10_000.0, "m"),
+        "params.ego_starts[].depart_speed_mps": FieldRange(0.0, 50.0, "m/s"),  # and at most ego_max_speed_mps
         "params.pedestrian_flows[].persons_per_hour": FieldRange(1.0, 10_000.0, "persons/h"),
         "params.pedestrian_flows[].depart_pos_m": FieldRange(0.0, 10_000.0, "m (along from_edge)"),
         "params.pedestrian_flows[].arrival_pos_m": FieldRange(0.0, 10_000.0, "m (along to_edge)"),
@@ -118,6 +121,8 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.random_trips.fringe_factor": FieldRange(1.0, 100.0),
         "params.random_trips.min_distance_m": FieldRange(0.0, 10_000.0, "m"),
         "params.random_trips.end_s": FieldRange(0.0, 36_000.0, "s (0: warmup_s + duration_s)"),
+        "params.random_trips.pedestrian_period_s": FieldRange(0.0, 60.0, "s (0: no pedestrians)"),
+        "params.random_trips.pedestrian_max_distance_m": FieldRange(10.0, 10_000.0, "m"),
     },
 }
 

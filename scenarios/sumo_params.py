@@ -53,6 +53,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from scenarios.spec import ScenarioError, ScenarioSpec, checked_number, checked_string, toml_key
 
 NETWORKS_DIR = Path(__file__).resolve().parent / "sumo" / "networks"
@@ -103,6 +105,16 @@ class FlowParams:
 
 
 @dataclass(frozen=True)
+class EgoStartParams:
+    """One place the ego may start: its route (connected edge ids) and where on the route's first edge."""
+
+    route: tuple[str, ...]
+    depart_lane: int = 0  # SUMO's lane index on the first edge (0 = rightmost; a sidewalk is one)
+    depart_pos_m: float = 0.0  # of the ego's front bumper along the first edge
+    depart_speed_mps: float = 0.0
+
+
+@dataclass(frozen=True)
 class PedestrianFlowParams:
     """One stream of pedestrians: Poisson departures at `persons_per_hour`, each walking from a point of
     `from_edge`'s sidewalk to a point of `to_edge`'s (SUMO's pedestrian router picks the crossings)."""
@@ -124,12 +136,14 @@ class RandomTripsParams:
     fringe_factor: float = 5.0  # how much more likely trips start/end at the fringe
     min_distance_m: float = 100.0  # straight-line distance between origin and destination
     end_s: float = 0.0  # last departure; 0 = warmup_s + the scenario's duration_s
+    pedestrian_period_s: float = 0.0  # mean seconds between two pedestrians' departures (walks); 0: none
+    pedestrian_max_distance_m: float = 800.0  # straight-line distance of a walk at most
 
 
 @dataclass(frozen=True)
 class SumoParams:
     network: str  # name of a folder under scenarios/sumo/networks/
-    ego_route: tuple[str, ...]  # edge ids, connected, first edge is where the ego departs
+    ego_route: tuple[str, ...] = ()  # edge ids, connected, first edge is where the ego departs (or ego_starts)
     ego_depart_lane: int = 0  # lane index on the first edge (0 = rightmost)
     ego_depart_pos_m: float = 0.0  # of the ego's front bumper along the first edge
     ego_depart_speed_mps: float = 0.0
@@ -143,6 +157,9 @@ class SumoParams:
     time_to_teleport_s: float = -1.0  # SUMO --time-to-teleport; negative: jammed vehicles never teleport
     speed_dev: float = 0.1  # spread of the traffic's desired speed around the limit (SUMO speedDev)
     randomize_signal_offsets: bool = True  # start each traffic light at a seeded random point of its cycle
+    # Instead of ego_route and ego_depart_*: starts to draw from, one per episode by its seed (a real map's
+    # routes through the junctions that matter).
+    ego_starts: tuple[EgoStartParams, ...] = ()
     flows: tuple[FlowParams, ...] = ()
     pedestrian_flows: tuple[PedestrianFlowParams, ...] = ()
     # Jaywalking: SUMO's junction model on the pedestrians' type (jmIgnoreFoeProb, every foe ignored at
@@ -158,6 +175,17 @@ class SumoParams:
     @property
     def network_dir(self) -> Path:
         return NETWORKS_DIR / self.network
+
+    def starts(self) -> tuple[EgoStartParams, ...]:
+        """`ego_starts`, or the one start that `ego_route` and `ego_depart_*` give."""
+        if self.ego_starts:
+            return self.ego_starts
+        return (EgoStartParams(self.ego_route, self.ego_depart_lane, self.ego_depart_pos_m, self.ego_depart_speed_mps),)
+
+    def start_index(self, seed: int) -> int:
+        """Which of `starts()` the episode of `seed` uses: drawn from the seed's own stream (0 for one start)."""
+        count = len(self.starts())
+        return 0 if count == 1 else int(np.random.default_rng([int(seed), _START_STREAM]).integers(count))
 
 
 # ------------------------------------------------------------------------------ network sources
@@ -192,6 +220,7 @@ class SourceNetwork:
         return False
 
 
+_START_STREAM = 60493  # the random stream of the ego's start, apart from SUMO's and the events'
 _GRID_DEFAULT_NUMBER = 5  # netgenerate's --grid.number
 _NETGENERATE_DEFAULT_LANES = 1  # netgenerate's --default.lanenumber
 _GRID_MAX_LETTERS = 26  # x indices A..Z; beyond, netgenerate's ids are not modelled here
@@ -204,10 +233,11 @@ def source_network(network: str) -> SourceNetwork | None:
     XML (`*.edg.xml` edges, `*.con.xml` connections) or `netgenerate --grid` options (edges `A0B0`,
     fringe `left1A1`, ...). Edges meeting at a node connect unless the connection files list an
     edge's successors, or it is a turnaround that the build removes. None for a source not read
-    (another netgenerate network, extra netconvert options): its edges are checked once built."""
+    (another netgenerate network, extra netconvert options, an OpenStreetMap import): its edges are
+    checked once built."""
     source_dir = NETWORKS_DIR / network
-    if (source_dir / "netconvert.args").exists():
-        return None
+    if (source_dir / "netconvert.args").exists() or any(source_dir.glob("*.osm")):
+        return None  # what netconvert makes of it is known once it is built
     if (source_dir / "netgenerate.args").exists():
         options = _options(read_args(source_dir / "netgenerate.args"))
         edges = _grid_edges(options)
@@ -366,7 +396,14 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "begin_s": c.number,
         "end_s": c.number,
     }
-    trips_convert = {"period_s": c.number, "fringe_factor": c.number, "min_distance_m": c.number, "end_s": c.number}
+    start_convert = {
+        "route": c.edges,
+        "depart_lane": c.number,
+        "depart_pos_m": c.number,
+        "depart_speed_mps": c.number,
+    }
+    trips_convert = {"period_s": c.number, "fringe_factor": c.number, "min_distance_m": c.number, "end_s": c.number,
+                     "pedestrian_period_s": c.number, "pedestrian_max_distance_m": c.number}
 
     def flows(v: Any, name: str) -> tuple[FlowParams, ...]:
         if not isinstance(v, list):
@@ -401,6 +438,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
             out.append(flow)
         return tuple(out)
 
+    def ego_starts(v: Any, name: str) -> tuple[EgoStartParams, ...]:
+        if not isinstance(v, list) or not v:
+            c.fail(name, f"must be a non-empty array of tables ([[params.ego_starts]]), got {v!r}")
+        return tuple(EgoStartParams(**c.table(t, f"{name}[{i}]", EgoStartParams, ("route",), start_convert))
+                     for i, t in enumerate(v))
+
     def random_trips(v: Any, name: str) -> RandomTripsParams:
         return RandomTripsParams(**c.table(v, name, RandomTripsParams, ("period_s",), trips_convert))
 
@@ -413,23 +456,40 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
                                        "ego_insert_timeout_s", "max_vehicles", "time_to_teleport_s", "speed_dev",
                                        "jaywalk_probability")},
         "randomize_signal_offsets": c.boolean,
+        "ego_starts": ego_starts,
         "flows": flows,
         "pedestrian_flows": pedestrian_flows,
         "random_trips": random_trips,
     }
     if not isinstance(params, dict):
         c.fail(p, "must be a table")
-    kw = c.table(params, p, SumoParams, ("network", "ego_route"), top_convert)
+    kw = c.table(params, p, SumoParams, ("network",), top_convert)
+    if "ego_starts" in kw:
+        single = sorted(k for k in kw if k == "ego_route" or k.startswith("ego_depart_"))
+        if single:
+            c.fail(f"{p}.{single[0]}", "give either ego_starts or ego_route with ego_depart_*, not both")
+    elif "ego_route" not in kw:
+        c.fail(f"{p}.ego_route", "is required (or ego_starts)")
     out = SumoParams(**kw)
     if out.ego_wheelbase_m > out.ego_length_m:
         c.fail(f"{p}.ego_wheelbase_m", f"must not exceed ego_length_m ({out.ego_length_m}), got {out.ego_wheelbase_m}")
-    if out.ego_depart_speed_mps > out.ego_max_speed_mps:
-        c.fail(f"{p}.ego_depart_speed_mps",
-               f"must not exceed ego_max_speed_mps ({out.ego_max_speed_mps}), got {out.ego_depart_speed_mps}")
+    for name, start in start_fields(out):
+        if start.depart_speed_mps > out.ego_max_speed_mps:
+            c.fail(name("depart_speed_mps"),
+                   f"must not exceed ego_max_speed_mps ({out.ego_max_speed_mps}), got {start.depart_speed_mps}")
     network = source_network(out.network)
     if network is not None:
         _check_edges(c, out, network)
     return out
+
+
+def start_fields(params: SumoParams):
+    """(field namer, start) per start: `params.ego_depart_lane` for the single start, else
+    `params.ego_starts[i].depart_lane` (the namer takes the EgoStartParams field's name)."""
+    if not params.ego_starts:
+        single = {"route": "params.ego_route"}
+        return [(lambda f: single.get(f, f"params.ego_{f}"), params.starts()[0])]
+    return [(lambda f, i=i: f"params.ego_starts[{i}].{f}", s) for i, s in enumerate(params.ego_starts)]
 
 
 def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
@@ -455,8 +515,9 @@ def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
         if isinstance(index, int) and count is not None and index >= count:
             c.fail(name, f"edge '{edge}' has {count} lane(s), got lane index {index}")
 
-    route(params.ego_route, "params.ego_route")
-    lane(params.ego_depart_lane, params.ego_route[0], "params.ego_depart_lane")
+    for name, start in start_fields(params):
+        route(start.route, name("route"))
+        lane(start.depart_lane, start.route[0], name("depart_lane"))
     for i, flow in enumerate(params.flows):
         name = f"params.flows[{i}]"
         if flow.route:

@@ -13,7 +13,8 @@ Usage:
 
 Per episode: `libsumo.start` (one simulation per process: a backend that resets closes whatever
 simulation was running, also one of another `SumoBackend`, which then fails with `SimulatorError`),
-`warmup_s` of traffic, then the vehicle "ego" is added on `ego_route` and the simulation stepped until
+`warmup_s` of traffic, then the vehicle "ego" is added on the route of its start (`ego_route`, or the one of
+`ego_starts` the seed draws) and the simulation stepped until
 it is in. From then on, unless the autopilot is on, SUMO does not drive the ego: speed mode and lane
 change mode are 0 and every tick the backend integrates its own bicycle state (whose centre moves
 along its heading, as SUMO's vehicles move: `envs.sumo.kinematics`) and places the car
@@ -40,11 +41,19 @@ import numpy as np
 from envs.backend import AutopilotBackend, SimulatorError
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap, TrafficLight
 from envs.sumo import convert
-from envs.sumo.demand import EGO_ID, EGO_ROUTE, EGO_TYPE, DemandError, random_trips_file, write_routes_file
+from envs.sumo.demand import (
+    EGO_ID,
+    EGO_TYPE,
+    DemandError,
+    ego_route_id,
+    random_trips_file,
+    random_walks_file,
+    write_routes_file,
+)
 from envs.sumo.kinematics import BicycleState, bicycle_step
 from envs.sumo.netbuild import NetworkBuildError, build_network
-from envs.sumo.netmap import Link, net_index
-from scenarios.sumo_params import SumoParams
+from envs.sumo.netmap import Link, RouteLaneChoice, net_index
+from scenarios.sumo_params import SumoParams, start_fields
 from scenarios.spec import ScenarioError, ScenarioSpec
 
 
@@ -101,24 +110,36 @@ class SumoBackend(AutopilotBackend):
         self._workdir = Path()
         self._finalizer: weakref.finalize | None = None
         self._ensure_workdir()
-        self._route, self._route_choice = self._index.route(self.params.ego_route, self.params.ego_depart_lane)
-
-        # Signals: links per incoming lane, and which of a lane's links the ego's route takes.
+        # Signals: links per incoming lane.
         self._signal_links: list[Link] = self._index.signalised_links()
         self._tls_ids = sorted({l.tls_id for l in self._signal_links})
         self._signal_links_from: dict[str, list[Link]] = {}
         for link in self._signal_links:
             self._signal_links_from.setdefault(link.from_lane, []).append(link)
-        route_next = dict(zip(self.params.ego_route[:-1], self.params.ego_route[1:]))
-        self._lane_light_links: dict[str, list[Link]] = {}
-        for lane, links in self._signal_links_from.items():
-            nxt = route_next.get(self._index.lanes[lane].edge_id)
-            on_route = [l for l in links if nxt is not None and self._index.lanes[l.to_lane].edge_id == nxt]
-            self._lane_light_links[lane] = on_route or links
+        self._starts = self.params.starts()
+        self._start_routes: dict[int, tuple[Route, RouteLaneChoice, dict[str, list[Link]]]] = {}
+        self._use_start(0)
 
         self._token: object | None = None
         self._traffic = True
         self._reset_episode_state()
+
+    def _use_start(self, index: int) -> None:
+        """Make start `index` the episode's: its route, lane choice and, per incoming lane, the links of
+        that lane the route takes (for its lights). Built once per start."""
+        if index not in self._start_routes:
+            start = self._starts[index]
+            route, choice = self._index.route(start.route, start.depart_lane)
+            route_next = dict(zip(start.route[:-1], start.route[1:]))
+            lane_light_links: dict[str, list[Link]] = {}
+            for lane, links in self._signal_links_from.items():
+                nxt = route_next.get(self._index.lanes[lane].edge_id)
+                on_route = [l for l in links if nxt is not None and self._index.lanes[l.to_lane].edge_id == nxt]
+                lane_light_links[lane] = on_route or links
+            self._start_routes[index] = (route, choice, lane_light_links)
+        self._start_index = index
+        self._start = self._starts[index]
+        self._route, self._route_choice, self._lane_light_links = self._start_routes[index]
 
     def _ensure_workdir(self) -> None:
         if self._finalizer is not None and self._finalizer.alive:
@@ -131,19 +152,20 @@ class SumoBackend(AutopilotBackend):
 
     def _check_against_network(self) -> None:
         p, src, idx = self.params, self.spec.source, self._index
-        problem = idx.check_route(p.ego_route)
-        if problem:
-            raise ScenarioError(src, "params.ego_route", f"{problem} (network '{p.network}')")
-        depart_lane = idx.car_lane(p.ego_route[0], p.ego_depart_lane)
-        if depart_lane is None:
-            car_lanes = [idx.lanes[l].index for l in idx.edge_lanes[p.ego_route[0]]]
-            raise ScenarioError(src, "params.ego_depart_lane",
-                                f"edge '{p.ego_route[0]}' has no lane {p.ego_depart_lane} that cars may use "
-                                f"(those are {car_lanes})")
-        length = float(np.linalg.norm(np.diff(idx.lanes[depart_lane].shape_xy_m, axis=0), axis=1).sum())
-        if p.ego_depart_pos_m > length:
-            raise ScenarioError(src, "params.ego_depart_pos_m",
-                                f"edge '{p.ego_route[0]}' is {length:.1f} m long, got {p.ego_depart_pos_m}")
+        for name, start in start_fields(p):
+            problem = idx.check_route(start.route)
+            if problem:
+                raise ScenarioError(src, name("route"), f"{problem} (network '{p.network}')")
+            depart_lane = idx.car_lane(start.route[0], start.depart_lane)
+            if depart_lane is None:
+                car_lanes = [idx.lanes[l].index for l in idx.edge_lanes[start.route[0]]]
+                raise ScenarioError(src, name("depart_lane"),
+                                    f"edge '{start.route[0]}' has no lane {start.depart_lane} that cars may use "
+                                    f"(those are {car_lanes})")
+            length = float(np.linalg.norm(np.diff(idx.lanes[depart_lane].shape_xy_m, axis=0), axis=1).sum())
+            if start.depart_pos_m > length:
+                raise ScenarioError(src, name("depart_pos_m"),
+                                    f"edge '{start.route[0]}' is {length:.1f} m long, got {start.depart_pos_m}")
         for i, flow in enumerate(p.flows):
             name = f"params.flows[{i}]"
             if flow.route:
@@ -197,6 +219,8 @@ class SumoBackend(AutopilotBackend):
         if p.random_trips is not None:
             end_s = p.warmup_s + self.spec.duration_s + p.ego_insert_timeout_s + 10.0
             routes.append(str(random_trips_file(p, self._net, seed, end_s)))
+            if p.random_trips.pedestrian_period_s > 0.0:
+                routes.append(str(random_walks_file(p, self._net, seed, end_s)))
         return [
             "sumo",
             "-n", str(self._net.net_file),
@@ -221,6 +245,7 @@ class SumoBackend(AutopilotBackend):
         seed = int(seed) % (2**31 - 1)
         self._release()
         self._reset_episode_state()
+        self._use_start(self.params.start_index(seed))
         self._ensure_workdir()
         ls = libsumo()
         with self._sumo_call("reset"):
@@ -260,17 +285,17 @@ class SumoBackend(AutopilotBackend):
                 offset -= d
 
     def _insert_ego(self) -> None:
-        ls, p = libsumo(), self.params
-        ls.vehicle.add(EGO_ID, EGO_ROUTE, typeID=EGO_TYPE, departLane=str(p.ego_depart_lane),
-                       departPos=f"{p.ego_depart_pos_m:.3f}", departSpeed=f"{p.ego_depart_speed_mps:.3f}")
+        ls, p, start = libsumo(), self.params, self._start
+        ls.vehicle.add(EGO_ID, ego_route_id(self._start_index), typeID=EGO_TYPE, departLane=str(start.depart_lane),
+                       departPos=f"{start.depart_pos_m:.3f}", departSpeed=f"{start.depart_speed_mps:.3f}")
         for _ in range(max(1, int(math.ceil(p.ego_insert_timeout_s / self.sim_dt_s)))):
             ls.simulationStep()
             if EGO_ID in ls.simulation.getDepartedIDList():
                 break
         else:
             raise SimulatorError(
-                f"SUMO could not insert the ego on '{p.ego_route[0]}' lane {p.ego_depart_lane} at "
-                f"{p.ego_depart_pos_m} m within {p.ego_insert_timeout_s} s (traffic in the way)"
+                f"SUMO could not insert the ego on '{start.route[0]}' lane {start.depart_lane} at "
+                f"{start.depart_pos_m} m within {p.ego_insert_timeout_s} s (traffic in the way)"
             )
         if not self._traffic:
             self._remove_traffic()
@@ -478,6 +503,12 @@ class SumoBackend(AutopilotBackend):
     def static_map(self) -> StaticMap:
         return self._index.static_map()
 
+    def scenario_parameters(self) -> dict:
+        """Which of the scenario's ego starts this episode drew, when it has several (else nothing)."""
+        if len(self._starts) == 1:
+            return {}
+        return {"ego_start": self._start_index, "ego_route": list(self._start.route)}
+
     def route(self) -> Route:
         return self._route
 
@@ -570,7 +601,7 @@ class SumoBackend(AutopilotBackend):
         """Give SUMO a route to drive: moveToXY(keepRoute=2) cuts the ego's route down to the edge it
         was mapped to whenever that edge is not on the route (and off the road it has no lane)."""
         ls = libsumo()
-        route = tuple(self.params.ego_route)
+        route = tuple(self._start.route)
         current = tuple(ls.vehicle.getRoute(EGO_ID))
         if current == route:
             return
@@ -599,12 +630,12 @@ class SumoBackend(AutopilotBackend):
         """Off the planned route: let SUMO find the way from here to the route's last edge."""
         ls = libsumo()
         with contextlib.suppress(*_sumo_errors()):
-            ls.vehicle.changeTarget(EGO_ID, self.params.ego_route[-1])
+            ls.vehicle.changeTarget(EGO_ID, self._start.route[-1])
 
     def _hold_at_route_end(self) -> None:
         """A stop at the end of the route keeps an autopilot ego in the simulation after it arrives."""
         ls = libsumo()
-        last = self.params.ego_route[-1]
+        last = self._start.route[-1]
         lane = self._route_choice.entry_lanes[-1]
         length = float(ls.lane.getLength(lane))
         with contextlib.suppress(*_sumo_errors()):

@@ -4,7 +4,8 @@
   as a Poisson process (`period="exp(rate)"`), so *when* vehicles appear is drawn from SUMO's
   `--seed` (as are their desired speeds): the file itself does not depend on the seed.
 * `random_trips_file`: `randomTrips.py --seed <seed>` routed by duarouter; cached per network,
-  parameters and seed under `<cache>/sumo/demand/` (written to a temporary file, then renamed).
+  parameters and seed under `<cache>/sumo/demand/` (written to a temporary file, then renamed);
+  `random_walks_file` the same for pedestrians (`--pedestrians`).
 """
 
 from __future__ import annotations
@@ -22,11 +23,12 @@ from scenarios.sumo_params import FlowParams, PedestrianFlowParams, SumoParams
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
-EGO_ROUTE = "ego_route"
+EGO_ROUTE = "ego_route"  # the route of the ego's first start; ego_route_1, ... those of the others
 TRAFFIC_PREFIX = "traffic_"
 PEDESTRIAN_TYPE = "pedestrian_type"
 # A jaywalker ignores foes at any speed below this (m/s), i.e. all of them (SUMO's jmIgnoreFoeSpeed)
 _IGNORE_FOES_BELOW_MPS = 100.0
+_WALKS_SEED_OFFSET = 104729  # randomTrips.py seed of the walks: seed + this
 
 
 class DemandError(RuntimeError):
@@ -49,6 +51,11 @@ def _flow_xml(i: int, flow: FlowParams) -> str:
         return f'    <flow {head}>\n        <route edges={quoteattr(" ".join(flow.route))}/>\n    </flow>'
     attrs["from"], attrs["to"] = flow.from_edge, flow.to_edge
     return "    <flow " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
+
+
+def ego_route_id(start_index: int) -> str:
+    """The routes file's id of the route of `SumoParams.starts()[start_index]`."""
+    return EGO_ROUTE if start_index == 0 else f"{EGO_ROUTE}_{start_index}"
 
 
 def _pedestrian_flow_xml(i: int, walk: PedestrianFlowParams) -> str:
@@ -83,7 +90,8 @@ def routes_xml(params: SumoParams) -> str:
         f'sigma="0" accel="1.5" decel="3.0" tau="1.5" '
         f'color="1,0,0"/>'
     )
-    lines.append(f"    <route id={quoteattr(EGO_ROUTE)} edges={quoteattr(' '.join(params.ego_route))}/>")
+    for k, start in enumerate(params.starts()):
+        lines.append(f"    <route id={quoteattr(ego_route_id(k))} edges={quoteattr(' '.join(start.route))}/>")
     if params.pedestrian_flows:
         lines.append(_pedestrian_type_xml(params))
     for i, flow in enumerate(params.flows):
@@ -104,11 +112,42 @@ def random_trips_file(params: SumoParams, net: BuiltNetwork, seed: int, end_s: f
     rt = params.random_trips
     assert rt is not None
     end = rt.end_s if rt.end_s > 0 else end_s
-    key = hashlib.sha256(
-        f"{net.content_hash}|{rt.period_s}|{rt.fringe_factor}|{rt.min_distance_m}|{end}|{seed}|v1".encode()
-    ).hexdigest()[:32]
+    key = f"{net.content_hash}|{rt.period_s}|{rt.fringe_factor}|{rt.min_distance_m}|{end}|{seed}|v1"
+    return _cached_random_trips(key, net, [
+        "--seed", str(int(seed)),
+        "--period", f"{rt.period_s:.6g}",
+        "--fringe-factor", f"{rt.fringe_factor:.6g}",
+        "--min-distance", f"{rt.min_distance_m:.6g}",
+        "-b", "0", "-e", f"{end:.3f}",
+        "--prefix", "trip",
+        "--vehicle-class", "passenger",
+        "--trip-attributes", 'departLane="best" departSpeed="max"',
+        "--remove-loops",
+    ])
+
+
+def random_walks_file(params: SumoParams, net: BuiltNetwork, seed: int, end_s: float) -> Path:
+    """Seeded random walks (`randomTrips.py --pedestrians`) over `net`'s sidewalks and crossings, cached as
+    the trips are; a random stream of their own, apart from the vehicles'."""
+    rt = params.random_trips
+    assert rt is not None and rt.pedestrian_period_s > 0.0
+    end = rt.end_s if rt.end_s > 0 else end_s
+    key = f"{net.content_hash}|walks|{rt.pedestrian_period_s}|{rt.pedestrian_max_distance_m}|{end}|{seed}|v1"
+    return _cached_random_trips(key, net, [
+        "--seed", str((int(seed) + _WALKS_SEED_OFFSET) % (2**31 - 1)),
+        "--period", f"{rt.pedestrian_period_s:.6g}",
+        "--pedestrians",
+        "--max-distance", f"{rt.pedestrian_max_distance_m:.6g}",
+        "-b", "0", "-e", f"{end:.3f}",
+        "--prefix", "walker",
+    ])
+
+
+def _cached_random_trips(key: str, net: BuiltNetwork, options: list[str]) -> Path:
+    """`randomTrips.py -n net <options>` routed by duarouter, under `<cache>/sumo/demand/<hash of key>`
+    (written to a temporary file, then renamed)."""
     out_dir = cache_root() / "demand"
-    out = out_dir / f"{key}.rou.xml"
+    out = out_dir / f"{hashlib.sha256(key.encode()).hexdigest()[:32]}.rou.xml"
     if out.exists():
         return out
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -119,15 +158,7 @@ def random_trips_file(params: SumoParams, net: BuiltNetwork, seed: int, end_s: f
             "-n", str(net.net_file),
             "-o", str(tmp_path / "trips.xml"),
             "-r", str(tmp_path / "routes.rou.xml"),
-            "--seed", str(int(seed)),
-            "--period", f"{rt.period_s:.6g}",
-            "--fringe-factor", f"{rt.fringe_factor:.6g}",
-            "--min-distance", f"{rt.min_distance_m:.6g}",
-            "-b", "0", "-e", f"{end:.3f}",
-            "--prefix", "trip",
-            "--vehicle-class", "passenger",
-            "--trip-attributes", 'departLane="best" departSpeed="max"',
-            "--remove-loops",
+            *options,
         ]
         proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, env=tool_env())
         routes = tmp_path / "routes.rou.xml"

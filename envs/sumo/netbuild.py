@@ -1,13 +1,17 @@
 """Build SUMO networks from their sources into a content-addressed cache.
 
 A network source is a folder under `scenarios/sumo/networks/<name>/` holding either plain-XML
-files for netconvert (`*.nod.xml`, `*.edg.xml`, optional `*.con.xml`, `*.tll.xml`, `*.typ.xml`) or a
-`netgenerate.args` file (netgenerate options, one or more per line, `#` comments). An optional
-`netconvert.args` adds options to the netconvert call.
+files for netconvert (`*.nod.xml`, `*.edg.xml`, optional `*.con.xml`, `*.tll.xml`, `*.typ.xml`), OpenStreetMap
+files (`*.osm`, imported with `netconvert --osm-files`, their coordinates moved to the origin), or a `netgenerate.args` file (netgenerate options,
+one or more per line, `#` comments). An optional `netconvert.args` adds options to the netconvert call
+(an option it names replaces the same one of NETCONVERT_OPTIONS); alone, it is the whole input, e.g.
+`--sumo-net-file ${SUMO_HOME}/tools/game/DRT/osm.net.xml`: `${SUMO_HOME}` is the installed eclipse-sumo
+package's, so the networks that package ships are used from it, never copied into the repository, and
+`${SOURCE_DIR}` the source folder (for a file of ours the options name).
 
 The built `net.net.xml` lands in `<cache>/sumo/<hash>/`, `<cache>` being `$SPARSEAD_CACHE_DIR` or
 `~/.cache/sparsead`, and `<hash>` the SHA-256 of the source files, the tool's version and the build
-recipe. Builds go to a temporary folder beside it that is renamed into place at the end, so several
+recipe (and of every file the options name, such as a network of the SUMO package). Builds go to a temporary folder beside it that is renamed into place at the end, so several
 processes may build the same network at once: the first rename wins, the others drop their copy.
 Generated networks are never written into the source tree.
 """
@@ -30,7 +34,12 @@ from scenarios.sumo_params import NETCONVERT_OPTIONS, NETWORKS_DIR, read_args
 RECIPE_VERSION = "1"  # bump when the options (these, NETCONVERT_OPTIONS) change the output
 NET_FILE = "net.net.xml"
 _NETGENERATE_OPTIONS = ["--offset.disable-normalization", "true"]
-_SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".tll.xml", ".typ.xml")
+_SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".tll.xml", ".typ.xml", ".osm")
+SUMO_HOME_VARIABLE = "${SUMO_HOME}"
+SOURCE_DIR_VARIABLE = "${SOURCE_DIR}"  # the network source folder itself
+# An OpenStreetMap import's coordinates are UTM, millions of metres: moved to the origin (as netconvert does
+# by default), else a float32 observation of a world position would lose its centimetres.
+OSM_OPTIONS = ["--offset.disable-normalization", "false"]
 _ARGS_FILES = ("netgenerate.args", "netconvert.args")
 
 
@@ -94,8 +103,35 @@ def _tool_for(source_dir: Path) -> str:
     return "netgenerate" if (source_dir / "netgenerate.args").exists() else "netconvert"
 
 
+def netconvert_args(source_dir: Path) -> list[str]:
+    """The source's `netconvert.args`, `${SUMO_HOME}` and `${SOURCE_DIR}` expanded ([] without the file)."""
+    path = source_dir / "netconvert.args"
+    if not path.exists():
+        return []
+    return [a.replace(SUMO_HOME_VARIABLE, str(sumo_home())).replace(SOURCE_DIR_VARIABLE, str(source_dir.resolve()))
+            for a in read_args(path)]
+
+
+def _named_files(args: list[str]) -> list[Path]:
+    """Files the options name (input networks, OSM files, type maps), comma-separated lists included."""
+    return [Path(p) for a in args if not a.startswith("-") for p in a.split(",") if os.path.isfile(p)]
+
+
+def _merge_options(base: list[str], extra: list[str]) -> list[str]:
+    """`base` without the options `extra` sets (netconvert refuses an option given twice), then `extra`."""
+    overridden = {a.lstrip("-").split("=", 1)[0] for a in extra if a.startswith("-")}
+    out, i = [], 0
+    while i < len(base):
+        key = base[i].lstrip("-").split("=", 1)[0]
+        takes_value = "=" not in base[i] and i + 1 < len(base) and not base[i + 1].startswith("-")
+        if key not in overridden:
+            out += base[i : i + 1 + takes_value]
+        i += 1 + takes_value
+    return out + extra
+
+
 def content_hash(source_dir: Path) -> str:
-    files = source_files(source_dir)
+    files = source_files(source_dir) + _named_files(netconvert_args(source_dir))
     h = hashlib.sha256()
     tool = _tool_for(source_dir)
     h.update(f"recipe={RECIPE_VERSION}\ntool={tool}\nversion={tool_version(tool)}\n".encode())
@@ -112,22 +148,30 @@ def _commands(source_dir: Path, out_file: str) -> list[list[str]]:
     files = source_files(source_dir)
     def by_suffix(suffix):
         return [str(f) for f in files if f.name.endswith(suffix)]
-    extra = read_args(source_dir / "netconvert.args") if (source_dir / "netconvert.args").exists() else []
+    extra = netconvert_args(source_dir)
     if (source_dir / "netgenerate.args").exists():
         generated = "generated.net.xml" if extra else out_file
         cmds = [[sumo_binary("netgenerate"), *read_args(source_dir / "netgenerate.args"), *_NETGENERATE_OPTIONS,
                  "-o", generated]]
         if extra:  # post-process the generated net
-            cmds.append([sumo_binary("netconvert"), "-s", generated, *NETCONVERT_OPTIONS, *extra, "-o", out_file])
+            cmds.append([sumo_binary("netconvert"), "-s", generated, *_merge_options(NETCONVERT_OPTIONS, extra),
+                         "-o", out_file])
         return cmds
-    nodes, edges = by_suffix(".nod.xml"), by_suffix(".edg.xml")
-    if not nodes or not edges:
-        raise NetworkBuildError(f"{source_dir}: a network source needs *.nod.xml and *.edg.xml, or netgenerate.args")
-    cmd = [sumo_binary("netconvert"), "--node-files", ",".join(nodes), "--edge-files", ",".join(edges)]
+    nodes, edges, osm = by_suffix(".nod.xml"), by_suffix(".edg.xml"), by_suffix(".osm")
+    cmd = [sumo_binary("netconvert")]
+    base = NETCONVERT_OPTIONS
+    if nodes and edges:
+        cmd += ["--node-files", ",".join(nodes), "--edge-files", ",".join(edges)]
+    elif osm:
+        cmd += ["--osm-files", ",".join(osm)]
+        base = _merge_options(base, OSM_OPTIONS)
+    elif not extra:
+        raise NetworkBuildError(f"{source_dir}: a network source needs *.nod.xml and *.edg.xml, *.osm, "
+                                "netgenerate.args or netconvert.args")
     for suffix, option in ((".con.xml", "--connection-files"), (".tll.xml", "--tllogic-files"), (".typ.xml", "--type-files")):
         if by_suffix(suffix):
             cmd += [option, ",".join(by_suffix(suffix))]
-    return [cmd + NETCONVERT_OPTIONS + extra + ["-o", out_file]]
+    return [cmd + _merge_options(base, extra) + ["-o", out_file]]
 
 
 def build_network(source: str | Path, cache_dir: str | Path | None = None) -> BuiltNetwork:

@@ -1,3 +1,4 @@
+import json
 import multiprocessing as mp
 
 import numpy as np
@@ -11,6 +12,20 @@ from scenarios.sumo_params import NETWORKS_DIR, available_networks
 from envs.scene import MapElementType
 
 NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid", "urban_crossing"]
+REAL_MAPS = ["berlin_adlershof", "a10_motorway", "spreewaldring_osm"]  # from the eclipse-sumo package
+
+# A street of three OpenStreetMap nodes in Berlin, about 140 m west to east, two-way, and a side road.
+TINY_OSM = """<?xml version="1.0" encoding="UTF-8"?>
+<osm version="0.6" generator="test">
+  <bounds minlat="52.4300" minlon="13.5000" maxlat="52.4320" maxlon="13.5030"/>
+  <node id="1" lat="52.4310" lon="13.5000"/>
+  <node id="2" lat="52.4310" lon="13.5010"/>
+  <node id="3" lat="52.4310" lon="13.5020"/>
+  <node id="4" lat="52.4318" lon="13.5010"/>
+  <way id="10"><nd ref="1"/><nd ref="2"/><nd ref="3"/><tag k="highway" v="secondary"/><tag k="lanes" v="2"/></way>
+  <way id="11"><nd ref="2"/><nd ref="4"/><tag k="highway" v="residential"/></way>
+</osm>
+"""
 
 
 def test_networks_are_sources_only():
@@ -48,6 +63,47 @@ def test_hash_follows_the_sources(tmp_path):
     assert a.content_hash != b.content_hash and b.built_now
 
 
+def test_osm_import_of_a_tiny_snippet(tmp_path):
+    """An `.osm` source goes through our `netconvert --osm-files` with our options: the ways become
+    two-way edges with their lanes, moved to the origin, and the map the backend reads has them."""
+    src = tmp_path / "tiny_osm"
+    src.mkdir()
+    (src / "street.osm").write_text(TINY_OSM)
+    built = build_network(src, cache_dir=tmp_path / "cache")
+    idx = net_index(str(built.net_file))
+    assert {"10#0", "-10#0", "10#1", "-10#1", "11", "-11"} <= set(idx.edge_lanes)
+    assert len(idx.edge_lanes["10#0"]) == 1  # OSM's lanes=2 on a two-way road: one per direction
+    xy = np.concatenate([info.shape_xy_m for info in idx.lanes.values()])
+    assert xy.min() > -5.0 and xy.max() < 200.0  # UTM (about 400 km, 5.8e6 m) moved to the origin
+    length = sum(np.linalg.norm(np.diff(idx.lanes[l].shape_xy_m, axis=0), axis=1).sum()
+                 for e in ("10#0", "10#1") for l in idx.edge_lanes[e])
+    assert length == pytest.approx(136.0, abs=15.0)  # 0.002 degrees of longitude at 52.43 N, less the junctions
+    m = idx.static_map()
+    assert m.drivable_area.area > 500.0
+    assert "netconvert" in json.loads((built.net_file.parent / "build.json").read_text())["commands"][0][0]
+
+
+def test_a_network_of_the_sumo_package_is_used_from_it_and_hashed_by_its_content(tmp_path, monkeypatch):
+    """`netconvert.args` alone, `${SUMO_HOME}` expanded: the input is the package's file, and the build's
+    hash follows that file's bytes (a changed input is a new network), not only the args' text."""
+    src = tmp_path / "pkg"
+    src.mkdir()
+    net_copy = tmp_path / "copy.net.xml"
+    net_copy.write_bytes(build_network("highway_merge").net_file.read_bytes())
+    (src / "netconvert.args").write_text(f"--sumo-net-file {net_copy}  # a built network, rebuilt\n")
+    first = build_network(src, cache_dir=tmp_path / "cache")
+    assert first.built_now
+    net_copy.write_text(net_copy.read_text().replace('speed="22.00"', 'speed="21.00"'))
+    assert netbuild.content_hash(src) != first.content_hash
+    (src / "netconvert.args").write_text("--sumo-net-file ${SUMO_HOME}/tools/game/A10KW/osm.net.xml\n")
+    assert netbuild.netconvert_args(src) == ["--sumo-net-file", str(netbuild.sumo_home() / "tools/game/A10KW/osm.net.xml")]
+
+
+def test_options_the_source_names_replace_ours():
+    merged = netbuild._merge_options(["--a", "1", "--flag", "--b=2", "--c", "3"], ["--c", "4", "--b", "5"])
+    assert merged == ["--a", "1", "--flag", "--c", "4", "--b", "5"]
+
+
 def test_env_var_sets_the_cache_root(tmp_path, monkeypatch):
     monkeypatch.setenv("SPARSEAD_CACHE_DIR", str(tmp_path))
     assert netbuild.cache_root() == tmp_path / "sumo"
@@ -76,7 +132,7 @@ def test_parallel_builds_agree(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp")]
 
 
-@pytest.mark.parametrize("name", NETWORKS)
+@pytest.mark.parametrize("name", NETWORKS + REAL_MAPS)
 def test_static_map_is_complete(name):
     idx = net_index(str(build_network(name).net_file))
     m = idx.static_map()
@@ -94,9 +150,11 @@ def test_static_map_is_complete(name):
     assert m.drivable_area.is_valid and m.drivable_area.area > 1000.0
     import shapely
 
+    drivable = m.drivable_area.buffer(0.01)
+    shapely.prepare(drivable)
     for p in m.centerlines():  # every centerline lies on the drivable area
         mid = p.points_xy_m[len(p.points_xy_m) // 2]
-        assert m.drivable_area.buffer(0.01).contains(shapely.Point(mid)), p.element_id
+        assert drivable.contains(shapely.Point(mid)), p.element_id
 
 
 def test_crossings_sidewalks_and_bike_lanes_on_the_urban_street():

@@ -162,7 +162,9 @@ def test_source_networks_match_the_built_networks():
     from envs.sumo.netbuild import build_network
     from scenarios.sumo_params import available_networks, source_network
 
-    for network in available_networks():
+    unread = {"berlin_adlershof", "a10_motorway", "spreewaldring_osm"}  # imports: checked once built
+    assert {n for n in available_networks() if source_network(n) is None} == unread
+    for network in sorted(set(available_networks()) - unread):
         net = sumolib.net.readNet(str(build_network(network).net_file))
         declared = source_network(network)
         assert set(declared.edges) == {e.getID() for e in net.getEdges()}, network
