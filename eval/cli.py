@@ -153,7 +153,7 @@ def _prepare_run_dir(plan, out: Path, args: argparse.Namespace) -> dict[str, dic
     if args.fresh:
         if out.exists():
             print(f"--fresh: removing the {episode_file_count(out)} episode files, summary.json, the recorded "
-                  f"policy options and package versions of {out}", file=sys.stderr)
+                  f"policy options, package versions and scenario fingerprints of {out}", file=sys.stderr)
             reset_run_dir(out)
         return options
     try:
@@ -183,6 +183,24 @@ def _check_software(plan, out: Path) -> dict[str, str]:
     return packages
 
 
+def _check_scenarios(plan, out: Path) -> dict[str, str]:
+    """Refuse a run onto episodes (in `out` or its expert logs) of a scenario whose file or network has
+    changed since (`eval.provenance.scenarios_conflict`); returns the plan's scenario fingerprints."""
+    from eval.provenance import scenario_fingerprint, scenarios_conflict
+    from scenarios.catalog import get_scenario
+
+    fingerprints = {name: scenario_fingerprint(get_scenario(name)) for name in plan.scenarios}
+    conflict = scenarios_conflict(out, fingerprints)
+    if conflict:
+        raise UsageError(f"{conflict}; pass --fresh to start it over, or choose another --out")
+    if plan.needs_expert_logs:
+        conflict = scenarios_conflict(plan.expert_logs_dir, fingerprints)
+        if conflict:
+            raise UsageError(f"{conflict}; remove that directory (its expert logs are then recorded again), "
+                             "or pass another --expert-logs")
+    return fingerprints
+
+
 def _report_waiting(work, keep_failed: bool, console) -> None:
     """Say which episodes are not scored yet, and why (their expert reference is missing or failed)."""
     pairs = sorted({(t.scenario, t.seed) for t in work.waiting})
@@ -204,13 +222,15 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     from eval.metrics.perception import PERCEPTION_CHOICES
     from eval.open_loop import OPEN_LOOP_CHOICES
     from eval.runner import ensure_expert_logs, missing_expert_logs, plan_keys, run, work_list
-    from eval.provenance import claim_software, software
+    from eval.provenance import claim_scenarios, claim_software, software
     from eval.store import ResultsStore
     from eval.summary import write_summary
 
     policy_options = _prepare_run_dir(plan, out, args)
     packages = _check_software(plan, out)
+    fingerprints = _check_scenarios(plan, out)
     claim_software(out, packages)
+    claim_scenarios(out, fingerprints)
     store = ResultsStore(out)  # damaged episode files are moved aside and named on stderr as they are found
     executor, workers = _executor(args)
     start = time.perf_counter()
@@ -222,6 +242,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
             ensure_expert_logs(plan, executor, lambda r: bar.update(1))
             bar.close()
         claim_software(plan.expert_logs_dir, packages)
+        claim_scenarios(plan.expert_logs_dir, fingerprints)
     before = work_list(plan, store, args.keep_failed)
     total = len(before.done) + len(before.to_run) + len(before.waiting)
     missing = total - len(before.done)

@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 KEY_FIELDS = ("policy", "scenario", "seed", "agents")
 OPTIONS_FILE = "policy_options.json"
 SOFTWARE_FILE = "software.json"  # the package versions of the episodes (`eval.provenance`)
+SCENARIOS_FILE = "scenarios.json"  # the fingerprints of the episodes' scenarios (`eval.provenance`)
 DAMAGED_DIR = "damaged"
 _TEMP_NAME = re.compile(r"\.tmp(\d+)$")
 
@@ -202,12 +203,12 @@ def episode_file_count(run_dir: str | Path) -> int:
 
 
 def reset_run_dir(run_dir: str | Path) -> None:
-    """Remove a run directory's results (episodes, damaged ones included, summary, recorded options and
-    package versions).
+    """Remove a run directory's results (episodes, damaged ones included, summary, recorded options,
+    package versions and scenario fingerprints).
     Expert logs and recordings stay: they do not depend on the policies' options."""
     run_dir = Path(run_dir)
     shutil.rmtree(run_dir / "episodes", ignore_errors=True)
-    for name in ("summary.json", OPTIONS_FILE, SOFTWARE_FILE):
+    for name in ("summary.json", OPTIONS_FILE, SOFTWARE_FILE, SCENARIOS_FILE):
         (run_dir / name).unlink(missing_ok=True)
 
 

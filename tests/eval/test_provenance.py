@@ -69,3 +69,48 @@ def test_expert_logs_of_other_versions_are_refused_before_anything_runs(tmp_path
     err = capsys.readouterr().err
     assert f"{logs} holds results made with other package versions (libsumo 1.0 there" in err
     assert "remove that directory" in err and not (out / "episodes").exists()
+
+
+def test_scenario_fingerprints_follow_what_decides_the_episodes(tmp_path, monkeypatch):
+    import dataclasses
+    import shutil
+
+    import scenarios.sumo_params
+    from eval.provenance import scenario_fingerprint
+    from scenarios.catalog import get_scenario
+
+    merge = get_scenario("merge")
+    assert scenario_fingerprint(merge) == scenario_fingerprint(dataclasses.replace(merge, source="elsewhere.toml",
+                                                                                   description="other words"))
+    assert scenario_fingerprint(merge) != scenario_fingerprint(dataclasses.replace(merge, duration_s=11.0))
+    sumo = get_scenario("sumo-crossing")
+    busier = dict(sumo.params, max_vehicles=301)
+    assert scenario_fingerprint(sumo) != scenario_fingerprint(dataclasses.replace(sumo, params=busier))
+    # the network's sources are part of it: the same spec on a changed copy of its network differs
+    shutil.copytree(scenarios.sumo_params.NETWORKS_DIR / "urban_crossing", tmp_path / "urban_crossing")
+    monkeypatch.setattr(scenarios.sumo_params, "NETWORKS_DIR", tmp_path)
+    same = scenario_fingerprint(sumo)
+    nodes = tmp_path / "urban_crossing" / "street.nod.xml"
+    nodes.write_text(nodes.read_text().replace('radius="6.0"', 'radius="5.0"'))
+    assert scenario_fingerprint(sumo) != same
+
+
+def test_a_run_refuses_to_resume_onto_episodes_of_a_changed_scenario(tmp_path, capsys):
+    from eval.store import SCENARIOS_FILE
+
+    suite = tmp_path / "s.toml"
+    suite.write_text('[suite]\nname = "t"\nscenarios = ["merge"]\nseeds = [0]\n')
+    out = tmp_path / "run"
+    args = ["run", "--suite", str(suite), "--policy", "brake", "--out", str(out), "--workers", "1"]
+    assert main(args) == 0
+    record = out / SCENARIOS_FILE
+    fingerprints = json.loads(record.read_text())["scenarios"]
+    assert set(fingerprints) == {"merge"} and len(fingerprints["merge"]) == 64
+    assert main(args) == 0  # unchanged: resumes (nothing to run)
+    record.write_text(json.dumps({"scenarios": {"merge": "0" * 64}}))  # as if merge.toml had changed since
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "holds episodes of merge made before the scenario file or its network changed" in err and "--fresh" in err
+    assert main([*args, "--fresh"]) == 0
+    assert json.loads(record.read_text())["scenarios"] == fingerprints
