@@ -8,8 +8,9 @@ The backend's tick is what the closed-loop env pays per simulation tick: `set_eg
 
 Both loops run from the same reset state (same network, demand, seed and warm-up) on the 3 x 3
 signalised urban grid, with seeded random trips dense enough for about 50 and about 200 vehicles; or,
-with `--scenario`, on a shipped SUMO scenario (e.g. `sumo-crossing`: vehicles, cyclists and pedestrians),
-the ego holding its speed and heading as on the grid.
+with `--scenario`, on a shipped SUMO scenario (e.g. `sumo-berlin`: vehicles and pedestrians on a real map),
+the ego driven along its route by SUMO's own driver (the autopilot: no `moveToXY`), so that the scene around
+it is the one it meets on its way (holding its heading, it would leave a real map's road at the first bend).
 
     .venv/bin/python bench/bench_sumo.py [--ticks 500] [--seed 0] [--repeats 3] [--scenario NAME]
 """
@@ -58,7 +59,7 @@ def grid_spec(period_s: float, warmup_s: float, duration_s: float) -> ScenarioSp
     )
 
 
-def bench(spec: ScenarioSpec, ticks: int, seed: int) -> dict[str, float]:
+def bench(spec: ScenarioSpec, ticks: int, seed: int, autopilot: bool = False) -> dict[str, float]:
     backend = SumoBackend(spec)
     ls = libsumo()
     try:
@@ -75,12 +76,14 @@ def bench(spec: ScenarioSpec, ticks: int, seed: int) -> dict[str, float]:
 
         # the backend from the same reset state
         backend.reset(seed)
+        backend.set_ego_autopilot(autopilot)
         route = backend.route()
         builder = SceneBuilder(backend.static_map(), route, PERCEPTION_RANGE_M, POINTS_PER_ELEMENT)
         n_elements = n_agents = 0
         t0 = time.perf_counter()
         for k in range(ticks):
-            backend.set_ego_control(0.0, 0.0)  # the grid route is straight: hold speed and heading
+            if not autopilot:
+                backend.set_ego_control(0.0, 0.0)  # the grid route is straight: hold speed and heading
             backend.tick()
             ego = backend.ego_state()
             agents = backend.agents()
@@ -123,7 +126,7 @@ def main() -> None:
     print(f"{'vehicles':>9} {'persons':>8} {'raw steps/s':>12} {'backend ticks/s':>16} {'backend/raw':>12} "
           f"{'agents<51m':>11} {'map elems<51m':>14}")
     for spec in specs:
-        runs = [bench(spec, args.ticks, args.seed) for _ in range(args.repeats)]
+        runs = [bench(spec, args.ticks, args.seed, autopilot=bool(args.scenario)) for _ in range(args.repeats)]
         r = sorted(runs, key=lambda x: x["ours_ticks_per_s"] / x["raw_steps_per_s"])[len(runs) // 2]
         print(f"{r['vehicles']:9.0f} {r['persons']:8.0f} {r['raw_steps_per_s']:12.0f} {r['ours_ticks_per_s']:16.0f} "
               f"{r['ours_ticks_per_s'] / r['raw_steps_per_s']:12.2f} {r['agents_in_range']:11.1f} "
