@@ -114,6 +114,21 @@ class EgoStartParams:
     depart_speed_mps: float = 0.0
 
 
+PARKED_CLASSES = ("passenger", "delivery")  # a car or a van (SUMO's default size of that class)
+
+
+@dataclass(frozen=True)
+class ParkedVehicleParams:
+    """A vehicle standing at the kerb for the whole simulation (an agent of class STATIC): on `lane` of
+    `edge`, a lane only parked vehicles use (SUMO vClass `custom1`, no lane of the ego's map), its front
+    bumper `pos_m` along the edge."""
+
+    edge: str
+    pos_m: float
+    lane: int = 1  # SUMO's lane index (0 = rightmost; a sidewalk is one)
+    vehicle_class: str = "passenger"  # one of PARKED_CLASSES
+
+
 @dataclass(frozen=True)
 class PedestrianFlowParams:
     """One stream of pedestrians: Poisson departures at `persons_per_hour`, each walking from a point of
@@ -162,6 +177,7 @@ class SumoParams:
     ego_starts: tuple[EgoStartParams, ...] = ()
     flows: tuple[FlowParams, ...] = ()
     pedestrian_flows: tuple[PedestrianFlowParams, ...] = ()
+    parked_vehicles: tuple[ParkedVehicleParams, ...] = ()
     # Jaywalking: SUMO's junction model on the pedestrians' type (jmIgnoreFoeProb, every foe ignored at
     # whatever speed, and jmDriveAfterRedTime): the chance, per decision at a crossing, that a pedestrian
     # steps out regardless of approaching vehicles, and goes on red. 0: pedestrians keep the rules.
@@ -396,6 +412,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "begin_s": c.number,
         "end_s": c.number,
     }
+    parked_convert = {
+        "edge": c.edge,
+        "pos_m": c.number,
+        "lane": c.number,
+        "vehicle_class": lambda v, n: c.string(v, n, choices=PARKED_CLASSES),
+    }
     start_convert = {
         "route": c.edges,
         "depart_lane": c.number,
@@ -438,6 +460,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
             out.append(flow)
         return tuple(out)
 
+    def parked_vehicles(v: Any, name: str) -> tuple[ParkedVehicleParams, ...]:
+        if not isinstance(v, list):
+            c.fail(name, f"must be an array of tables ([[params.parked_vehicles]]), got {v!r}")
+        return tuple(ParkedVehicleParams(**c.table(t, f"{name}[{i}]", ParkedVehicleParams, ("edge", "pos_m"),
+                                                   parked_convert)) for i, t in enumerate(v))
+
     def ego_starts(v: Any, name: str) -> tuple[EgoStartParams, ...]:
         if not isinstance(v, list) or not v:
             c.fail(name, f"must be a non-empty array of tables ([[params.ego_starts]]), got {v!r}")
@@ -459,6 +487,7 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "ego_starts": ego_starts,
         "flows": flows,
         "pedestrian_flows": pedestrian_flows,
+        "parked_vehicles": parked_vehicles,
         "random_trips": random_trips,
     }
     if not isinstance(params, dict):
@@ -528,6 +557,9 @@ def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
             if not net.reachable(flow.from_edge, flow.to_edge):
                 c.fail(f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}' in network '{network}'")
         lane(flow.depart_lane, flow.route[0] if flow.route else flow.from_edge, f"{name}.depart_lane")
+    for i, parked in enumerate(params.parked_vehicles):
+        known(parked.edge, f"params.parked_vehicles[{i}].edge")
+        lane(parked.lane, parked.edge, f"params.parked_vehicles[{i}].lane")
     for i, walk in enumerate(params.pedestrian_flows):
         known(walk.from_edge, f"params.pedestrian_flows[{i}].from_edge")
         known(walk.to_edge, f"params.pedestrian_flows[{i}].to_edge")

@@ -44,6 +44,7 @@ from envs.sumo import convert
 from envs.sumo.demand import (
     EGO_ID,
     EGO_TYPE,
+    PARKED_PREFIX,
     DemandError,
     ego_route_id,
     random_trips_file,
@@ -344,7 +345,12 @@ class SumoBackend(AutopilotBackend):
         domain = ls.person if person else ls.vehicle
         agent_id = len(self._agent_ids)
         self._agent_ids[("p:" if person else "v:") + sumo_id] = agent_id
-        cls = AgentClass.PEDESTRIAN if person else _CLASS_OF_VCLASS.get(domain.getVehicleClass(sumo_id), AgentClass.VEHICLE)
+        if person:
+            cls = AgentClass.PEDESTRIAN
+        elif domain.getTypeID(sumo_id).startswith(PARKED_PREFIX):
+            cls = AgentClass.STATIC  # parked for good (`params.parked_vehicles`)
+        else:
+            cls = _CLASS_OF_VCLASS.get(domain.getVehicleClass(sumo_id), AgentClass.VEHICLE)
         static[sumo_id] = (agent_id, int(cls), domain.getLength(sumo_id), domain.getWidth(sumo_id))
         domain.subscribe(sumo_id, [ls.VAR_POSITION, ls.VAR_ANGLE, ls.VAR_SPEED])
 

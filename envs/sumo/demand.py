@@ -26,6 +26,10 @@ EGO_TYPE = "ego_type"
 EGO_ROUTE = "ego_route"  # the route of the ego's first start; ego_route_1, ... those of the others
 TRAFFIC_PREFIX = "traffic_"
 PEDESTRIAN_TYPE = "pedestrian_type"
+PARKED_PREFIX = "parked_"  # the type (and id) of a parked vehicle: the backend's STATIC agents
+PARKED_VCLASS = "custom1"  # a parking lane allows only this class
+_PARKED_SIZE_M = {"passenger": (5.0, 1.8), "delivery": (6.5, 2.16)}  # SUMO's default length, width per class
+_FOREVER_S = 1.0e7
 # A jaywalker ignores foes at any speed below this (m/s), i.e. all of them (SUMO's jmIgnoreFoeSpeed)
 _IGNORE_FOES_BELOW_MPS = 100.0
 _WALKS_SEED_OFFSET = 104729  # randomTrips.py seed of the walks: seed + this
@@ -69,6 +73,24 @@ def _pedestrian_flow_xml(i: int, walk: PedestrianFlowParams) -> str:
     )
 
 
+def _parked_xml(params: SumoParams) -> list[str]:
+    """Types and vehicles of the parked cars: each departs at t = 0 where it stands and stops there for good."""
+    lines = []
+    for cls in sorted({v.vehicle_class for v in params.parked_vehicles}):
+        length, width = _PARKED_SIZE_M[cls]
+        lines.append(f'    <vType id="{PARKED_PREFIX}{cls}" vClass="{PARKED_VCLASS}" length="{length:g}" '
+                     f'width="{width:g}" minGap="0.5" color="0.5,0.5,0.5"/>')  # parked bumper to bumper
+    for i, v in enumerate(params.parked_vehicles):
+        lines.append(
+            f'    <vehicle id="{PARKED_PREFIX}{i}" type="{PARKED_PREFIX}{v.vehicle_class}" depart="0" '
+            f'departLane="{v.lane}" departPos="{v.pos_m:.3f}" departSpeed="0">\n'
+            f"        <route edges={quoteattr(v.edge)}/>\n"
+            f'        <stop lane={quoteattr(f"{v.edge}_{v.lane}")} endPos="{v.pos_m:.3f}" duration="{_FOREVER_S:g}"/>\n'
+            "    </vehicle>"
+        )
+    return lines
+
+
 def _pedestrian_type_xml(params: SumoParams) -> str:
     attrs = f'id="{PEDESTRIAN_TYPE}" vClass="pedestrian"'
     if params.jaywalk_probability > 0.0:
@@ -94,6 +116,7 @@ def routes_xml(params: SumoParams) -> str:
         lines.append(f"    <route id={quoteattr(ego_route_id(k))} edges={quoteattr(' '.join(start.route))}/>")
     if params.pedestrian_flows:
         lines.append(_pedestrian_type_xml(params))
+    lines += _parked_xml(params)
     for i, flow in enumerate(params.flows):
         lines.append(_flow_xml(i, flow))
     for i, walk in enumerate(params.pedestrian_flows):

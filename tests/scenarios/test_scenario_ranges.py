@@ -7,7 +7,14 @@ import math
 import pytest
 
 from scenarios.highway_params import ALLOWED_CONFIG, EVENT_RANGES, HIGHWAY_ENV_DEFAULT_LANES_COUNT, HighwayParams
-from scenarios.sumo_params import EgoStartParams, FlowParams, PedestrianFlowParams, RandomTripsParams, SumoParams
+from scenarios.sumo_params import (
+    EgoStartParams,
+    FlowParams,
+    ParkedVehicleParams,
+    PedestrianFlowParams,
+    RandomTripsParams,
+    SumoParams,
+)
 from scenarios.spec import FIELD_RANGES, ScenarioSpec
 
 NUMERIC_TYPES = {"int", "float"}
@@ -25,6 +32,7 @@ DATACLASS_SECTIONS = [  # (dataclass, its section of FIELD_RANGES, the field pat
     (FlowParams, "sumo", "params.flows[]."),
     (PedestrianFlowParams, "sumo", "params.pedestrian_flows[]."),
     (EgoStartParams, "sumo", "params.ego_starts[]."),
+    (ParkedVehicleParams, "sumo", "params.parked_vehicles[]."),
     (RandomTripsParams, "sumo", "params.random_trips."),
 ]
 
