@@ -111,6 +111,10 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.ego_starts[].depart_lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
         "params.ego_starts[].depart_pos_m": FieldRange(0.0, 10_000.0, "m"),
         "params.ego_starts[].depart_speed_mps": FieldRange(0.0, 50.0, "m/s"),  # and at most ego_max_speed_mps
+        "params.step_out.depart_pos_m": FieldRange(0.0, 10_000.0, "m (along from_edge)"),
+        "params.step_out.arrival_pos_m": FieldRange(0.0, 10_000.0, "m (along to_edge)"),
+        "params.step_out.time_to_ego_s[]": FieldRange(0.1, 30.0, "s (the ego's distance over its speed)"),
+        "params.step_out.walking_speed_mps[]": FieldRange(0.1, 5.0, "m/s"),
         "params.parked_vehicles[].pos_m": FieldRange(0.0, 10_000.0, "m (front bumper along the edge)"),
         "params.parked_vehicles[].lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
         "params.pedestrian_flows[].persons_per_hour": FieldRange(1.0, 10_000.0, "persons/h"),

@@ -114,6 +114,29 @@ class EgoStartParams:
     depart_speed_mps: float = 0.0
 
 
+STEP_OUT_STREAM = 0x57E90  # the step-out's draws come from rng([seed, this]), apart from SUMO's own
+STEP_OUT_RANGES = ("time_to_ego_s", "walking_speed_mps")
+
+
+@dataclass(frozen=True)
+class StepOutParams:
+    """A scripted pedestrian (the occluded pedestrian): waits on `from_edge`'s sidewalk at `depart_pos_m`
+    and, once the ego's time to reach that point (straight-line distance from its front bumper over its
+    speed) falls to the drawn `time_to_ego_s`, walks towards `to_edge` at the drawn `walking_speed_mps`,
+    ignoring traffic. Each range is [low, high]; each seed draws uniformly from its own stream."""
+
+    from_edge: str
+    depart_pos_m: float
+    to_edge: str
+    arrival_pos_m: float
+    time_to_ego_s: tuple[float, float]
+    walking_speed_mps: tuple[float, float]
+
+    def draw(self, seed: int) -> dict[str, float]:
+        rng = np.random.default_rng([int(seed), STEP_OUT_STREAM])
+        return {name: float(rng.uniform(*getattr(self, name))) for name in STEP_OUT_RANGES}
+
+
 PARKED_CLASSES = ("passenger", "delivery")  # a car or a van (SUMO's default size of that class)
 
 
@@ -178,6 +201,7 @@ class SumoParams:
     flows: tuple[FlowParams, ...] = ()
     pedestrian_flows: tuple[PedestrianFlowParams, ...] = ()
     parked_vehicles: tuple[ParkedVehicleParams, ...] = ()
+    step_out: StepOutParams | None = None  # a pedestrian stepping out in front of the ego (a critical event)
     # Jaywalking: SUMO's junction model on the pedestrians' type (jmIgnoreFoeProb, every foe ignored at
     # whatever speed, and jmDriveAfterRedTime): the chance, per decision at a crossing, that a pedestrian
     # steps out regardless of approaching vehicles, and goes on red. 0: pedestrians keep the rules.
@@ -460,6 +484,21 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
             out.append(flow)
         return tuple(out)
 
+    def interval(v: Any, name: str) -> tuple[float, float]:
+        if not isinstance(v, list) or len(v) != 2:
+            c.fail(name, f"must be [low, high], got {v!r}")
+        low, high = (c.number(x, f"{name}[{k}]") for k, x in enumerate(v))
+        if low > high:
+            c.fail(name, f"low must not exceed high, got {v!r}")
+        return (float(low), float(high))
+
+    step_out_convert = {"from_edge": c.edge, "depart_pos_m": c.number, "to_edge": c.edge, "arrival_pos_m": c.number,
+                        **{k: interval for k in STEP_OUT_RANGES}}
+
+    def step_out(v: Any, name: str) -> StepOutParams:
+        required = ("from_edge", "depart_pos_m", "to_edge", "arrival_pos_m", *STEP_OUT_RANGES)
+        return StepOutParams(**c.table(v, name, StepOutParams, required, step_out_convert))
+
     def parked_vehicles(v: Any, name: str) -> tuple[ParkedVehicleParams, ...]:
         if not isinstance(v, list):
             c.fail(name, f"must be an array of tables ([[params.parked_vehicles]]), got {v!r}")
@@ -488,6 +527,7 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "flows": flows,
         "pedestrian_flows": pedestrian_flows,
         "parked_vehicles": parked_vehicles,
+        "step_out": step_out,
         "random_trips": random_trips,
     }
     if not isinstance(params, dict):
@@ -557,6 +597,9 @@ def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
             if not net.reachable(flow.from_edge, flow.to_edge):
                 c.fail(f"{name}.to_edge", f"no route from '{flow.from_edge}' to '{flow.to_edge}' in network '{network}'")
         lane(flow.depart_lane, flow.route[0] if flow.route else flow.from_edge, f"{name}.depart_lane")
+    if params.step_out is not None:
+        known(params.step_out.from_edge, "params.step_out.from_edge")
+        known(params.step_out.to_edge, "params.step_out.to_edge")
     for i, parked in enumerate(params.parked_vehicles):
         known(parked.edge, f"params.parked_vehicles[{i}].edge")
         lane(parked.lane, parked.edge, f"params.parked_vehicles[{i}].lane")

@@ -45,6 +45,8 @@ from envs.sumo.demand import (
     EGO_ID,
     EGO_TYPE,
     PARKED_PREFIX,
+    STEP_OUT_ID,
+    STEP_OUT_TYPE,
     DemandError,
     ego_route_id,
     random_trips_file,
@@ -81,6 +83,8 @@ _SIGNAL = {
 _RED_FOR_VIOLATION = frozenset("rRu")  # 's' allows passing after a stop, not checked here
 _PERMISSIVENESS = {TrafficLight.GREEN: 3, TrafficLight.YELLOW: 2, TrafficLight.RED: 1, TrafficLight.NONE: 0}
 
+STEP_OUT_ONSET_FIELDS = ("onset_at_s", "distance_at_onset_m", "ego_speed_at_onset_mps")
+_FOREVER_S = 1.0e7
 _CLASS_OF_VCLASS = {"pedestrian": AgentClass.PEDESTRIAN, "bicycle": AgentClass.CYCLIST}
 _INVALID_POS = -1e9  # libsumo reports -2^30 for vehicles not on the road (teleporting)
 
@@ -207,6 +211,12 @@ class SumoBackend(AutopilotBackend):
         self._sim_time_s = 0.0
         self._ego_default_modes = (31, 1621)
         self._reroute_pending = False
+        # the scripted step-out: this seed's draw, where the pedestrian waits, and what was measured at the onset
+        self._step_out_draw: dict[str, float] | None = None
+        self._step_out_xy: np.ndarray | None = None
+        self._step_out_goal_xy: np.ndarray | None = None
+        self._step_out_walked_m = 0.0
+        self._step_out_onset: dict[str, float] | None = None
 
     def set_traffic_enabled(self, enabled: bool) -> None:
         """Off: the next `reset` runs as usual (warm-up with traffic, ego insertion: the same start time,
@@ -264,6 +274,7 @@ class SumoBackend(AutopilotBackend):
             for _ in range(int(round(self.params.warmup_s / self.sim_dt_s))):
                 ls.simulationStep()
             self._insert_ego()
+            self._prepare_step_out(seed)
             self._subscribe_tls()
             self._start_time_s = self._sim_time_s = ls.simulation.getTime()
 
@@ -434,9 +445,55 @@ class SumoBackend(AutopilotBackend):
                 self._sync_from_sumo()
             else:
                 self._ego_lane = self._ego_sub()[ls.VAR_LANE_ID]
+            self._maybe_step_out()
             self._collided = any(EGO_ID in (c.collider, c.victim) for c in ls.simulation.getCollisions())
             self._ran_red = self._crossed_on_red(prev_lane, self._ego_lane, prev_tls)
             self._tls_state = self._read_tls()
+
+    def _prepare_step_out(self, seed: int) -> None:
+        """Draw the seed's step-out and find where its pedestrian waits (the start of its sidewalk stage)."""
+        event = self.params.step_out
+        if event is None:
+            return
+        self._step_out_draw = event.draw(seed)
+        ls = libsumo()
+        self._step_out_xy = np.array(ls.simulation.convert2D(event.from_edge, event.depart_pos_m, 0))
+        self._step_out_goal_xy = np.array(ls.simulation.convert2D(event.to_edge, event.arrival_pos_m, 0))
+
+    def _maybe_step_out(self) -> None:
+        """Start the step-out when the ego's time to reach the waiting pedestrian falls to the drawn value,
+        then walk the pedestrian straight to its goal (the start of `to_edge`'s sidewalk stage) at the drawn
+        speed, placed by the backend every tick (SUMO's own pedestrian model would stop at the kerb for an
+        approaching car: this one does not). Not in a replayed episode (traffic off): there the log plays it."""
+        if self._step_out_draw is None or not self._traffic:
+            return
+        if self._step_out_onset is not None:
+            self._walk_step_out()
+            return
+        s = self._state
+        front = np.array([s.x_m, s.y_m]) + 0.5 * self.params.ego_length_m * np.array([math.cos(s.yaw_rad),
+                                                                                    math.sin(s.yaw_rad)])
+        distance = float(np.linalg.norm(self._step_out_xy - front))
+        if s.speed_mps <= 0.1 or distance / s.speed_mps > self._step_out_draw["time_to_ego_s"]:
+            return
+        ls, event = libsumo(), self.params.step_out
+        ls.person.add(STEP_OUT_ID, event.from_edge, event.depart_pos_m, depart=-3, typeID=STEP_OUT_TYPE)
+        ls.person.appendWaitingStage(STEP_OUT_ID, _FOREVER_S)  # stands, but where the backend puts it
+        self._step_out_walked_m = 0.0
+        self._step_out_onset = {"onset_at_s": self._sim_time_s - self._start_time_s,
+                                "distance_at_onset_m": distance, "ego_speed_at_onset_mps": float(s.speed_mps)}
+
+    def _walk_step_out(self) -> None:
+        ls = libsumo()
+        if STEP_OUT_ID not in self._persons:  # enters the simulation at the step after its onset
+            return
+        way = self._step_out_goal_xy - self._step_out_xy
+        length = float(np.linalg.norm(way))
+        self._step_out_walked_m = min(length, self._step_out_walked_m + self._step_out_draw["walking_speed_mps"]
+                                      * self.sim_dt_s)
+        x, y = self._step_out_xy + way * (self._step_out_walked_m / length)
+        angle = float(convert.yaw_to_sumo_angle(math.atan2(way[1], way[0])))
+        ls.person.moveToXY(STEP_OUT_ID, "", float(x), float(y), angle, keepRoute=2)
 
     def _crossed_on_red(self, prev_lane: str, lane: str, tls_state: dict[str, str]) -> bool:
         if lane == prev_lane or prev_lane not in self._signal_links_from:
@@ -510,10 +567,15 @@ class SumoBackend(AutopilotBackend):
         return self._index.static_map()
 
     def scenario_parameters(self) -> dict:
-        """Which of the scenario's ego starts this episode drew, when it has several (else nothing)."""
-        if len(self._starts) == 1:
-            return {}
-        return {"ego_start": self._start_index, "ego_route": list(self._start.route)}
+        """Which of the scenario's ego starts this episode drew, when it has several; the step-out's draw and,
+        once it started, when, how far from the ego and at what ego speed (None before, and in replays)."""
+        out: dict = {}
+        if len(self._starts) > 1:
+            out.update(ego_start=self._start_index, ego_route=list(self._start.route))
+        if self._step_out_draw is not None:
+            out.update(self._step_out_draw)
+            out.update(self._step_out_onset or dict.fromkeys(STEP_OUT_ONSET_FIELDS))
+        return out
 
     def route(self) -> Route:
         return self._route

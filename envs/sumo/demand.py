@@ -26,6 +26,8 @@ EGO_TYPE = "ego_type"
 EGO_ROUTE = "ego_route"  # the route of the ego's first start; ego_route_1, ... those of the others
 TRAFFIC_PREFIX = "traffic_"
 PEDESTRIAN_TYPE = "pedestrian_type"
+STEP_OUT_ID = "step_out"  # the scripted pedestrian of `params.step_out`
+STEP_OUT_TYPE = "step_out_type"  # it ignores traffic: SUMO's junction model told to ignore every foe
 PARKED_PREFIX = "parked_"  # the type (and id) of a parked vehicle: the backend's STATIC agents
 PARKED_VCLASS = "custom1"  # a parking lane allows only this class
 _PARKED_SIZE_M = {"passenger": (5.0, 1.8), "delivery": (6.5, 2.16)}  # SUMO's default length, width per class
@@ -116,6 +118,9 @@ def routes_xml(params: SumoParams) -> str:
         lines.append(f"    <route id={quoteattr(ego_route_id(k))} edges={quoteattr(' '.join(start.route))}/>")
     if params.pedestrian_flows:
         lines.append(_pedestrian_type_xml(params))
+    if params.step_out is not None:
+        lines.append(f'    <vType id="{STEP_OUT_TYPE}" vClass="pedestrian" jmIgnoreFoeProb="1" '
+                     f'jmIgnoreFoeSpeed="{_IGNORE_FOES_BELOW_MPS:g}" jmDriveAfterRedTime="3600"/>')
     lines += _parked_xml(params)
     for i, flow in enumerate(params.flows):
         lines.append(_flow_xml(i, flow))

@@ -10,9 +10,11 @@ from scenarios.highway_params import ALLOWED_CONFIG, EVENT_RANGES, HIGHWAY_ENV_D
 from scenarios.sumo_params import (
     EgoStartParams,
     FlowParams,
+    STEP_OUT_RANGES,
     ParkedVehicleParams,
     PedestrianFlowParams,
     RandomTripsParams,
+    StepOutParams,
     SumoParams,
 )
 from scenarios.spec import FIELD_RANGES, ScenarioSpec
@@ -33,6 +35,7 @@ DATACLASS_SECTIONS = [  # (dataclass, its section of FIELD_RANGES, the field pat
     (PedestrianFlowParams, "sumo", "params.pedestrian_flows[]."),
     (EgoStartParams, "sumo", "params.ego_starts[]."),
     (ParkedVehicleParams, "sumo", "params.parked_vehicles[]."),
+    (StepOutParams, "sumo", "params.step_out."),
     (RandomTripsParams, "sumo", "params.random_trips."),
 ]
 
@@ -44,6 +47,7 @@ def _expected_keys() -> dict[str, set[str]]:
     for layout_keys in ALLOWED_CONFIG.values():
         keys["highway-env"] |= {f"params.config.{k}" for k, choices in layout_keys.items() if choices is None}
     keys["highway-env"] |= {f"params.event.{name}[]" for names in EVENT_RANGES.values() for name in names}
+    keys["sumo"] |= {f"params.step_out.{name}[]" for name in STEP_OUT_RANGES}
     keys["suite"] = {"suite.seeds[]"}
     return keys
 
