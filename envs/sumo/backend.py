@@ -44,6 +44,7 @@ from envs.sumo import convert
 from envs.sumo.demand import (
     EGO_ID,
     EGO_TYPE,
+    FOREVER_S,
     PARKED_PREFIX,
     STEP_OUT_ID,
     STEP_OUT_TYPE,
@@ -84,7 +85,6 @@ _RED_FOR_VIOLATION = frozenset("rRu")  # 's' allows passing after a stop, not ch
 _PERMISSIVENESS = {TrafficLight.GREEN: 3, TrafficLight.YELLOW: 2, TrafficLight.RED: 1, TrafficLight.NONE: 0}
 
 STEP_OUT_ONSET_FIELDS = ("onset_at_s", "distance_at_onset_m", "ego_speed_at_onset_mps")
-_FOREVER_S = 1.0e7
 _CLASS_OF_VCLASS = {"pedestrian": AgentClass.PEDESTRIAN, "bicycle": AgentClass.CYCLIST}
 _INVALID_POS = -1e9  # libsumo reports -2^30 for vehicles not on the road (teleporting)
 
@@ -478,7 +478,7 @@ class SumoBackend(AutopilotBackend):
             return
         ls, event = libsumo(), self.params.step_out
         ls.person.add(STEP_OUT_ID, event.from_edge, event.depart_pos_m, depart=-3, typeID=STEP_OUT_TYPE)
-        ls.person.appendWaitingStage(STEP_OUT_ID, _FOREVER_S)  # stands, but where the backend puts it
+        ls.person.appendWaitingStage(STEP_OUT_ID, FOREVER_S)  # stands, but where the backend puts it
         self._step_out_walked_m = 0.0
         self._step_out_onset = {"onset_at_s": self._sim_time_s - self._start_time_s,
                                 "distance_at_onset_m": distance, "ego_speed_at_onset_mps": float(s.speed_mps)}

@@ -31,7 +31,7 @@ STEP_OUT_TYPE = "step_out_type"  # it ignores traffic: SUMO's junction model tol
 PARKED_PREFIX = "parked_"  # the type (and id) of a parked vehicle: the backend's STATIC agents
 PARKED_VCLASS = "custom1"  # a parking lane allows only this class
 _PARKED_SIZE_M = {"passenger": (5.0, 1.8), "delivery": (6.5, 2.16)}  # SUMO's default length, width per class
-_FOREVER_S = 1.0e7
+FOREVER_S = 1.0e7  # the duration of a stop or a wait that lasts the whole simulation
 # A jaywalker ignores foes at any speed below this (m/s), i.e. all of them (SUMO's jmIgnoreFoeSpeed)
 _IGNORE_FOES_BELOW_MPS = 100.0
 _WALKS_SEED_OFFSET = 104729  # randomTrips.py seed of the walks: seed + this
@@ -87,17 +87,19 @@ def _parked_xml(params: SumoParams) -> list[str]:
             f'    <vehicle id="{PARKED_PREFIX}{i}" type="{PARKED_PREFIX}{v.vehicle_class}" depart="0" '
             f'departLane="{v.lane}" departPos="{v.pos_m:.3f}" departSpeed="0">\n'
             f"        <route edges={quoteattr(v.edge)}/>\n"
-            f'        <stop lane={quoteattr(f"{v.edge}_{v.lane}")} endPos="{v.pos_m:.3f}" duration="{_FOREVER_S:g}"/>\n'
+            f'        <stop lane={quoteattr(f"{v.edge}_{v.lane}")} endPos="{v.pos_m:.3f}" duration="{FOREVER_S:g}"/>\n'
             "    </vehicle>"
         )
     return lines
 
 
-def _pedestrian_type_xml(params: SumoParams) -> str:
-    attrs = f'id="{PEDESTRIAN_TYPE}" vClass="pedestrian"'
-    if params.jaywalk_probability > 0.0:
-        # jmDriveAfterRedTime: how long after the light turned red one still goes (-1 = never; huge = always)
-        attrs += (f' jmIgnoreFoeProb="{params.jaywalk_probability:.6g}" jmIgnoreFoeSpeed="{_IGNORE_FOES_BELOW_MPS:g}"'
+def _pedestrian_type_xml(type_id: str, ignore_traffic_probability: float) -> str:
+    """A pedestrian type that, with the given probability per decision, ignores approaching vehicles (at
+    any speed) and red lights: SUMO's junction model (jmDriveAfterRedTime is how long after the light
+    turned red one still goes)."""
+    attrs = f'id="{type_id}" vClass="pedestrian"'
+    if ignore_traffic_probability > 0.0:
+        attrs += (f' jmIgnoreFoeProb="{ignore_traffic_probability:.6g}" jmIgnoreFoeSpeed="{_IGNORE_FOES_BELOW_MPS:g}"'
                   ' jmDriveAfterRedTime="3600"')
     return f"    <vType {attrs}/>"
 
@@ -117,10 +119,9 @@ def routes_xml(params: SumoParams) -> str:
     for k, start in enumerate(params.starts()):
         lines.append(f"    <route id={quoteattr(ego_route_id(k))} edges={quoteattr(' '.join(start.route))}/>")
     if params.pedestrian_flows:
-        lines.append(_pedestrian_type_xml(params))
+        lines.append(_pedestrian_type_xml(PEDESTRIAN_TYPE, params.jaywalk_probability))
     if params.step_out is not None:
-        lines.append(f'    <vType id="{STEP_OUT_TYPE}" vClass="pedestrian" jmIgnoreFoeProb="1" '
-                     f'jmIgnoreFoeSpeed="{_IGNORE_FOES_BELOW_MPS:g}" jmDriveAfterRedTime="3600"/>')
+        lines.append(_pedestrian_type_xml(STEP_OUT_TYPE, 1.0))
     lines += _parked_xml(params)
     for i, flow in enumerate(params.flows):
         lines.append(_flow_xml(i, flow))
