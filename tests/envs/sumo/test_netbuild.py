@@ -11,7 +11,8 @@ from envs.sumo.netmap import net_index
 from scenarios.sumo_params import NETWORKS_DIR, available_networks
 from envs.scene import MapElementType
 
-NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid", "urban_crossing", "kerb_street"]
+NETWORKS = ["highway_merge", "intersection4", "roundabout", "urban_grid", "urban_crossing", "kerb_street",
+            "permissive_cross"]
 REAL_MAPS = ["berlin_adlershof", "a10_motorway", "spreewaldring_osm"]  # from the eclipse-sumo package
 
 # A street of three OpenStreetMap nodes in Berlin, about 140 m west to east, two-way, and a side road.
