@@ -165,21 +165,27 @@ def _prepare_run_dir(plan, out: Path, args: argparse.Namespace) -> dict[str, dic
     return options
 
 
+def _refuse_mixing(plan, out: Path, conflict) -> None:
+    """Raise `UsageError` if `conflict(directory)` (a line, or None) finds a reason in `out` or in the plan's
+    expert logs; expert logs outlive --fresh, so they are named to be removed."""
+    found = conflict(out)
+    if found:
+        raise UsageError(f"{found}; pass --fresh to start it over, or choose another --out")
+    if plan.needs_expert_logs:
+        found = conflict(plan.expert_logs_dir)
+        if found:
+            raise UsageError(f"{found}; remove that directory (its expert logs are then recorded again), "
+                             "or pass another --expert-logs")
+
+
 def _check_software(plan, out: Path) -> dict[str, str]:
     """Refuse a run that would mix results of other package versions into `out` or into its expert logs
     (`eval.provenance`), before anything runs; returns this run's package versions. Checked after
-    --fresh has emptied `out`; expert logs outlive --fresh, so they are named to be removed."""
+    --fresh has emptied `out`."""
     from eval.provenance import package_versions, software_conflict
 
     packages = package_versions()
-    conflict = software_conflict(out, packages)
-    if conflict:
-        raise UsageError(f"{conflict}; pass --fresh to start it over, or choose another --out")
-    if plan.needs_expert_logs:
-        conflict = software_conflict(plan.expert_logs_dir, packages)
-        if conflict:
-            raise UsageError(f"{conflict}; remove that directory (its expert logs are then recorded again), "
-                             "or pass another --expert-logs")
+    _refuse_mixing(plan, out, lambda directory: software_conflict(directory, packages))
     return packages
 
 
@@ -190,14 +196,7 @@ def _check_scenarios(plan, out: Path) -> dict[str, str]:
     from scenarios.catalog import get_scenario
 
     fingerprints = {name: scenario_fingerprint(get_scenario(name)) for name in plan.scenarios}
-    conflict = scenarios_conflict(out, fingerprints)
-    if conflict:
-        raise UsageError(f"{conflict}; pass --fresh to start it over, or choose another --out")
-    if plan.needs_expert_logs:
-        conflict = scenarios_conflict(plan.expert_logs_dir, fingerprints)
-        if conflict:
-            raise UsageError(f"{conflict}; remove that directory (its expert logs are then recorded again), "
-                             "or pass another --expert-logs")
+    _refuse_mixing(plan, out, lambda directory: scenarios_conflict(directory, fingerprints))
     return fingerprints
 
 

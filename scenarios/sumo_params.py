@@ -401,6 +401,14 @@ class _Checker:
                 self.fail(f"{name}.{field_name}", "is required")
         return {k: convert[k](v, f"{name}.{k}") for k, v in value.items()}
 
+    def tables(self, value: Any, name: str, cls: type, required: tuple[str, ...], convert: dict,
+               non_empty: bool = False) -> list[tuple[str, dict]]:
+        """An array of tables (`[[name]]`): (each table's field name, its checked fields), in order."""
+        if not isinstance(value, list) or (non_empty and not value):
+            kind = "a non-empty array" if non_empty else "an array"
+            self.fail(name, f"must be {kind} of tables ([[{name}]]), got {value!r}")
+        return [(f"{name}[{i}]", self.table(t, f"{name}[{i}]", cls, required, convert)) for i, t in enumerate(value)]
+
 
 def _parse(params: dict[str, Any], source: str) -> SumoParams:
     c = _Checker(source)
@@ -452,12 +460,8 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
                      "pedestrian_period_s": c.number, "pedestrian_max_distance_m": c.number}
 
     def flows(v: Any, name: str) -> tuple[FlowParams, ...]:
-        if not isinstance(v, list):
-            c.fail(name, f"must be an array of tables ([[params.flows]]), got {v!r}")
         out = []
-        for i, table in enumerate(v):
-            fname = f"{name}[{i}]"
-            kw = c.table(table, fname, FlowParams, ("vehicles_per_hour",), flow_convert)
+        for fname, kw in c.tables(v, name, FlowParams, ("vehicles_per_hour",), flow_convert):
             has_route = "route" in kw
             has_od = "from_edge" in kw or "to_edge" in kw
             if has_route == has_od:
@@ -471,13 +475,9 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         return tuple(out)
 
     def pedestrian_flows(v: Any, name: str) -> tuple[PedestrianFlowParams, ...]:
-        if not isinstance(v, list):
-            c.fail(name, f"must be an array of tables ([[params.pedestrian_flows]]), got {v!r}")
         out = []
-        for i, table in enumerate(v):
-            fname = f"{name}[{i}]"
-            kw = c.table(table, fname, PedestrianFlowParams, ("persons_per_hour", "from_edge", "to_edge"),
-                         pedestrian_convert)
+        required = ("persons_per_hour", "from_edge", "to_edge")
+        for fname, kw in c.tables(v, name, PedestrianFlowParams, required, pedestrian_convert):
             flow = PedestrianFlowParams(**kw)
             if flow.end_s <= flow.begin_s:
                 c.fail(f"{fname}.end_s", f"must be > begin_s ({flow.begin_s}), got {flow.end_s}")
@@ -500,16 +500,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         return StepOutParams(**c.table(v, name, StepOutParams, required, step_out_convert))
 
     def parked_vehicles(v: Any, name: str) -> tuple[ParkedVehicleParams, ...]:
-        if not isinstance(v, list):
-            c.fail(name, f"must be an array of tables ([[params.parked_vehicles]]), got {v!r}")
-        return tuple(ParkedVehicleParams(**c.table(t, f"{name}[{i}]", ParkedVehicleParams, ("edge", "pos_m"),
-                                                   parked_convert)) for i, t in enumerate(v))
+        return tuple(ParkedVehicleParams(**kw)
+                     for _, kw in c.tables(v, name, ParkedVehicleParams, ("edge", "pos_m"), parked_convert))
 
     def ego_starts(v: Any, name: str) -> tuple[EgoStartParams, ...]:
-        if not isinstance(v, list) or not v:
-            c.fail(name, f"must be a non-empty array of tables ([[params.ego_starts]]), got {v!r}")
-        return tuple(EgoStartParams(**c.table(t, f"{name}[{i}]", EgoStartParams, ("route",), start_convert))
-                     for i, t in enumerate(v))
+        return tuple(EgoStartParams(**kw)
+                     for _, kw in c.tables(v, name, EgoStartParams, ("route",), start_convert, non_empty=True))
 
     def random_trips(v: Any, name: str) -> RandomTripsParams:
         return RandomTripsParams(**c.table(v, name, RandomTripsParams, ("period_s",), trips_convert))

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import shapely
 
+from envs.observation import AGENT_FEATURES
 from envs.scene import AgentClass
 from scenarios.catalog import get_scenario
 from scenarios.spec import ScenarioError, ScenarioSpec
@@ -40,7 +41,7 @@ def test_parked_cars_are_static_agents_that_never_move():
                 assert cls == AgentClass.STATIC and np.array_equal(box, ids[int(agent_id)])  # never moved
         # the observation carries them as STATIC (class_id 3)
         valid = obs["agents_mask"].astype(bool)
-        assert (obs["agents"][valid, 7] == int(AgentClass.STATIC)).any()
+        assert (obs["agents"][valid, AGENT_FEATURES.index("class_id")] == int(AgentClass.STATIC)).any()
     finally:
         env.close()
 

@@ -4,13 +4,14 @@ classes in the scene and the observation, jaywalking, and a pedestrian collision
 import numpy as np
 import pytest
 
+from envs.observation import AGENT_FEATURES
 from envs.scene import AgentClass
 from scenarios.catalog import get_scenario
 from scenarios.spec import ScenarioSpec
 
 pytest.importorskip("gymnasium")
 
-CLASS_COLUMN = 7  # envs.observation.AGENT_FEATURES: ..., "class_id"
+CLASS_COLUMN = AGENT_FEATURES.index("class_id")
 
 
 def street(duration_s=20.0, **params) -> ScenarioSpec:
