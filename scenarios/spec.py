@@ -117,6 +117,8 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.step_out.walking_speed_mps[]": FieldRange(0.1, 5.0, "m/s"),
         "params.parked_vehicles[].pos_m": FieldRange(0.0, 10_000.0, "m (front bumper along the edge)"),
         "params.parked_vehicles[].lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
+        "params.red_light_queues[].lane": FieldRange(0, 7, "(lane index, 0 = rightmost)", integer=True),
+        "params.red_light_queues[].vehicles": FieldRange(1, 30, "(vehicles in the queue)", integer=True),
         "params.pedestrian_flows[].persons_per_hour": FieldRange(1.0, 10_000.0, "persons/h"),
         "params.pedestrian_flows[].depart_pos_m": FieldRange(0.0, 10_000.0, "m (along from_edge)"),
         "params.pedestrian_flows[].arrival_pos_m": FieldRange(0.0, 10_000.0, "m (along to_edge)"),

@@ -153,6 +153,20 @@ class ParkedVehicleParams:
 
 
 @dataclass(frozen=True)
+class RedLightQueueParams:
+    """Vehicles standing bumper to bumper before the stop line of a signalised lane for the whole
+    simulation (agents of class STATIC): `vehicles` of them on `lane` of `edge`, the first one's front
+    bumper 1 m before the lane's end. They are held by a SUMO stop, not by the light: a queue at a light
+    that stays red through the episode (a turn arrow that does not come, a blocked turn lane), so they
+    never move, and traffic routed onto that lane queues behind them."""
+
+    edge: str
+    lane: int  # SUMO's lane index (0 = rightmost); its lane must end at a traffic light
+    vehicles: int
+    vehicle_class: str = "passenger"  # one of PARKED_CLASSES
+
+
+@dataclass(frozen=True)
 class PedestrianFlowParams:
     """One stream of pedestrians: Poisson departures at `persons_per_hour`, each walking from a point of
     `from_edge`'s sidewalk to a point of `to_edge`'s (SUMO's pedestrian router picks the crossings)."""
@@ -194,6 +208,10 @@ class SumoParams:
     max_vehicles: int = 400  # cap on vehicles in the network (SUMO --max-num-vehicles, ego included)
     time_to_teleport_s: float = -1.0  # SUMO --time-to-teleport; negative: jammed vehicles never teleport
     speed_dev: float = 0.1  # spread of the traffic's desired speed around the limit (SUMO speedDev)
+    # False: the traffic changes lanes only where its route needs it (SUMO lcSpeedGain = lcKeepRight = 0),
+    # never to overtake or keep right. Lane changes last 2 s (`--lanechange.duration`), and SUMO's pose of a
+    # car that changes lanes in a crawling queue stands across both lanes at up to 40 degrees.
+    traffic_tactical_lane_changes: bool = True
     randomize_signal_offsets: bool = True  # start each traffic light at a seeded random point of its cycle
     # Instead of ego_route and ego_depart_*: starts to draw from, one per episode by its seed (a real map's
     # routes through the junctions that matter).
@@ -201,6 +219,7 @@ class SumoParams:
     flows: tuple[FlowParams, ...] = ()
     pedestrian_flows: tuple[PedestrianFlowParams, ...] = ()
     parked_vehicles: tuple[ParkedVehicleParams, ...] = ()
+    red_light_queues: tuple[RedLightQueueParams, ...] = ()
     step_out: StepOutParams | None = None  # a pedestrian stepping out in front of the ego (a critical event)
     # Jaywalking: SUMO's junction model on the pedestrians' type (jmIgnoreFoeProb, every foe ignored at
     # whatever speed, and jmDriveAfterRedTime): the chance, per decision at a crossing, that a pedestrian
@@ -450,6 +469,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         "lane": c.number,
         "vehicle_class": lambda v, n: c.string(v, n, choices=PARKED_CLASSES),
     }
+    queue_convert = {
+        "edge": c.edge,
+        "lane": c.number,
+        "vehicles": c.number,
+        "vehicle_class": lambda v, n: c.string(v, n, choices=PARKED_CLASSES),
+    }
     start_convert = {
         "route": c.edges,
         "depart_lane": c.number,
@@ -503,6 +528,10 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
         return tuple(ParkedVehicleParams(**kw)
                      for _, kw in c.tables(v, name, ParkedVehicleParams, ("edge", "pos_m"), parked_convert))
 
+    def red_light_queues(v: Any, name: str) -> tuple[RedLightQueueParams, ...]:
+        return tuple(RedLightQueueParams(**kw) for _, kw in
+                     c.tables(v, name, RedLightQueueParams, ("edge", "lane", "vehicles"), queue_convert))
+
     def ego_starts(v: Any, name: str) -> tuple[EgoStartParams, ...]:
         return tuple(EgoStartParams(**kw)
                      for _, kw in c.tables(v, name, EgoStartParams, ("route",), start_convert, non_empty=True))
@@ -519,10 +548,12 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
                                        "ego_insert_timeout_s", "max_vehicles", "time_to_teleport_s", "speed_dev",
                                        "jaywalk_probability")},
         "randomize_signal_offsets": c.boolean,
+        "traffic_tactical_lane_changes": c.boolean,
         "ego_starts": ego_starts,
         "flows": flows,
         "pedestrian_flows": pedestrian_flows,
         "parked_vehicles": parked_vehicles,
+        "red_light_queues": red_light_queues,
         "step_out": step_out,
         "random_trips": random_trips,
     }
@@ -599,6 +630,9 @@ def _check_edges(c: _Checker, params: SumoParams, net: SourceNetwork) -> None:
     for i, parked in enumerate(params.parked_vehicles):
         known(parked.edge, f"params.parked_vehicles[{i}].edge")
         lane(parked.lane, parked.edge, f"params.parked_vehicles[{i}].lane")
+    for i, queue in enumerate(params.red_light_queues):
+        known(queue.edge, f"params.red_light_queues[{i}].edge")
+        lane(queue.lane, queue.edge, f"params.red_light_queues[{i}].lane")
     for i, walk in enumerate(params.pedestrian_flows):
         known(walk.from_edge, f"params.pedestrian_flows[{i}].from_edge")
         known(walk.to_edge, f"params.pedestrian_flows[{i}].to_edge")

@@ -46,6 +46,9 @@ from envs.sumo.demand import (
     EGO_TYPE,
     FOREVER_S,
     PARKED_PREFIX,
+    PARKED_SIZE_M,
+    QUEUED_PREFIX,
+    queue_positions_m,
     STEP_OUT_ID,
     STEP_OUT_TYPE,
     DemandError,
@@ -151,7 +154,12 @@ class SumoBackend(AutopilotBackend):
             return
         self._workdir = Path(tempfile.mkdtemp(prefix="sparsead-sumo-"))
         self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._workdir), True)
-        self._routes_file = write_routes_file(self.params, self._workdir / "episode.rou.xml")
+        self._routes_file = write_routes_file(self.params, self._workdir / "episode.rou.xml", self._lane_length_m)
+
+    def _lane_length_m(self, edge: str, index: int) -> float:
+        """Length of lane `index` (SUMO's) of `edge` along its shape."""
+        lane = next(l for l in self._index.edge_lanes[edge] if self._index.lanes[l].index == index)
+        return float(np.linalg.norm(np.diff(self._index.lanes[lane].shape_xy_m, axis=0), axis=1).sum())
 
     # --------------------------------------------------------------------------- validation
 
@@ -188,6 +196,20 @@ class SumoBackend(AutopilotBackend):
                 first = flow.route[0] if flow.route else flow.from_edge
                 if flow.depart_lane >= idx.edge_lane_count[first]:
                     raise ScenarioError(src, f"{name}.depart_lane", f"edge '{first}' has {idx.edge_lane_count[first]} lane(s)")
+        signalised_from = {link.from_lane for link in idx.signalised_links()}
+        for i, queue in enumerate(p.red_light_queues):
+            name = f"params.red_light_queues[{i}]"
+            lane = idx.car_lane(queue.edge, queue.lane)
+            if lane is None:
+                raise ScenarioError(src, f"{name}.lane", f"edge '{queue.edge}' has no lane {queue.lane} that cars may use")
+            if lane not in signalised_from:
+                raise ScenarioError(src, f"{name}.lane", f"lane '{lane}' does not end at a traffic light")
+            if any((q.edge, q.lane) == (queue.edge, queue.lane) for q in p.red_light_queues[:i]):
+                raise ScenarioError(src, f"{name}.lane", f"another queue stands on lane '{lane}' (one per lane)")
+            last = queue_positions_m(queue, self._lane_length_m(queue.edge, queue.lane))[-1]
+            if last < PARKED_SIZE_M[queue.vehicle_class][0]:
+                raise ScenarioError(src, f"{name}.vehicles", f"{queue.vehicles} vehicles do not fit on lane '{lane}' "
+                                    f"({self._lane_length_m(queue.edge, queue.lane):.1f} m)")
 
     # ------------------------------------------------------------------------------ episode
 
@@ -358,8 +380,8 @@ class SumoBackend(AutopilotBackend):
         self._agent_ids[("p:" if person else "v:") + sumo_id] = agent_id
         if person:
             cls = AgentClass.PEDESTRIAN
-        elif domain.getTypeID(sumo_id).startswith(PARKED_PREFIX):
-            cls = AgentClass.STATIC  # parked for good (`params.parked_vehicles`)
+        elif domain.getTypeID(sumo_id).startswith((PARKED_PREFIX, QUEUED_PREFIX)):
+            cls = AgentClass.STATIC  # standing for good (`params.parked_vehicles`, `params.red_light_queues`)
         else:
             cls = _CLASS_OF_VCLASS.get(domain.getVehicleClass(sumo_id), AgentClass.VEHICLE)
         static[sumo_id] = (agent_id, int(cls), domain.getLength(sumo_id), domain.getWidth(sumo_id))

@@ -1,6 +1,7 @@
 """Traffic demand files for one episode.
 
-* `write_routes_file`: the vehicle types, the ego's type and route, and the spec's flows. Flows depart
+* `write_routes_file`: the vehicle types, the ego's type and route, the spec's flows, walkers, parked
+  vehicles and red-light queues. Flows depart
   as a Poisson process (`period="exp(rate)"`), so *when* vehicles appear is drawn from SUMO's
   `--seed` (as are their desired speeds): the file itself does not depend on the seed.
 * `random_trips_file`: `randomTrips.py --seed <seed>` routed by duarouter; cached per network,
@@ -16,10 +17,11 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Callable
 from xml.sax.saxutils import quoteattr
 
 from envs.sumo.netbuild import BuiltNetwork, cache_root, sumo_home, tool_env
-from scenarios.sumo_params import FlowParams, PedestrianFlowParams, SumoParams
+from scenarios.sumo_params import FlowParams, PedestrianFlowParams, RedLightQueueParams, SumoParams
 
 EGO_ID = "ego"
 EGO_TYPE = "ego_type"
@@ -30,7 +32,10 @@ STEP_OUT_ID = "step_out"  # the scripted pedestrian of `params.step_out`
 STEP_OUT_TYPE = "step_out_type"  # it ignores traffic: SUMO's junction model told to ignore every foe
 PARKED_PREFIX = "parked_"  # the type (and id) of a parked vehicle: the backend's STATIC agents
 PARKED_VCLASS = "custom1"  # a parking lane allows only this class
-_PARKED_SIZE_M = {"passenger": (5.0, 1.8), "delivery": (6.5, 2.16)}  # SUMO's default length, width per class
+QUEUED_PREFIX = "queued_"  # the type (and id) of a vehicle of a red-light queue: STATIC agents too
+QUEUE_STOP_LINE_GAP_M = 1.0  # a queue's first vehicle stands this far before the stop line (front bumper)
+QUEUE_MIN_GAP_M = 2.5  # bumper to bumper within a standing queue (SUMO's default minGap)
+PARKED_SIZE_M = {"passenger": (5.0, 1.8), "delivery": (6.5, 2.16)}  # SUMO's default length, width per class
 FOREVER_S = 1.0e7  # the duration of a stop or a wait that lasts the whole simulation
 # A jaywalker ignores foes at any speed below this (m/s), i.e. all of them (SUMO's jmIgnoreFoeSpeed)
 _IGNORE_FOES_BELOW_MPS = 100.0
@@ -79,7 +84,7 @@ def _parked_xml(params: SumoParams) -> list[str]:
     """Types and vehicles of the parked cars: each departs at t = 0 where it stands and stops there for good."""
     lines = []
     for cls in sorted({v.vehicle_class for v in params.parked_vehicles}):
-        length, width = _PARKED_SIZE_M[cls]
+        length, width = PARKED_SIZE_M[cls]
         lines.append(f'    <vType id="{PARKED_PREFIX}{cls}" vClass="{PARKED_VCLASS}" length="{length:g}" '
                      f'width="{width:g}" minGap="0.5" color="0.5,0.5,0.5"/>')  # parked bumper to bumper
     for i, v in enumerate(params.parked_vehicles):
@@ -90,6 +95,34 @@ def _parked_xml(params: SumoParams) -> list[str]:
             f'        <stop lane={quoteattr(f"{v.edge}_{v.lane}")} endPos="{v.pos_m:.3f}" duration="{FOREVER_S:g}"/>\n'
             "    </vehicle>"
         )
+    return lines
+
+
+def queue_positions_m(queue: RedLightQueueParams, lane_length_m: float) -> list[float]:
+    """Front bumper positions along the lane of a red-light queue's vehicles, the first nearest the stop line."""
+    length, _ = PARKED_SIZE_M[queue.vehicle_class]
+    first = lane_length_m - QUEUE_STOP_LINE_GAP_M
+    return [first - k * (length + QUEUE_MIN_GAP_M) for k in range(queue.vehicles)]
+
+
+def _queue_xml(params: SumoParams, lane_length_m: Callable[[str, int], float]) -> list[str]:
+    """Types and vehicles of the red-light queues: each departs at t = 0 where it stands (its class's own
+    lane, not a parking lane) and stops there for good."""
+    lines = []
+    for cls in sorted({q.vehicle_class for q in params.red_light_queues}):
+        length, width = PARKED_SIZE_M[cls]
+        lines.append(f'    <vType id="{QUEUED_PREFIX}{cls}" vClass="{cls}" length="{length:g}" width="{width:g}" '
+                     f'minGap="{QUEUE_MIN_GAP_M:g}" color="0.6,0.3,0.3"/>')
+    for i, queue in enumerate(params.red_light_queues):
+        lane_id = f"{queue.edge}_{queue.lane}"
+        for k, pos in enumerate(queue_positions_m(queue, lane_length_m(queue.edge, queue.lane))):
+            lines.append(
+                f'    <vehicle id="{QUEUED_PREFIX}{i}_{k}" type="{QUEUED_PREFIX}{queue.vehicle_class}" depart="0" '
+                f'departLane="{queue.lane}" departPos="{pos:.3f}" departSpeed="0">\n'
+                f"        <route edges={quoteattr(queue.edge)}/>\n"
+                f'        <stop lane={quoteattr(lane_id)} endPos="{pos:.3f}" duration="{FOREVER_S:g}"/>\n'
+                "    </vehicle>"
+            )
     return lines
 
 
@@ -104,11 +137,13 @@ def _pedestrian_type_xml(type_id: str, ignore_traffic_probability: float) -> str
     return f"    <vType {attrs}/>"
 
 
-def routes_xml(params: SumoParams) -> str:
+def routes_xml(params: SumoParams, lane_length_m: Callable[[str, int], float] | None = None) -> str:
+    """The routes file; `lane_length_m(edge, SUMO lane index)` places the red-light queues (needed with any)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     classes = sorted({f.vehicle_class for f in params.flows} | {"passenger"})
     for cls in classes:
-        lines.append(f'    <vType id="{TRAFFIC_PREFIX}{cls}" vClass="{cls}" speedDev="{params.speed_dev:.6g}"/>')
+        strategic_only = "" if params.traffic_tactical_lane_changes else ' lcSpeedGain="0" lcKeepRight="0"'
+        lines.append(f'    <vType id="{TRAFFIC_PREFIX}{cls}" vClass="{cls}" speedDev="{params.speed_dev:.6g}"{strategic_only}/>')
     lines.append(
         f'    <vType id="{EGO_TYPE}" vClass="passenger" length="{params.ego_length_m:.6g}" '
         f'width="{params.ego_width_m:.6g}" maxSpeed="{params.ego_max_speed_mps:.6g}" speedDev="0" '
@@ -123,6 +158,10 @@ def routes_xml(params: SumoParams) -> str:
     if params.step_out is not None:
         lines.append(_pedestrian_type_xml(STEP_OUT_TYPE, 1.0))
     lines += _parked_xml(params)
+    if params.red_light_queues:
+        if lane_length_m is None:
+            raise ValueError("red-light queues need the network's lane lengths (lane_length_m)")
+        lines += _queue_xml(params, lane_length_m)
     for i, flow in enumerate(params.flows):
         lines.append(_flow_xml(i, flow))
     for i, walk in enumerate(params.pedestrian_flows):
@@ -131,8 +170,9 @@ def routes_xml(params: SumoParams) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_routes_file(params: SumoParams, path: Path) -> Path:
-    path.write_text(routes_xml(params))
+def write_routes_file(params: SumoParams, path: Path,
+                      lane_length_m: Callable[[str, int], float] | None = None) -> Path:
+    path.write_text(routes_xml(params, lane_length_m))
     return path
 
 

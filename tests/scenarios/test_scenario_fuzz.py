@@ -19,7 +19,7 @@ from scenarios.spec import FIELD_RANGES, ScenarioError, field_range, load_scenar
 BASES = {path: tomllib.loads(path.read_text()) for path in scenario_files()}
 FILES_BY_SIMULATOR = {sim: sorted(p for p, d in BASES.items() if d["scenario"]["simulator"] == sim)
                       for sim in ("highway-env", "sumo")}
-BOOLEAN_FIELDS = {"params.randomize_signal_offsets"}
+BOOLEAN_FIELDS = {"params.randomize_signal_offsets", "params.traffic_tactical_lane_changes"}
 EXAMPLES_PER_SIMULATOR = 300
 FUZZ_SETTINGS = settings(max_examples=EXAMPLES_PER_SIMULATOR, deadline=None, derandomize=True, database=None,
                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

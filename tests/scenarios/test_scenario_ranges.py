@@ -12,6 +12,7 @@ from scenarios.sumo_params import (
     FlowParams,
     STEP_OUT_RANGES,
     ParkedVehicleParams,
+    RedLightQueueParams,
     PedestrianFlowParams,
     RandomTripsParams,
     StepOutParams,
@@ -35,6 +36,7 @@ DATACLASS_SECTIONS = [  # (dataclass, its section of FIELD_RANGES, the field pat
     (PedestrianFlowParams, "sumo", "params.pedestrian_flows[]."),
     (EgoStartParams, "sumo", "params.ego_starts[]."),
     (ParkedVehicleParams, "sumo", "params.parked_vehicles[]."),
+    (RedLightQueueParams, "sumo", "params.red_light_queues[]."),
     (StepOutParams, "sumo", "params.step_out."),
     (RandomTripsParams, "sumo", "params.random_trips."),
 ]
