@@ -104,6 +104,7 @@ FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
         "params.time_to_teleport_s": FieldRange(-1.0, 3600.0, "s (negative: never teleport)"),
         "params.speed_dev": FieldRange(0.0, 1.0, "(fraction of the speed limit)"),
         "params.flows[].vehicles_per_hour": FieldRange(1.0, 10_000.0, "vehicles/h"),
+        "params.flows[].vehicles_per_hour[]": FieldRange(1.0, 10_000.0, "vehicles/h (a range drawn per seed)"),
         "params.flows[].depart_lane": FieldRange(0, 7, "(lane index)", integer=True),
         "params.flows[].depart_speed": FieldRange(0.0, 50.0, "m/s"),
         "params.flows[].begin_s": FieldRange(0.0, 36_000.0, "s"),

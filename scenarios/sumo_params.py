@@ -93,7 +93,8 @@ def available_networks() -> list[str]:
 class FlowParams:
     """One stream of vehicles: Poisson departures at `vehicles_per_hour` on a route."""
 
-    vehicles_per_hour: float
+    # Poisson rate; or [low, high]: each seed draws its rate uniformly from its own stream (FLOW_RATE_STREAM)
+    vehicles_per_hour: float | tuple[float, float]
     route: tuple[str, ...] = ()  # explicit edge list, or ...
     from_edge: str = ""  # ... origin and destination, routed by SUMO at departure
     to_edge: str = ""
@@ -112,6 +113,16 @@ class EgoStartParams:
     depart_lane: int = 0  # SUMO's lane index on the first edge (0 = rightmost; a sidewalk is one)
     depart_pos_m: float = 0.0  # of the ego's front bumper along the first edge
     depart_speed_mps: float = 0.0
+
+
+FLOW_RATE_STREAM = 0xF10E5  # the flows' drawn rates come from rng([seed, this]), apart from SUMO's own
+
+
+def flow_rates_per_hour(flows: tuple[FlowParams, ...], seed: int) -> tuple[float, ...]:
+    """Each flow's rate in the episode of `seed`: its own, or drawn from its [low, high] (in the flows' order)."""
+    rng = np.random.default_rng([int(seed), FLOW_RATE_STREAM])
+    return tuple(float(rng.uniform(*f.vehicles_per_hour)) if isinstance(f.vehicles_per_hour, tuple)
+                 else float(f.vehicles_per_hour) for f in flows)
 
 
 STEP_OUT_STREAM = 0x57E90  # the step-out's draws come from rng([seed, this]), apart from SUMO's own
@@ -240,6 +251,15 @@ class SumoParams:
         if self.ego_starts:
             return self.ego_starts
         return (EgoStartParams(self.ego_route, self.ego_depart_lane, self.ego_depart_pos_m, self.ego_depart_speed_mps),)
+
+    def flow_rates_per_hour(self, seed: int) -> tuple[float, ...]:
+        """The flows' rates in the episode of `seed` (`flow_rates_per_hour`)."""
+        return flow_rates_per_hour(self.flows, seed)
+
+    @property
+    def draws_flow_rates(self) -> bool:
+        """Whether some flow's rate is a range drawn per seed (so the routes file is the seed's own)."""
+        return any(isinstance(f.vehicles_per_hour, tuple) for f in self.flows)
 
     def start_index(self, seed: int) -> int:
         """Which of `starts()` the episode of `seed` uses: drawn from the seed's own stream (0 for one start)."""
@@ -443,8 +463,19 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
             return c.string(v, name, choices=DEPART_SPEED_WORDS)
         return c.number(v, name)
 
+    def interval(v: Any, name: str) -> tuple[float, float]:
+        if not isinstance(v, list) or len(v) != 2:
+            c.fail(name, f"must be [low, high], got {v!r}")
+        low, high = (c.number(x, f"{name}[{k}]") for k, x in enumerate(v))
+        if low > high:
+            c.fail(name, f"low must not exceed high, got {v!r}")
+        return (float(low), float(high))
+
+    def rate(v: Any, name: str) -> float | tuple[float, float]:
+        return interval(v, name) if isinstance(v, list) else c.number(v, name)
+
     flow_convert = {
-        "vehicles_per_hour": c.number,
+        "vehicles_per_hour": rate,
         "route": c.edges,
         "from_edge": c.edge,
         "to_edge": c.edge,
@@ -508,14 +539,6 @@ def _parse(params: dict[str, Any], source: str) -> SumoParams:
                 c.fail(f"{fname}.end_s", f"must be > begin_s ({flow.begin_s}), got {flow.end_s}")
             out.append(flow)
         return tuple(out)
-
-    def interval(v: Any, name: str) -> tuple[float, float]:
-        if not isinstance(v, list) or len(v) != 2:
-            c.fail(name, f"must be [low, high], got {v!r}")
-        low, high = (c.number(x, f"{name}[{k}]") for k, x in enumerate(v))
-        if low > high:
-            c.fail(name, f"low must not exceed high, got {v!r}")
-        return (float(low), float(high))
 
     step_out_convert = {"from_edge": c.edge, "depart_pos_m": c.number, "to_edge": c.edge, "arrival_pos_m": c.number,
                         **{k: interval for k in STEP_OUT_RANGES}}

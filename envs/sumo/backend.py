@@ -235,6 +235,7 @@ class SumoBackend(AutopilotBackend):
         self._reroute_pending = False
         # the scripted step-out: this seed's draw, where the pedestrian waits, and what was measured at the onset
         self._step_out_draw: dict[str, float] | None = None
+        self._flow_rates: tuple[float, ...] | None = None  # each flow's rate this episode, where some are drawn
         self._step_out_xy: np.ndarray | None = None
         self._step_out_goal_xy: np.ndarray | None = None
         self._step_out_walked_m = 0.0
@@ -280,6 +281,9 @@ class SumoBackend(AutopilotBackend):
         self._reset_episode_state()
         self._use_start(self.params.start_index(seed))
         self._ensure_workdir()
+        if self.params.draws_flow_rates:  # this seed's own rates
+            write_routes_file(self.params, self._routes_file, self._lane_length_m, seed)
+            self._flow_rates = self.params.flow_rates_per_hour(seed)
         ls = libsumo()
         with self._sumo_call("reset"):
             try:
@@ -589,11 +593,14 @@ class SumoBackend(AutopilotBackend):
         return self._index.static_map()
 
     def scenario_parameters(self) -> dict:
-        """Which of the scenario's ego starts this episode drew, when it has several; the step-out's draw and,
-        once it started, when, how far from the ego and at what ego speed (None before, and in replays)."""
+        """Which of the scenario's ego starts this episode drew, when it has several; every flow's rate, when
+        some are drawn per seed; the step-out's draw and, once it started, when, how far from the ego and at
+        what ego speed (None before, and in replays)."""
         out: dict = {}
         if len(self._starts) > 1:
             out.update(ego_start=self._start_index, ego_route=list(self._start.route))
+        if self._flow_rates is not None:
+            out["flow_vehicles_per_hour"] = [round(r, 3) for r in self._flow_rates]
         if self._step_out_draw is not None:
             out.update(self._step_out_draw)
             out.update(self._step_out_onset or dict.fromkeys(STEP_OUT_ONSET_FIELDS))

@@ -3,7 +3,8 @@
 * `write_routes_file`: the vehicle types, the ego's type and route, the spec's flows, walkers, parked
   vehicles and red-light queues. Flows depart
   as a Poisson process (`period="exp(rate)"`), so *when* vehicles appear is drawn from SUMO's
-  `--seed` (as are their desired speeds): the file itself does not depend on the seed.
+  `--seed` (as are their desired speeds): the file itself depends on the seed only where a flow's
+  rate is a range, which each seed draws from (`SumoParams.flow_rates_per_hour`).
 * `random_trips_file`: `randomTrips.py --seed <seed>` routed by duarouter; cached per network,
   parameters and seed under `<cache>/sumo/demand/` (written to a temporary file, then renamed);
   `random_walks_file` the same for pedestrians (`--pedestrians`).
@@ -46,8 +47,8 @@ class DemandError(RuntimeError):
     """randomTrips.py / duarouter failed."""
 
 
-def _flow_xml(i: int, flow: FlowParams) -> str:
-    rate_per_s = flow.vehicles_per_hour / 3600.0
+def _flow_xml(i: int, flow: FlowParams, vehicles_per_hour: float) -> str:
+    rate_per_s = vehicles_per_hour / 3600.0
     attrs = {
         "id": f"flow{i}",
         "type": f"{TRAFFIC_PREFIX}{flow.vehicle_class}",
@@ -137,8 +138,9 @@ def _pedestrian_type_xml(type_id: str, ignore_traffic_probability: float) -> str
     return f"    <vType {attrs}/>"
 
 
-def routes_xml(params: SumoParams, lane_length_m: Callable[[str, int], float] | None = None) -> str:
-    """The routes file; `lane_length_m(edge, SUMO lane index)` places the red-light queues (needed with any)."""
+def routes_xml(params: SumoParams, lane_length_m: Callable[[str, int], float] | None = None, seed: int = 0) -> str:
+    """The routes file of the episode of `seed` (which only the flows' drawn rates depend on);
+    `lane_length_m(edge, SUMO lane index)` places the red-light queues (needed with any)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     classes = sorted({f.vehicle_class for f in params.flows} | {"passenger"})
     for cls in classes:
@@ -162,8 +164,8 @@ def routes_xml(params: SumoParams, lane_length_m: Callable[[str, int], float] | 
         if lane_length_m is None:
             raise ValueError("red-light queues need the network's lane lengths (lane_length_m)")
         lines += _queue_xml(params, lane_length_m)
-    for i, flow in enumerate(params.flows):
-        lines.append(_flow_xml(i, flow))
+    for i, (flow, rate) in enumerate(zip(params.flows, params.flow_rates_per_hour(seed))):
+        lines.append(_flow_xml(i, flow, rate))
     for i, walk in enumerate(params.pedestrian_flows):
         lines.append(_pedestrian_flow_xml(i, walk))
     lines.append("</routes>")
@@ -171,8 +173,8 @@ def routes_xml(params: SumoParams, lane_length_m: Callable[[str, int], float] | 
 
 
 def write_routes_file(params: SumoParams, path: Path,
-                      lane_length_m: Callable[[str, int], float] | None = None) -> Path:
-    path.write_text(routes_xml(params, lane_length_m))
+                      lane_length_m: Callable[[str, int], float] | None = None, seed: int = 0) -> Path:
+    path.write_text(routes_xml(params, lane_length_m, seed))
     return path
 
 

@@ -50,6 +50,7 @@ def _expected_keys() -> dict[str, set[str]]:
         keys["highway-env"] |= {f"params.config.{k}" for k, choices in layout_keys.items() if choices is None}
     keys["highway-env"] |= {f"params.event.{name}[]" for names in EVENT_RANGES.values() for name in names}
     keys["sumo"] |= {f"params.step_out.{name}[]" for name in STEP_OUT_RANGES}
+    keys["sumo"] |= {"params.flows[].vehicles_per_hour[]"}  # a rate drawn per seed
     keys["suite"] = {"suite.seeds[]"}
     return keys
 
