@@ -58,6 +58,7 @@ CHANNEL_OF_MAP_TYPE = {MapElementType.CENTERLINE: "centerline", MapElementType.D
 AREA_BITMAP_RESOLUTION_M = 0.2  # the drivable area's world bitmap (a quarter of the raster's default pixel)
 AREA_BITMAP_MAX_PIXELS = 16_000_000
 LIGHT_VALUE = {TrafficLight.GREEN: 64, TrafficLight.YELLOW: 128, TrafficLight.RED: 255}
+VRU_MARKER_COLOURS = {AgentClass.PEDESTRIAN: (255, 230, 60), AgentClass.CYCLIST: (60, 230, 230)}  # in `rgb`
 
 
 @dataclass(frozen=True)
@@ -270,7 +271,9 @@ class BevRenderer:
     # ------------------------------------------------------------------ colour
     def rgb(self, scene: SceneFrame, plan_ego_m: np.ndarray | None = None, scale: int = 4) -> np.ndarray:
         """(H * scale, W * scale, 3) uint8 picture: drivable area, lanes, agents (vehicles blue, other classes
-        orange), traffic lights on their lanes, the ego (green) and its plan (magenta), upscaled `scale` times."""
+        orange), traffic lights on their lanes, the ego (green) and its plan (magenta), upscaled `scale` times.
+        Pedestrians (yellow) and cyclists (cyan) are also marked by a dot of `scale` pixels' radius at their
+        centre: a box under a pixel wide covers no pixel centre of the raster, so it would not show."""
         raster = self.raster(scene)
         ch = {name: raster[i] for i, name in enumerate(RASTER_CHANNELS)}
         img = np.full(raster.shape[1:] + (3,), 30, np.uint8)
@@ -288,7 +291,15 @@ class BevRenderer:
             draw.line([tuple(p) for p in pts], fill=(255, 80, 200), width=max(1, scale // 2))
             for p in pts[1:]:
                 draw.ellipse([p[0] - scale, p[1] - scale, p[0] + scale, p[1] + scale], fill=(255, 80, 200))
-        ego = scene.ego  # over the plan
+        boxes = np.asarray(scene.agents.boxes, dtype=np.float64).reshape(-1, 5)
+        for cls, colour in ((AgentClass.PEDESTRIAN, VRU_MARKER_COLOURS[AgentClass.PEDESTRIAN]),
+                            (AgentClass.CYCLIST, VRU_MARKER_COLOURS[AgentClass.CYCLIST])):
+            centres = boxes[np.asarray(scene.agents.classes) == cls, 0:2]
+            if not len(centres):
+                continue
+            for p in ego_to_pixel(world_to_ego(centres, scene.ego.xy, scene.ego.yaw_rad), self.config) * scale:
+                draw.ellipse([p[0] - scale, p[1] - scale, p[0] + scale, p[1] + scale], fill=colour)
+        ego = scene.ego  # over the plan and the markers
         corners = box_corners(np.array([0.0, 0.0, 0.0, ego.length_m, ego.width_m]))  # the ego frame's origin
         draw.polygon([tuple(p) for p in ego_to_pixel(corners, self.config) * scale], fill=(60, 220, 120))
         return np.asarray(big)

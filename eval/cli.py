@@ -372,9 +372,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                                                         **compare_summary(records)}, indent=1,
                                                        default=str, allow_nan=True))
     meta = run_meta(summary)
-    report = write_report(out, records, correlations, audit, meta)
+    report = write_report(out, records, correlations, audit, meta, _scene_pictures(plan.expert_logs_dir, records))
     console.print(f"comparison: {out / 'compare.json'}  report: {report}")
     return 0
+
+
+def _scene_pictures(logs_dir: str | Path, records: list[dict]) -> list:
+    """The report's scene pictures from the expert logs of the records' scenarios and seeds (none without logs)."""
+    from eval.report.scenes import scene_pictures
+
+    seeds: dict[str, set[int]] = {}
+    for r in records:
+        seeds.setdefault(r["scenario"], set()).add(int(r["seed"]))
+    return scene_pictures(logs_dir, seeds) if Path(logs_dir).is_dir() else []
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -404,7 +414,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
                if (r["policy"], r["scenario"], r["seed"], r["agents"]) not in waiting]
     logs = Path(meta.get("expert_logs") or run_dir / "expert_logs")
     audit = ground_truth_audit(logs) if (logs / "episodes").is_dir() else []
-    path = write_report(run_dir, records, None, audit, meta)
+    path = write_report(run_dir, records, None, audit, meta, _scene_pictures(logs, records))
     console.print(f"report: {path}")
     return 0
 

@@ -18,7 +18,8 @@ episode rates, marked with a dagger. Perception metrics are pooled per policy fr
 choice (``open_loop_choices``, ``perception_choices`` of ``meta``, else the code's) is tabulated.
 
 The package, by concern: `markup` (escaping, number formats, heat colours, the page shell and CSS),
-`tables`, `plots` (matplotlib figures), `page` (the sections in order, and the file).
+`tables`, `plots` (matplotlib figures), `scenes` (a bird's-eye picture per scenario from the expert's
+logs), `page` (the sections in order, and the file).
 """
 
 from __future__ import annotations

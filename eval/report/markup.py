@@ -44,6 +44,10 @@ table.meta td.key { font-weight: 600; white-space: nowrap; background: #f7f8fa; 
 table.meta td { max-width: 1100px; } table.meta table { margin: 0; } table.meta table td { font-size: 12px; }
 .scroll { overflow-x: auto; max-width: 100%; }
 img.fig { max-width: 100%; height: auto; display: block; margin: 6px 0 12px; border: 1px solid #e3e6ea; }
+.scenes { display: flex; flex-wrap: wrap; gap: 12px; }
+figure.scene { margin: 0; width: 384px; }
+figure.scene img { width: 384px; height: 384px; image-rendering: pixelated; display: block; }
+figure.scene figcaption { font-size: 12px; color: #444; margin-top: 4px; }
 .empty { padding: 24px; margin: 20px 0; background: #fff7e0; border: 1px solid #e8d9a8; font-size: 15px; }
 .muted { color: #8a939c; } .fail { color: #a4232c; font-weight: 600; }
 th .sub, h3 .sub { font-weight: normal; color: #59636e; font-size: 11px; }

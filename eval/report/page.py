@@ -9,6 +9,7 @@ from typing import Sequence
 from eval.compare import EPDMS_TABLE, perception_pooled, pseudo_sim_means
 from eval.correlation import CLOSED_LOOP_MODES, OPEN_LOOP, best_predictors, correlation_table
 from eval.report.markup import DAGGER, DASH, MODE_TITLES, _e, _kv_table, _meta_value, _modes, _page, _policies
+from eval.report.scenes import ScenePicture
 from eval.report.plots import DEFAULT_SCATTER_CLOSED, DEFAULT_SCATTER_OPEN, _distributions, _img, _scatter, _seed_spread
 from eval.report.tables import (CHOICE_KEYS, _audit, _choices, _conventions, _corr_table, _failures, _leaderboard,
                                 _headline, _open_detail, _per_scenario, _per_tag, _perception, _pseudo_sim,
@@ -39,6 +40,7 @@ def _header(run_dir: Path, records: list[dict], meta: dict) -> str:
 
 def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Sequence[dict] | None = None,
                   audit: Sequence[dict] | None = None, meta: dict | None = None,
+                  scenes: Sequence[ScenePicture] | None = None,
                   scatter_open: Sequence[str] = DEFAULT_SCATTER_OPEN,
                   scatter_closed: Sequence[str] = DEFAULT_SCATTER_CLOSED) -> str:
     """The report as an HTML string (see write_report)."""
@@ -63,7 +65,8 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     correlations = list(correlations)
     nav = [("meta", "Run"), ("leaderboard", "Leaderboard"), ("conventions", "Conventions"),
            ("perception", "Perception"), ("pseudo", "Pseudo-simulation"), ("scatter", "Open vs closed"),
-           ("families", "Per family"), ("scenarios", "Per scenario"), ("tags", "Per tag"), ("seeds", "Seed variance"),
+           ("families", "Per family"), ("scenarios", "Per scenario"), ("tags", "Per tag"), ("scenes", "Scenes"),
+           ("seeds", "Seed variance"),
            ("audit", "Ground-truth audit"),
            ("headline", "Best predictor"), ("correlations", "Correlation table"), ("choices", "Metric choices")]
     perception = perception_pooled(records)
@@ -136,6 +139,13 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
                  "brackets, the episodes with an at-fault collision. A tag spans families and scenarios.</p>")
     parts.append(_per_tag(records, policies, modes))
     parts.append(_failures(records))
+    parts.append("<h2 id='scenes'>Scenes</h2><p class='note'>One bird's-eye view per scenario from the expert's "
+                 "logged run of its lowest seed, at the tick with the most road users within &plusmn;51.2 m: the "
+                 "ego (green) heading up, the drivable area, lanes, crossings; vehicles blue, every other class "
+                 "(pedestrians, cyclists, parked and queued cars: STATIC) orange, pedestrians also marked by a "
+                 "yellow dot and cyclists by a cyan one. Logs keep no light states and no plans, so neither is "
+                 "drawn.</p>")
+    parts.append(_scenes(scenes))
 
     seeds = seed_variance_summary(records)
     parts.append("<h2 id='seeds'>Seed variance and ranking stability</h2><p class='note'>How far a result moves "
@@ -176,20 +186,39 @@ def render_report(run_dir: str | Path, records: Sequence[dict], correlations: Se
     return _page(title, "".join(parts))
 
 
+def _scenes(scenes: Sequence[ScenePicture] | None) -> str:
+    if not scenes:
+        return ("<p class='note'>No expert logs in this run (<code>sparsead compare</code>, or <code>run "
+                "--agents non-reactive</code>, collects them), so no scene pictures.</p>")
+    cells = []
+    for pic in scenes:
+        title = f"{pic.scenario}, seed {pic.seed}"
+        if pic.error:
+            cells.append(f"<figure class='scene'><figcaption>{_e(title)}: no picture ({_e(pic.error)})</figcaption>"
+                         "</figure>")
+            continue
+        counts = ", ".join(f"{n} {name}" for name, n in pic.agents_by_class.items()) or "no road users"
+        cells.append(f"<figure class='scene'><img alt='{_e(title)}' src='data:image/png;base64,{pic.png_b64}'>"
+                     f"<figcaption>{_e(title)}, t = {pic.time_s:.1f} s: {_e(counts)}</figcaption></figure>")
+    return "<div class='scenes'>" + "".join(cells) + "</div>"
+
+
 def write_report(run_dir: str | Path, records: Sequence[dict], correlations: Sequence[dict] | None = None,
-                 audit: Sequence[dict] | None = None, meta: dict | None = None, **options) -> Path:
+                 audit: Sequence[dict] | None = None, meta: dict | None = None,
+                 scenes: Sequence[ScenePicture] | None = None, **options) -> Path:
     """Write ``run_dir/report.html`` (one self-contained file) and return its path.
 
     ``correlations``: rows of ``eval.correlation.correlation_table`` (None: computed with its default
     metrics); ``audit``: [{simulator, metric, rate, frames}]; ``meta``: free-form, its items are shown in
-    the header (suite, seeds, policies, metric_choices, ...). ``options``: ``scatter_open`` /
+    the header (suite, seeds, policies, metric_choices, ...); ``scenes``: pictures of
+    ``eval.report.scenes.scene_pictures`` (None: the section says there are none). ``options``: ``scatter_open`` /
     ``scatter_closed``, the metric lists of the scatter grid. An empty ``records`` writes a report that
     says so.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / "report.html"
-    text = render_report(run_dir, records, correlations, audit, meta, **options)
+    text = render_report(run_dir, records, correlations, audit, meta, scenes, **options)
     tmp = path.with_suffix(".html.tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)

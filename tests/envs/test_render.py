@@ -117,6 +117,23 @@ def test_the_drivable_area_is_the_pixels_whose_centres_lie_in_it():
     np.testing.assert_array_equal(channel(raster, "drivable_area") > 0, expected)
 
 
+def test_a_pedestrian_narrower_than_a_pixel_is_marked_in_the_colour_picture_only():
+    from envs.render import VRU_MARKER_COLOURS
+
+    # a 0.4 m pedestrian at ego x = 2.0, y = -1.0: a pixel corner, so no pixel centre lies in its box
+    x, y = world(2.0, -1.0)
+    walker = scene([[x, y, EGO_YAW, 0.4, 0.4]], [AgentClass.PEDESTRIAN])
+    renderer = BevRenderer(None, SMALL)
+    assert not channel(renderer.raster(walker), "other_agents").any()  # the raster stays exact
+    picture = renderer.rgb(walker, scale=4)
+    column, row = ego_to_pixel(np.array([2.0, -1.0]), SMALL) * 4  # the corner (column 20, row 8) at scale 4
+    np.testing.assert_array_equal(picture[int(row), int(column)], VRU_MARKER_COLOURS[AgentClass.PEDESTRIAN])
+    cyclist = renderer.rgb(scene([[x, y, EGO_YAW, 0.4, 0.4]], [AgentClass.CYCLIST]), scale=4)
+    np.testing.assert_array_equal(cyclist[int(row), int(column)], VRU_MARKER_COLOURS[AgentClass.CYCLIST])
+    vehicle = renderer.rgb(scene([[x, y, EGO_YAW, 0.4, 0.4]], [AgentClass.VEHICLE]), scale=4)
+    assert not (vehicle == VRU_MARKER_COLOURS[AgentClass.PEDESTRIAN]).all(-1).any()
+
+
 def test_an_empty_scene_renders_blank():
     raster = BevRenderer(None, SMALL).raster(scene())
     assert raster.shape == (len(RASTER_CHANNELS), 8, 8) and raster.dtype == np.uint8 and not raster.any()

@@ -64,6 +64,9 @@ def test_compare_cli_writes_tables_correlations_audit_and_report(tmp_path, capsy
     assert ("policy_scenario", "reactive") in levels and ("policy", "non-reactive") in levels
     html = (out / "report.html").read_text()
     assert "Ground-truth audit" in html and html.count("data:image/png;base64") >= 2
+    # one scene picture per scenario, from its expert log, captioned with the road users it shows
+    assert html.count("<figure class='scene'><img") == 2
+    assert "merge, seed 0, t = " in html and "sumo-merge-light, seed 0, t = " in html
     # The conventions, the perception table and the choices: printed, saved and reported.
     for title in ("beside the published code's conventions", "Perception on the expert logs", "NDS here"):
         assert title in text
