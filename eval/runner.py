@@ -259,8 +259,37 @@ class LocalExecutor:
                 pending.appendleft(task)
 
 
+def _ray_task(fn: Callable, task, keys: tuple = (), *blobs):
+    """One task on a Ray worker: its checkpoints (`eval.weights.CheckpointBlob`s, resolved from the object
+    store by Ray, one per option in `keys`) put on this node first, then `fn`."""
+    from eval.weights import localize
+
+    return fn(localize(task, dict(zip(keys, blobs))) if keys else task)
+
+
+class _WeightRefs:
+    """Each checkpoint file the tasks' policies load, put into Ray's object store once (`eval.weights`)."""
+
+    def __init__(self, ray):
+        self.ray, self.refs = ray, {}
+
+    def of(self, task) -> list:
+        """[options, *object refs] of the task's checkpoints (top-level arguments, so that Ray resolves the
+        references); nothing for a task without a policy's options."""
+        from eval.weights import checkpoint_options, read_blob
+
+        if not hasattr(task, "policy_options"):
+            return []
+        paths = checkpoint_options(task.policy, task.policy_options)
+        for path in paths.values():
+            if str(path) not in self.refs:
+                self.refs[str(path)] = self.ray.put(read_blob(path))
+        return [tuple(paths), *(self.refs[str(p)] for p in paths.values())] if paths else []
+
+
 class RayExecutor:
-    """Episodes as Ray tasks, on a local Ray instance or a cluster at `address`."""
+    """Episodes as Ray tasks, on a local Ray instance or a cluster at `address`; the checkpoints their
+    policies load go to each node once, through the object store (`eval.weights`)."""
 
     def __init__(self, workers: int, address: str | None = None, temp_dir: str | None = None):
         self.workers, self.address, self.temp_dir = max(1, workers), address, temp_dir
@@ -275,8 +304,9 @@ class RayExecutor:
                 ray.init(address=self.address, log_to_driver=False)
             else:
                 ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False, _temp_dir=self.temp_dir)
-        remote = ray.remote(max_retries=1)(fn)
-        refs = {remote.remote(task): task for task in tasks}
+        remote = ray.remote(max_retries=1)(_ray_task)
+        weights = _WeightRefs(ray)
+        refs = {remote.remote(fn, task, *weights.of(task)): task for task in tasks}
         try:
             while refs:
                 done, _ = ray.wait(list(refs), num_returns=1)
