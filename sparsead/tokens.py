@@ -5,13 +5,17 @@ and a padding mask. `GroundTruthTokenSource` builds them from the simulator's gr
 token per observed agent, one per kept map polyline point, BEV PE), with configurable noise,
 drop-out, false positives and range. A rendered-view image encoder plugs in behind the same
 protocol later (image features + 3D PE instead).
+
+Noise is set through the source's public API (`TokenNoise`, `GroundTruthTokenSource.noise` and
+`set_noise`), which starts from the config's `noise_*` fields (the checkpoint's), so a policy never
+reaches into the source's config to degrade its perception (`sparsead-degraded` does it this way).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Protocol, runtime_checkable
 
 import torch
@@ -50,6 +54,35 @@ def compact_tokens(tokens: SensorTokens) -> SensorTokens:
     return SensorTokens(take(tokens.tokens), take(tokens.pos_embed), take(tokens.padding_mask), take(tokens.positions))
 
 
+@dataclass(frozen=True)
+class TokenNoise:
+    """How far ground-truth tokens stray from the truth: standard deviations of Gaussian noise, drop and
+    false-positive probabilities (per token, element, point or slot and frame), on while training
+    (`in_train`) and / or evaluating (`in_eval`). The defaults are `SparseADConfig`'s."""
+
+    in_train: bool = True
+    in_eval: bool = False
+    position_std_m: float = 0.3
+    heading_std_rad: float = 0.05
+    size_rel_std: float = 0.05  # of length and width, relative
+    velocity_std_mps: float = 0.3
+    agent_drop_prob: float = 0.05
+    false_positive_prob: float = 0.1  # per false-positive slot (SparseADConfig.noise_false_positive_slots)
+    map_position_std_m: float = 0.1
+    map_element_drop_prob: float = 0.02
+    map_point_drop_prob: float = 0.05
+
+    def __post_init__(self) -> None:
+        bad = [f.name for f in fields(self) if f.type != "bool" and not getattr(self, f.name) >= 0.0]
+        bad += [f.name for f in fields(self) if f.name.endswith("_prob") and getattr(self, f.name) > 1.0]
+        if bad:
+            raise ValueError(f"TokenNoise fields out of range (std >= 0, 0 <= prob <= 1): {sorted(set(bad))}")
+
+    @classmethod
+    def from_config(cls, config: SparseADConfig) -> "TokenNoise":
+        return cls(**{f.name: getattr(config, f"noise_{f.name}") for f in fields(cls)})
+
+
 @runtime_checkable
 class TokenSource(Protocol):
     """What the sparse perception needs from a sensor front end."""
@@ -71,8 +104,15 @@ class GroundTruthTokenSource(nn.Module):
         self.agent_encoder = MLP(AGENT_TOKEN_FEATURES, c, c, 2)
         self.map_encoder = MLP(MAP_TOKEN_FEATURES, c, c, 2)
         self.pos_encoder = BEVPositionalEncoding(c, config.perception_range_m, config.pe_temperature)
+        self.noise = TokenNoise.from_config(config)
         self.generator = torch.Generator()
         self.generator.manual_seed(0)
+
+    def set_noise(self, noise: TokenNoise) -> None:
+        """Perturb the tokens with `noise` from now on (the config's noise until this is called)."""
+        if not isinstance(noise, TokenNoise):
+            raise TypeError(f"set_noise needs a TokenNoise, got {type(noise).__name__}")
+        self.noise = noise
 
     def reseed(self, seed: int | None) -> None:
         if seed is None:
@@ -82,7 +122,7 @@ class GroundTruthTokenSource(nn.Module):
 
     @property
     def noise_active(self) -> bool:
-        return self.config.noise_in_train if self.training else self.config.noise_in_eval
+        return self.noise.in_train if self.training else self.noise.in_eval
 
     # -- random helpers: drawn on the CPU generator, moved to the data's device ------------------
     def _randn(self, shape: tuple[int, ...], like: Tensor) -> Tensor:
@@ -111,17 +151,17 @@ class GroundTruthTokenSource(nn.Module):
         cls = agents[..., 7].round().long().clamp(0, NUM_AGENT_CLASSES - 1)
         nf = cfg.noise_false_positive_slots
         if self.noise_active:
-            xy = xy + cfg.noise_position_std_m * self._randn((b, a, 2), xy)
-            yaw = yaw + cfg.noise_heading_std_rad * self._randn((b, a), yaw)
-            size = size * torch.exp(cfg.noise_size_rel_std * self._randn((b, a, 2), size))
-            vel = vel + cfg.noise_velocity_std_mps * self._randn((b, a, 2), vel)
-            valid = valid & (self._rand((b, a), xy) >= cfg.noise_agent_drop_prob)
+            xy = xy + self.noise.position_std_m * self._randn((b, a, 2), xy)
+            yaw = yaw + self.noise.heading_std_rad * self._randn((b, a), yaw)
+            size = size * torch.exp(self.noise.size_rel_std * self._randn((b, a, 2), size))
+            vel = vel + self.noise.velocity_std_mps * self._randn((b, a, 2), vel)
+            valid = valid & (self._rand((b, a), xy) >= self.noise.agent_drop_prob)
             r = cfg.token_range_m
             fp_xy = (self._rand((b, nf, 2), xy) * 2.0 - 1.0) * r
             fp_yaw = (self._rand((b, nf), xy) * 2.0 - 1.0) * math.pi
             fp_size = torch.stack([3.5 + 2.0 * self._rand((b, nf), xy), 1.6 + 0.6 * self._rand((b, nf), xy)], -1)
             fp_vel = 2.0 * self._randn((b, nf, 2), xy)
-            fp_valid = self._rand((b, nf), xy) < cfg.noise_false_positive_prob
+            fp_valid = self._rand((b, nf), xy) < self.noise.false_positive_prob
         else:
             fp_xy = xy.new_zeros(b, nf, 2)
             fp_yaw = xy.new_zeros(b, nf)
@@ -165,9 +205,9 @@ class GroundTruthTokenSource(nn.Module):
         pts = pts[:, :, idx]  # (B, M, P', 2)
         pk = pts.shape[2]
         if self.noise_active:
-            pts = pts + cfg.noise_map_position_std_m * self._randn((b, m, pk, 2), pts)
-            elem_valid = elem_valid & (self._rand((b, m), pts) >= cfg.noise_map_element_drop_prob)
-            pt_valid = self._rand((b, m, pk), pts) >= cfg.noise_map_point_drop_prob
+            pts = pts + self.noise.map_position_std_m * self._randn((b, m, pk, 2), pts)
+            elem_valid = elem_valid & (self._rand((b, m), pts) >= self.noise.map_element_drop_prob)
+            pt_valid = self._rand((b, m, pk), pts) >= self.noise.map_point_drop_prob
         else:
             pt_valid = torch.ones(b, m, pk, dtype=torch.bool, device=pts.device)
         valid = elem_valid[..., None] & pt_valid & (pts.abs() <= cfg.token_range_m).all(-1)

@@ -43,9 +43,9 @@ SparseADConfigName = Literal["tiny", "small", "base"]  # sparsead.config.CONFIGS
 
 # Degraded perception for the open-vs-closed comparison: token noise on at evaluation, much stronger
 # than in training, and one agent in four dropped each frame.
-DEGRADED_TOKEN_NOISE = dict(noise_in_eval=True, noise_position_std_m=1.0, noise_heading_std_rad=0.15,
-                            noise_velocity_std_mps=1.5, noise_agent_drop_prob=0.25, noise_map_position_std_m=0.5,
-                            noise_map_element_drop_prob=0.1)
+# (`sparsead.tokens.TokenNoise` fields; the others keep the checkpoint's values)
+DEGRADED_TOKEN_NOISE = dict(in_eval=True, position_std_m=1.0, heading_std_rad=0.15, velocity_std_mps=1.5,
+                            agent_drop_prob=0.25, map_position_std_m=0.5, map_element_drop_prob=0.1)
 
 
 def _expert(**options) -> Policy:
@@ -90,7 +90,7 @@ def _sparsead_degraded(checkpoint: CheckpointFile = SPARSEAD_CHECKPOINT, **optio
     """The shipped SparseAD with `DEGRADED_TOKEN_NOISE` on its ground-truth tokens."""
     policy = _sparsead(checkpoint, **options)
     source = policy.model.token_source
-    source.config = replace(source.config, **DEGRADED_TOKEN_NOISE)
+    source.set_noise(replace(source.noise, **DEGRADED_TOKEN_NOISE))
     policy.name = "sparsead-degraded"
     return policy
 

@@ -9,7 +9,7 @@ from sparsead.anchors import default_agent_anchors, default_plan_anchors, kmeans
 from sparsead.batch import stack_observations
 from sparsead.config import get_config
 from sparsead.geometry import piecewise_bezier_basis, resample_polyline, transform_points
-from sparsead.tokens import GroundTruthTokenSource, SensorTokens, TokenSource
+from sparsead.tokens import GroundTruthTokenSource, SensorTokens, TokenNoise, TokenSource
 from tests.sparsead.synth import random_observation
 
 
@@ -53,6 +53,43 @@ def test_noise_is_seeded_and_off_in_eval(rng):
     assert torch.equal(src(obs).tokens, clean)
     on_in_eval = _source(noise_in_eval=True).eval()
     assert not torch.equal(on_in_eval(obs).tokens, clean)
+
+
+def test_noise_set_through_the_api_is_the_configs_noise(rng):
+    import dataclasses
+
+    import pytest
+
+    obs = stack_observations([random_observation(rng)])
+    by_config = _source(noise_in_eval=True, noise_position_std_m=1.0, noise_agent_drop_prob=0.25).eval()
+    by_api = _source().eval()
+    assert by_api.noise == TokenNoise.from_config(get_config("tiny")) and not by_api.noise.in_eval
+    clean = by_api(obs).tokens
+    by_api.set_noise(dataclasses.replace(by_api.noise, in_eval=True, position_std_m=1.0, agent_drop_prob=0.25))
+    assert by_api.noise == by_config.noise
+    by_config.reseed(5)
+    by_api.reseed(5)
+    a, b = by_config(obs), by_api(obs)
+    assert torch.equal(a.tokens, b.tokens) and torch.equal(a.padding_mask, b.padding_mask)  # the same draws
+    assert not torch.equal(b.tokens, clean)
+    with pytest.raises(TypeError, match="TokenNoise"):
+        by_api.set_noise({"in_eval": True})
+    with pytest.raises(ValueError, match="agent_drop_prob"):
+        TokenNoise(agent_drop_prob=1.5)
+    with pytest.raises(ValueError, match="position_std_m"):
+        TokenNoise(position_std_m=-0.1)
+
+
+def test_the_degraded_policy_sets_its_noise_through_the_api():
+    from eval.policies import DEGRADED_TOKEN_NOISE, make_policy
+
+    source = make_policy("sparsead-degraded").model.token_source
+    clean = make_policy("sparsead").model.token_source
+    assert source.config == clean.config  # the checkpoint's config is left as it is
+    assert source.noise.in_eval and not clean.noise.in_eval
+    for name, value in DEGRADED_TOKEN_NOISE.items():
+        assert getattr(source.noise, name) == value
+    assert source.noise.size_rel_std == clean.noise.size_rel_std  # the rest as the checkpoint has it
 
 
 def test_resample_polyline_uniform():
