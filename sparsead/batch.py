@@ -1,6 +1,7 @@
 """Observation dicts (numpy, from `envs.observation`) -> batched float tensors for the model.
 
-The model reads only `MODEL_INPUT_KEYS`. `ego_status` is deliberately absent: SparseAD plans
+The model reads only its own keys (`MODEL_OWN_KEYS`) and its token source's (`MODEL_INPUT_KEYS` for the
+ground-truth source). `ego_status` is deliberately absent: SparseAD plans
 without ego status (no shortcut learning). Of `ego_history` it reads the past poses (x, y, yaw), never
 the speed column: the last entry (the previous frame's pose in the current ego frame) for the memory
 bank's ego-motion transform, all of them for the ego query (the paper's ego historical trajectory).
@@ -14,17 +15,18 @@ import numpy as np
 import torch
 from torch import Tensor
 
-MODEL_INPUT_KEYS = (
+# What the model reads beside its token source's keys (`TokenSource.observation_keys`): the command and the
+# ego's past poses for the planner and the memory transform, and the observed agents' slots, which only
+# say to which observed agent each prediction belongs (`sparsead.association`).
+MODEL_OWN_KEYS = (
     "agents",  # (B, A, 8) x, y, yaw, length, width, vx, vy, class id
     "agents_mask",  # (B, A)
-    "map_points",  # (B, M, P, 2)
-    "map_types",  # (B, M)
-    "map_traffic_lights",  # (B, M)
-    "map_mask",  # (B, M)
     "command",  # (B, 3) one-hot left / straight / right
     "ego_history",  # (B, H, 4): only [..., :3], the past poses (memory transform, ego query)
     "ego_history_mask",  # (B, H)
 )
+GROUND_TRUTH_TOKEN_KEYS = ("map_points", "map_types", "map_traffic_lights", "map_mask")  # and the agents
+MODEL_INPUT_KEYS = MODEL_OWN_KEYS + GROUND_TRUTH_TOKEN_KEYS  # the ground-truth token source's model
 
 
 def observation_to_batch(obs: Mapping[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, Tensor]:
@@ -41,12 +43,12 @@ def stack_observations(observations: Sequence[Mapping[str, np.ndarray]], device:
     }
 
 
-def model_inputs(batch_obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
-    """The subset of a batch the model may read; raises KeyError naming a missing key."""
-    missing = [k for k in MODEL_INPUT_KEYS if k not in batch_obs]
+def model_inputs(batch_obs: Mapping[str, Tensor], keys: Sequence[str] = MODEL_INPUT_KEYS) -> dict[str, Tensor]:
+    """The subset `keys` of a batch (the model's: `SparseAD.observation_keys`); KeyError names a missing key."""
+    missing = [k for k in keys if k not in batch_obs]
     if missing:
         raise KeyError(f"batch observation lacks key(s) {missing}")
-    return {k: batch_obs[k] for k in MODEL_INPUT_KEYS}
+    return {k: batch_obs[k] for k in keys}
 
 
 def ego_motion_from_history(batch_obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:

@@ -19,6 +19,7 @@ from typing import Any
 NUM_AGENT_CLASSES = 4  # envs.scene.AgentClass
 NUM_MAP_CLASSES = 4  # envs.scene.MapElementType
 NUM_COMMANDS = 3  # envs.scene.Command
+TOKEN_SOURCE_NAMES = ("ground_truth",)  # sparsead.tokens.TOKEN_SOURCES (kept in step by a test)
 NUM_EGO_STATUS = 3  # decoded: speed m/s, longitudinal accel m/s^2, yaw rate rad/s
 
 
@@ -27,6 +28,9 @@ class SparseADConfig:
     name: str = "custom"
 
     # --- widths -------------------------------------------------------------------------
+    # The sensor front end (`sparsead.tokens.TOKEN_SOURCES`): "ground_truth", tokens from the simulator's
+    # objects and map points. The checkpoint records it; `SparseAD(config)` builds it.
+    token_source: str = "ground_truth"
     embed_dim: int = 64  # C, channels of every query and token
     num_heads: int = 4
     ffn_dim: int = 256
@@ -157,6 +161,9 @@ class SparseADConfig:
             v = getattr(self, f)
             if len(v) != NUM_MAP_CLASSES:
                 raise ValueError(f"SparseADConfig.{f} needs {NUM_MAP_CLASSES} entries, got {v}")
+        if self.token_source not in TOKEN_SOURCE_NAMES:
+            raise ValueError(f"SparseADConfig.token_source must be one of {list(TOKEN_SOURCE_NAMES)}, "
+                             f"got {self.token_source!r}")
         if len(self.box_code_weights) != 8:
             raise ValueError("SparseADConfig.box_code_weights needs 8 entries")
         if self.embed_dim % self.num_heads:

@@ -14,13 +14,13 @@ import torch
 from torch import Tensor, nn
 
 from sparsead.association import associate_agents
-from sparsead.batch import ego_motion_from_history, model_inputs
+from sparsead.batch import MODEL_OWN_KEYS, ego_motion_from_history, model_inputs
 from sparsead.config import SparseADConfig
 from sparsead.layers import gather_rows
 from sparsead.memory import FrameInstances, MemoryState, empty_state, push_ego, push_scene, transform_state, update_instances
 from sparsead.motion_planner import MotionInputs, MotionPlanner, MotionPlannerOutput, most_likely_trajectories
 from sparsead.perception import DetectionOutput, MapOutput, MapPerception, ObstaclePerception, augment_track_queries
-from sparsead.tokens import GroundTruthTokenSource, TokenSource
+from sparsead.tokens import TokenSource, make_token_source
 
 
 MIN_MOTION_INSTANCES = 8  # the motion planner always gets at least this many instances (even unconfident)
@@ -67,7 +67,7 @@ class SparseAD(nn.Module):
     def __init__(self, config: SparseADConfig, token_source: TokenSource | None = None):
         super().__init__()
         self.config = config
-        self.token_source = token_source if token_source is not None else GroundTruthTokenSource(config)
+        self.token_source = token_source if token_source is not None else make_token_source(config)
         self.obstacles = ObstaclePerception(config)
         self.map_perception = MapPerception(config)
         self.motion_planner = MotionPlanner(config)
@@ -83,6 +83,12 @@ class SparseAD(nn.Module):
         if hasattr(self.token_source, "reseed"):
             self.token_source.reseed(seed)
 
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The observation keys the model reads: its own and its token source's (never `ego_status`)."""
+        own = tuple(k for k in MODEL_OWN_KEYS if k not in self.token_source.observation_keys)
+        return tuple(self.token_source.observation_keys) + own
+
     def initial_state(self, batch_size: int, device: torch.device | str = "cpu") -> MemoryState:
         return empty_state(self.config, batch_size, device)
 
@@ -94,7 +100,7 @@ class SparseAD(nn.Module):
         elements' ego query sees neither its past poses nor its motion memory, as if the ego had no past;
         the memory transform still reads the past pose (the scene stays aligned)."""
         cfg = self.config
-        obs = model_inputs(batch_obs)  # the model never reads ego_status
+        obs = model_inputs(batch_obs, self.observation_keys)  # the model never reads ego_status
         b = obs["agents"].shape[0]
         dev = obs["agents"].device
         if state is None:

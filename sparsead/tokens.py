@@ -87,6 +87,8 @@ class TokenNoise:
 class TokenSource(Protocol):
     """What the sparse perception needs from a sensor front end."""
 
+    observation_keys: tuple[str, ...]  # the observation keys it reads (the model reads no others but its own)
+
     def __call__(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens: ...
 
     def reseed(self, seed: int | None) -> None:
@@ -96,6 +98,9 @@ class TokenSource(Protocol):
 
 class GroundTruthTokenSource(nn.Module):
     """Ground-truth objects and map points -> sensor tokens (noise driven by a seeded generator)."""
+
+    # the observation keys it reads (envs.observation)
+    observation_keys = ("agents", "agents_mask", "map_points", "map_types", "map_traffic_lights", "map_mask")
 
     def __init__(self, config: SparseADConfig):
         super().__init__()
@@ -234,3 +239,14 @@ class GroundTruthTokenSource(nn.Module):
         tok = self.map_encoder(feats)
         xy = torch.nan_to_num(pts.reshape(b, m * pk, 2)) * vmask
         return tok, self.pos_encoder(xy), ~valid, xy
+
+
+TOKEN_SOURCES: dict[str, type[nn.Module]] = {"ground_truth": GroundTruthTokenSource}  # SparseADConfig.token_source
+
+
+def make_token_source(config: SparseADConfig) -> nn.Module:
+    """The token source `config.token_source` names."""
+    try:
+        return TOKEN_SOURCES[config.token_source](config)
+    except KeyError:
+        raise ValueError(f"unknown token source {config.token_source!r}; known: {sorted(TOKEN_SOURCES)}") from None

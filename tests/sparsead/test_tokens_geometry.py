@@ -161,3 +161,28 @@ def test_apply_basis_is_each_rows_weighted_sum_of_its_own_points():
     g = torch.Generator().manual_seed(0)
     basis, points = torch.rand(3, 5, 10, 7, generator=g), torch.randn(3, 5, 7, 2, generator=g)
     torch.testing.assert_close(apply_basis(basis, points), basis @ points)  # the batched matmul it replaces
+
+
+def test_the_config_picks_the_token_source_and_the_model_reads_its_keys_and_its_own():
+    import pytest
+
+    from sparsead.batch import MODEL_INPUT_KEYS, MODEL_OWN_KEYS
+    from sparsead.config import TOKEN_SOURCE_NAMES
+    from sparsead.model import SparseAD
+    from sparsead.tokens import TOKEN_SOURCES
+
+    assert set(TOKEN_SOURCE_NAMES) == set(TOKEN_SOURCES)
+    cfg = get_config("tiny")
+    assert cfg.token_source == "ground_truth"
+    model = SparseAD(cfg)
+    assert isinstance(model.token_source, GroundTruthTokenSource)
+    assert set(model.observation_keys) == set(GroundTruthTokenSource.observation_keys) | set(MODEL_OWN_KEYS)
+    assert set(model.observation_keys) == set(MODEL_INPUT_KEYS) and "ego_status" not in model.observation_keys
+    with pytest.raises(ValueError, match="token_source"):
+        get_config("tiny", token_source="lidar")
+    # the checkpoint's config names it; one from before the field existed reads as the ground-truth source
+    from sparsead.config import SparseADConfig
+
+    legacy = {k: v for k, v in cfg.to_dict().items() if k != "token_source"}
+    assert SparseADConfig.from_dict(legacy).token_source == "ground_truth"
+    assert SparseADConfig.from_json(cfg.to_json()).token_source == "ground_truth"
