@@ -64,6 +64,21 @@ def forget_policy(name: str) -> None:
         del _POLICIES[key]
 
 
+def _reads_raster(policy) -> bool:
+    """Whether the policy reads the `bev_raster` observation (a policy's optional `observation_keys`)."""
+    return "bev_raster" in getattr(policy, "observation_keys", ())
+
+
+def _env_config(bev_raster: bool):
+    """The env's config: the default, with the bird's-eye raster observation for a policy that reads it."""
+    if not bev_raster:
+        return None
+    from envs.env import EnvConfig
+    from envs.observation import ObservationConfig
+
+    return EnvConfig(observation=ObservationConfig(bev_raster=True))
+
+
 def run_episode(task: EpisodeTask) -> dict:
     """Run one episode in this process and return its flat record (never raises)."""
     from envs.env import ClosedLoopEnv
@@ -87,9 +102,10 @@ def run_episode(task: EpisodeTask) -> dict:
             record["wall_time_s"] = time.perf_counter() - start
             record["worker_peak_rss_mb"] = peak_rss_mb()
             return record
-        env = _ENVS.get(task.scenario)
+        env_key = (task.scenario, _reads_raster(policy))
+        env = _ENVS.get(env_key)
         if env is None:
-            env = _ENVS[task.scenario] = ClosedLoopEnv(spec)
+            env = _ENVS[env_key] = ClosedLoopEnv(spec, _env_config(env_key[1]))
         options = None
         if task.agents == NON_REACTIVE:
             from envs.replay import LoggedAgents
@@ -101,7 +117,7 @@ def run_episode(task: EpisodeTask) -> dict:
         record["scenario_parameters"] = json.dumps(env.unwrapped.backend.scenario_parameters(), sort_keys=True)
         if result.log is None:
             record["error"] = result.error
-            _ENVS.pop(task.scenario, None)  # a failed simulator is not reused
+            _ENVS.pop(env_key, None)  # a failed simulator is not reused
         else:
             log = result.log
             record.update(ticks=log.num_ticks, sim_time_s=log.duration_s)
@@ -111,7 +127,8 @@ def run_episode(task: EpisodeTask) -> dict:
                 record["recording"] = _record(task, env, result, spec.ticks_per_plan)
     except Exception as err:
         record["error"] = f"{type(err).__name__}: {err}"
-        _ENVS.pop(task.scenario, None)
+        for key in [k for k in _ENVS if k[0] == task.scenario]:
+            _ENVS.pop(key)
     record["wall_time_s"] = time.perf_counter() - start
     record["worker_peak_rss_mb"] = peak_rss_mb()
     return record

@@ -191,3 +191,50 @@ def gather_rows(x: Tensor, index: Tensor) -> Tensor:
     b, n = x.shape[:2]
     flat = (index + torch.arange(b, device=index.device)[:, None] * n).reshape(-1)
     return x.reshape((b * n,) + x.shape[2:]).index_select(0, flat).view(index.shape + x.shape[2:])
+
+
+class DeformableSampling(nn.Module):
+    """Sparse feature aggregation on a bird's-eye feature map (the paper's sampling around anchors, with BEV
+    features in place of camera features): each query samples `points` locations around each of its R
+    reference points (learned offsets of at most `max_offset_m`), bilinearly, and adds their weighted sum
+    (softmax weights, learned per query) to itself, post-norm as `AttentionBlock`. Its cost grows with the
+    queries and points, not with the map's size.
+
+    The map covers the ego-frame square [-range_m, range_m]^2 as `envs.render` lays out a raster: row 0 is
+    the far front (x = +range_m), column 0 the far left (y = +range_m)."""
+
+    def __init__(self, dim: int, refs: int, points: int, range_m: float, max_offset_m: float):
+        super().__init__()
+        self.refs, self.points, self.range_m, self.max_offset_m = refs, points, range_m, max_offset_m
+        self.offsets = nn.Linear(dim, refs * points * 2)
+        self.weights = nn.Linear(dim, refs * points)
+        self.out = nn.Linear(dim, dim)
+        self.norm = nn.LayerNorm(dim)
+        with torch.no_grad():  # start at the references themselves, weighted alike
+            self.offsets.weight.zero_()
+            self.offsets.bias.zero_()
+            self.weights.weight.zero_()
+            self.weights.bias.zero_()
+
+    def locations(self, query: Tensor, refs_m: Tensor) -> Tensor:
+        """query (B, Q, C), refs_m (B, Q, R, 2) -> sampling locations (B, Q, R, P, 2), ego-frame metres."""
+        b, q, r, _ = refs_m.shape
+        offsets = torch.tanh(self.offsets(query)).view(b, q, r, self.points, 2) * self.max_offset_m
+        return refs_m[:, :, :, None] + offsets
+
+    def sample(self, feature_map: Tensor, locations_m: Tensor) -> Tensor:
+        """feature_map (B, C, h, w), locations (B, Q, N, 2) metres -> (B, Q, N, C), zeros outside the map."""
+        b, q, n, _ = locations_m.shape
+        grid = torch.stack([-locations_m[..., 1], -locations_m[..., 0]], -1) / self.range_m  # (x: column, y: row)
+        sampled = F.grid_sample(feature_map, grid.reshape(b, q, n, 2), mode="bilinear", padding_mode="zeros",
+                                align_corners=False)  # (B, C, Q, N)
+        return sampled.permute(0, 2, 3, 1)
+
+    def forward(self, x: Tensor, x_pos: Tensor | None, refs_m: Tensor, feature_map: Tensor) -> Tensor:
+        """x (B, Q, C), refs_m (B, Q, R, 2) metres, feature_map (B, C, h, w) -> (B, Q, C)."""
+        query = x if x_pos is None else x + x_pos
+        b, q, r, _ = refs_m.shape
+        loc = self.locations(query, refs_m).reshape(b, q, r * self.points, 2)
+        features = self.sample(feature_map, loc)  # (B, Q, R P, C)
+        weights = torch.softmax(self.weights(query), dim=-1)  # (B, Q, R P)
+        return self.norm(x + self.out((weights[..., None] * features).sum(2)))

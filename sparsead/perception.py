@@ -25,6 +25,7 @@ from sparsead.layers import (
     gather_rows,
     AttentionBlock,
     BEVPositionalEncoding,
+    DeformableSampling,
     CurvePositionalEncoding,
     FFNBlock,
     MotionAwareLayerNorm,
@@ -75,32 +76,54 @@ class MapOutput:
 
 
 class TemporalDecoderLayer(nn.Module):
-    """StreamPETR-style layer: self-attention over [queries; memory], token cross-attention, FFN."""
+    """StreamPETR-style layer: self-attention over [queries; memory], token cross-attention, FFN. With
+    `sampling` (a raster token source) the queries sample the BEV feature map around their references instead
+    of attending to every token (`DeformableSampling`)."""
 
-    def __init__(self, dim: int, heads: int, ffn_dim: int, dropout: float):
+    def __init__(self, dim: int, heads: int, ffn_dim: int, dropout: float, sampling: DeformableSampling | None = None):
         super().__init__()
         self.temporal_attn = AttentionBlock(dim, heads, dropout)
-        self.token_attn = AttentionBlock(dim, heads, dropout)
+        if sampling is None:
+            self.token_attn = AttentionBlock(dim, heads, dropout)
+        else:
+            self.token_sampling = sampling
         self.ffn = FFNBlock(dim, ffn_dim, dropout)
 
     def forward(
-        self, x: Tensor, x_pos: Tensor, x_pad: Tensor, mem: Tensor, mem_pos: Tensor, mem_pad: Tensor, tokens: SensorTokens
+        self, x: Tensor, x_pos: Tensor, x_pad: Tensor, mem: Tensor, mem_pos: Tensor, mem_pad: Tensor, tokens: SensorTokens,
+        refs_m: Tensor | None = None,
     ) -> Tensor:
+        """`refs_m` (B, Q, R, 2): each query's reference points in metres (read when it samples)."""
         kv = torch.cat([x, mem], 1)
         kv_pos = torch.cat([x_pos, mem_pos], 1)
         kv_pad = torch.cat([x_pad, mem_pad], 1)
         x = self.temporal_attn(x, x_pos, kv, kv_pos, kv_pad)
-        x = self.token_attn(x, x_pos, tokens.tokens, tokens.pos_embed, tokens.padding_mask)
+        if hasattr(self, "token_sampling"):
+            if tokens.feature_map is None or refs_m is None:
+                raise ValueError("a sampling decoder layer needs the tokens' feature map and the queries' references")
+            x = self.token_sampling(x, x_pos, refs_m, tokens.feature_map)
+        else:
+            x = self.token_attn(x, x_pos, tokens.tokens, tokens.pos_embed, tokens.padding_mask)
         return self.ffn(x)
 
 
 class TemporalDecoder(nn.Module):
     """Q^c = Temporal_Decoder(Query, Tokens, Memory); the same structure for obstacles and map. The
-    callers run its layers one by one, refining their references between layers."""
+    callers run its layers one by one, refining their references between layers. `sampling_refs`: with a
+    raster token source (`config.token_source`), the reference points each query samples around."""
 
-    def __init__(self, dim: int, heads: int, ffn_dim: int, num_layers: int, dropout: float):
+    def __init__(self, dim: int, heads: int, ffn_dim: int, num_layers: int, dropout: float,
+                 config: SparseADConfig | None = None, sampling_refs: int = 1):
         super().__init__()
-        self.layers = nn.ModuleList(TemporalDecoderLayer(dim, heads, ffn_dim, dropout) for _ in range(num_layers))
+
+        def sampling() -> DeformableSampling | None:
+            if config is None or config.token_source != "raster":
+                return None
+            return DeformableSampling(dim, sampling_refs, config.raster_sampling_points, config.perception_range_m,
+                                      config.raster_sampling_max_offset_m)
+
+        self.layers = nn.ModuleList(TemporalDecoderLayer(dim, heads, ffn_dim, dropout, sampling())
+                                    for _ in range(num_layers))
 
 
 def _grid_points(n: int, lo: float = 0.1, hi: float = 0.9) -> Tensor:
@@ -158,7 +181,8 @@ class ObstaclePerception(nn.Module):
         super().__init__()
         self.config = config
         c, r = config.embed_dim, config.perception_range_m
-        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.det_decoder_layers, config.dropout)
+        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.det_decoder_layers, config.dropout,
+                                       config, sampling_refs=1)
         self.proposal_head = _prior_bias(nn.Linear(c, NUM_AGENT_CLASSES))
         self.proposal_proj = MLP(c, c, c, 2)
         self.query_embed = nn.Embedding(config.det_num_queries, c)
@@ -227,7 +251,7 @@ class ObstaclePerception(nn.Module):
 
         layers = []
         for layer in self.decoder.layers:
-            x = layer(x, self.pos_encoder(ref_xy), pad, mem_q, mem_pos, mem_pad, tokens)
+            x = layer(x, self.pos_encoder(ref_xy), pad, mem_q, mem_pos, mem_pad, tokens, ref_xy[:, :, None])
             logits, box_reg = self._decode(x, ref_xy)
             layers.append((logits, box_reg))
             last_ref, ref_xy = ref_xy, box_reg[..., 0:2].detach()
@@ -332,7 +356,8 @@ class MapPerception(nn.Module):
         super().__init__()
         self.config = config
         c, r = config.embed_dim, config.perception_range_m
-        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.map_decoder_layers, config.dropout)
+        self.decoder = TemporalDecoder(c, config.num_heads, config.ffn_dim, config.map_decoder_layers, config.dropout,
+                                       config, sampling_refs=config.map_sample_points)
         self.proposal_head = _prior_bias(nn.Linear(c, NUM_MAP_CLASSES))
         self.proposal_proj = MLP(c, c, c, 2)
         n = sum(config.map_queries_per_class)
@@ -402,9 +427,10 @@ class MapPerception(nn.Module):
         pinv = self.basis_pinv[prior]  # (B, No, Kc, S)
         ctrl_logits = inverse_sigmoid(normalize_xy(ref_xy, r))[:, :, None].expand(-1, -1, kc, -1)
         query_pos = self.pos_encoder(ref_xy)
+        refs = ref_xy[:, :, None].expand(-1, -1, cfg.map_sample_points, -1)  # where a raster source is sampled
         layers = []
         for i, layer in enumerate(self.decoder.layers):
-            x = layer(x, query_pos, pad, mem_q, mem_pos, mem_pad, tokens)
+            x = layer(x, query_pos, pad, mem_q, mem_pos, mem_pad, tokens, refs)
             ctrl = torch.sigmoid(ctrl_logits + self.ctrl_head(x).view(b, -1, kc, 2)) * 2.0 * r - r
             if i < len(self.refinements):  # move the sampled points onto the tokens near them
                 offsets = self.refinements[i](x, apply_basis(basis, ctrl).detach(), tokens)
@@ -414,6 +440,7 @@ class MapPerception(nn.Module):
             layers.append((logits, points))
             ctrl_logits = inverse_sigmoid(normalize_xy(ctrl.detach(), r))
             query_pos = self.curve_pe(points.detach())
+            refs = points.detach()
         scores, labels = torch.sigmoid(logits).max(-1)
         scores = scores.masked_fill(pad, 0.0)
         return MapOutput(

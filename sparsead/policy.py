@@ -124,6 +124,11 @@ class SparseADPolicy:
     def save(self, path: str | Path, extra_metadata: dict[str, str] | None = None) -> None:
         save_checkpoint(self.model, path, extra_metadata)
 
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The observation keys it reads (the harness turns the `bev_raster` key on for a raster model)."""
+        return self.model.observation_keys
+
     # ------------------------------------------------------------------ protocol
     def reset(self, seed: int | None) -> None:
         self.memory.reset()

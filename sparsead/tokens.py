@@ -39,6 +39,7 @@ class SensorTokens:
     padding_mask: Tensor  # (B, T) bool, True = padding (no token)
     positions: Tensor  # (B, T, 2) BEV position of each token, ego frame, metres (0 for padding): where a
     # query proposed from a token starts
+    feature_map: Tensor | None = None  # (B, C, h, w) a raster source's BEV features, which the decoders sample
 
 
 def compact_tokens(tokens: SensorTokens) -> SensorTokens:
@@ -241,12 +242,16 @@ class GroundTruthTokenSource(nn.Module):
         return tok, self.pos_encoder(xy), ~valid, xy
 
 
-TOKEN_SOURCES: dict[str, type[nn.Module]] = {"ground_truth": GroundTruthTokenSource}  # SparseADConfig.token_source
+def token_source_classes() -> dict[str, type[nn.Module]]:
+    """`SparseADConfig.token_source` name -> its class."""
+    from sparsead.raster_tokens import RasterTokenSource
+
+    return {"ground_truth": GroundTruthTokenSource, "raster": RasterTokenSource}
 
 
 def make_token_source(config: SparseADConfig) -> nn.Module:
     """The token source `config.token_source` names."""
-    try:
-        return TOKEN_SOURCES[config.token_source](config)
-    except KeyError:
-        raise ValueError(f"unknown token source {config.token_source!r}; known: {sorted(TOKEN_SOURCES)}") from None
+    classes = token_source_classes()
+    if config.token_source not in classes:
+        raise ValueError(f"unknown token source {config.token_source!r}; known: {sorted(classes)}")
+    return classes[config.token_source](config)

@@ -169,9 +169,9 @@ def test_the_config_picks_the_token_source_and_the_model_reads_its_keys_and_its_
     from sparsead.batch import MODEL_INPUT_KEYS, MODEL_OWN_KEYS
     from sparsead.config import TOKEN_SOURCE_NAMES
     from sparsead.model import SparseAD
-    from sparsead.tokens import TOKEN_SOURCES
+    from sparsead.tokens import token_source_classes
 
-    assert set(TOKEN_SOURCE_NAMES) == set(TOKEN_SOURCES)
+    assert set(TOKEN_SOURCE_NAMES) == set(token_source_classes())
     cfg = get_config("tiny")
     assert cfg.token_source == "ground_truth"
     model = SparseAD(cfg)

@@ -1,0 +1,71 @@
+"""SparseAD from rendered views: a small CNN over the `bev_raster` observation (`envs.render`).
+
+`RasterTokenSource` turns the raster (B, C_in, S, S) into a feature map (B, C, h, w) at 1 / 2^(stages)
+of its resolution. Its cells are the sensor tokens (at their centres, with the BEV PE) from which the
+decoders propose queries, anchor tracks and refine map points, and the feature map itself is what their
+layers sample around each query's references (`sparsead.layers.DeformableSampling`): sparse queries, no
+dense BEV queries. Noise is not modelled here (the raster is what a renderer drew); `set_noise` refuses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+from envs.render import RASTER_CHANNELS
+from sparsead.config import SparseADConfig
+from sparsead.layers import BEVPositionalEncoding
+from sparsead.tokens import SensorTokens, TokenNoise
+
+RASTER_KEY = "bev_raster"
+
+
+def cell_centres_m(h: int, w: int, range_m: float, device: torch.device | str = "cpu") -> Tensor:
+    """(h * w, 2) ego-frame x, y of a feature map's cells, row-major, laid out as `envs.render`'s raster (row 0
+    the far front, column 0 the far left)."""
+    x = range_m - (torch.arange(h, device=device, dtype=torch.float32) + 0.5) * (2.0 * range_m / h)
+    y = range_m - (torch.arange(w, device=device, dtype=torch.float32) + 0.5) * (2.0 * range_m / w)
+    xx, yy = torch.meshgrid(x, y, indexing="ij")
+    return torch.stack([xx.flatten(), yy.flatten()], -1)
+
+
+class RasterTokenSource(nn.Module):
+    """Bird's-eye raster -> feature map and its cells as sensor tokens."""
+
+    observation_keys = (RASTER_KEY,)
+
+    def __init__(self, config: SparseADConfig):
+        super().__init__()
+        self.config = config
+        c = config.embed_dim
+        widths = (len(RASTER_CHANNELS), *config.raster_backbone_channels, c)
+        stages: list[nn.Module] = []
+        for a, b in zip(widths[:-1], widths[1:]):
+            stages += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.ReLU(inplace=True)]
+        self.backbone = nn.Sequential(*stages, nn.Conv2d(c, c, 1))
+        self.pos_encoder = BEVPositionalEncoding(c, config.perception_range_m, config.pe_temperature)
+        self.noise = TokenNoise(in_train=False, in_eval=False)
+
+    def set_noise(self, noise: TokenNoise) -> None:
+        raise NotImplementedError("the raster token source models no token noise (perturb the raster instead)")
+
+    def reseed(self, seed: int | None) -> None:
+        """Nothing random here (the protocol's hook)."""
+
+    def forward(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens:
+        if RASTER_KEY not in batch_obs:
+            raise KeyError(f"the raster token source reads the {RASTER_KEY!r} observation "
+                           "(envs.observation.ObservationConfig(bev_raster=True))")
+        raster = batch_obs[RASTER_KEY].float() / 255.0  # (B, C_in, S, S)
+        expected = round(2.0 * self.config.perception_range_m / self.config.raster_resolution_m_per_px)
+        if raster.shape[1:] != (len(RASTER_CHANNELS), expected, expected):
+            raise ValueError(f"{RASTER_KEY} has shape {tuple(raster.shape[1:])}, the config's raster is "
+                             f"{(len(RASTER_CHANNELS), expected, expected)}")
+        features = self.backbone(raster)  # (B, C, h, w)
+        b, c, h, w = features.shape
+        positions = cell_centres_m(h, w, self.config.perception_range_m, raster.device)[None].expand(b, -1, -1)
+        tokens = features.flatten(2).transpose(1, 2)  # (B, h w, C), row-major as the centres
+        padding = torch.zeros(b, h * w, dtype=torch.bool, device=raster.device)
+        return SensorTokens(tokens, self.pos_encoder(positions), padding, positions, feature_map=features)

@@ -1,0 +1,165 @@
+"""SparseAD from rendered views (`sparsead.raster_tokens`, `token_source = "raster"`): the cells sit where the
+raster's pixels say, the decoders sample the feature map around their references (bilinearly, exactly at a
+cell centre), a raster model plans from a real env's `bev_raster`, its checkpoint round-trips into a raster
+model, the harness gives it the raster, and a tiny one overfits a few rendered frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs.render import BevRenderer, RasterConfig, pixel_centres_ego_m
+from envs.scene import (
+    HISTORY_FRAMES,
+    AgentsInRange,
+    AgentsSnapshot,
+    Command,
+    EgoState,
+    MapElementsInRange,
+    Route,
+    SceneFrame,
+)
+from sparsead.batch import stack_observations
+from sparsead.layers import DeformableSampling
+from sparsead.raster_tokens import RasterTokenSource, cell_centres_m
+from tests.sparsead.conftest import build_model
+
+
+def test_cell_centres_are_the_rasters_pixel_centres():
+    config = RasterConfig()
+    rows_x, cols_y = pixel_centres_ego_m(config)
+    centres = cell_centres_m(config.size_px, config.size_px, config.range_m).numpy()
+    n = config.size_px
+    np.testing.assert_allclose(centres[:, 0], np.repeat(rows_x, n), atol=1e-5)  # row-major: x by row
+    np.testing.assert_allclose(centres[:, 1], np.tile(cols_y, n), atol=1e-5)
+
+
+def test_sampling_reads_the_cell_at_a_centre_interpolates_between_and_zero_outside():
+    # an 8 x 8 map over +-4 m: 1 m cells; cell (row 2, column 5) is centred at x = 1.5, y = -1.5
+    torch.manual_seed(0)
+    features = torch.randn(1, 3, 8, 8)
+    sampler = DeformableSampling(3, refs=1, points=2, range_m=4.0, max_offset_m=1.0)
+    at = torch.tensor([[[[1.5, -1.5], [1.0, -1.5], [9.0, 0.0]]]])  # (B, Q, N, 2)
+    got = sampler.sample(features, at)[0, 0]
+    torch.testing.assert_close(got[0], features[0, :, 2, 5])
+    torch.testing.assert_close(got[1], 0.5 * (features[0, :, 2, 5] + features[0, :, 3, 5]))  # between rows 2 and 3
+    assert torch.equal(got[2], torch.zeros(3))  # off the map
+    # untrained: every location at its reference, weighted alike
+    query = torch.randn(1, 4, 3)
+    refs = torch.randn(1, 4, 1, 2)
+    loc = sampler.locations(query, refs)
+    assert torch.equal(loc, refs[:, :, :, None].expand(-1, -1, -1, 2, -1))
+
+
+def _raster_env_observation():
+    from envs.env import ClosedLoopEnv, EnvConfig
+    from envs.observation import ObservationConfig
+
+    env = ClosedLoopEnv("merge", EnvConfig(observation=ObservationConfig(bev_raster=True)))
+    obs, _ = env.reset(seed=0)
+    env.close()
+    return obs
+
+
+def test_a_raster_model_plans_from_the_envs_raster_and_round_trips(tmp_path):
+    from sparsead.policy import SparseADPolicy
+
+    model = build_model("tiny", token_source="raster")
+    assert isinstance(model.token_source, RasterTokenSource)
+    assert "bev_raster" in model.observation_keys and "map_points" not in model.observation_keys
+    for decoder in (model.obstacles.decoder, model.map_perception.decoder):
+        assert all(hasattr(layer, "token_sampling") and not hasattr(layer, "token_attn") for layer in decoder.layers)
+    obs = _raster_env_observation()
+    policy = SparseADPolicy(model)
+    assert "bev_raster" in policy.observation_keys
+    policy.reset(0)
+    plan = policy.act(obs).waypoints_xy_m
+    assert plan.shape == (6, 2) and np.isfinite(plan).all()
+    path = tmp_path / "raster_tiny.safetensors"
+    policy.save(path)
+    loaded = SparseADPolicy.from_checkpoint(path)
+    assert loaded.config.token_source == "raster" and isinstance(loaded.model.token_source, RasterTokenSource)
+    loaded.reset(0)
+    assert np.array_equal(loaded.act(obs).waypoints_xy_m, plan)
+    # a raster model needs the raster, of its size
+    without = {k: v for k, v in obs.items() if k != "bev_raster"}
+    with pytest.raises(KeyError, match="bev_raster"):
+        model(stack_observations([without]))
+    small = dict(obs, bev_raster=obs["bev_raster"][:, :64, :64])
+    with pytest.raises(ValueError, match="bev_raster"):
+        model(stack_observations([small]))
+    with pytest.raises(NotImplementedError):
+        model.token_source.set_noise(model.token_source.noise)
+
+
+def test_the_runner_gives_a_raster_policy_the_raster():
+    from eval.policies import register_object, unregister_object
+    from eval.runner import EpisodeTask, run_episode
+    from sparsead.policy import SparseADPolicy
+
+    register_object("raster-tiny-untrained", SparseADPolicy(build_model("tiny", token_source="raster")))
+    try:
+        record = run_episode(EpisodeTask("merge", 0, "raster-tiny-untrained"))
+    finally:
+        unregister_object("raster-tiny-untrained")
+    assert record["status"] == "ok", record["error"]
+    assert record["steps"] > 0
+
+
+def _raster_of(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """The raster of a synthetic observation: its agents and map drawn with the ego at the origin, heading +x."""
+    valid = obs["agents_mask"] > 0.5
+    boxes = obs["agents"][valid][:, :5].astype(np.float64)
+    n = len(boxes)
+    agents = AgentsInRange(np.arange(n), obs["agents"][valid][:, 7].astype(np.int64), boxes, np.zeros((n, 2)),
+                           np.zeros((n, HISTORY_FRAMES, 5)), np.zeros((n, HISTORY_FRAMES), bool))
+    keep = obs["map_mask"] > 0.5
+    elements = MapElementsInRange(obs["map_types"][keep].astype(np.int64), obs["map_points"][keep].astype(np.float64),
+                                  tuple(str(i) for i in range(int(keep.sum()))), np.zeros(int(keep.sum()), np.int64))
+    ego = EgoState(0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.6, 1.9)
+    scene = SceneFrame(0.0, ego, np.zeros((HISTORY_FRAMES, 5)), np.zeros(HISTORY_FRAMES), np.zeros(HISTORY_FRAMES, bool),
+                       agents, elements, Route(np.zeros((2, 2)), 0.0), 0.0, Command.STRAIGHT, 13.9, 51.2,
+                       AgentsSnapshot.empty())
+    return BevRenderer(None).raster(scene)
+
+
+def test_a_tiny_raster_model_overfits_a_few_rendered_frames():
+    from sparsead.losses import SparseADLoss, plan_l2
+    from sparsead.targets import targets_from_observation
+    from tests.sparsead.synth import road_scene
+
+    rng = np.random.default_rng(7)
+    samples = [road_scene(rng, n_agents=4) for _ in range(4)]
+    for s in samples:
+        s.obs["bev_raster"] = _raster_of(s.obs)
+        assert s.obs["bev_raster"].any()
+    model = build_model("tiny", seed=0, token_source="raster")
+    batch = stack_observations([s.obs for s in samples])
+    tgt = targets_from_observation(
+        batch, model.config,
+        ego_future=torch.as_tensor(np.stack([s.ego_future for s in samples])),
+        agent_futures=torch.as_tensor(np.stack([s.agent_futures for s in samples])),
+        agent_future_valid=torch.as_tensor(np.stack([s.agent_future_mask for s in samples])) > 0.5,
+    )
+    loss_fn = SparseADLoss(model.config)
+
+    def l2() -> float:
+        model.eval()
+        with torch.no_grad():
+            return float(plan_l2(model(batch, update_memory=False), tgt))
+
+    before = l2()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    model.train()
+    first = None
+    for _ in range(150):
+        terms = loss_fn(model(batch, update_memory=False), tgt)
+        first = first if first is not None else float(terms["total"].detach())
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+    after = l2()
+    print(f"raster tiny: plan L2 {before:.3f} -> {after:.3f} m, loss {first:.2f} -> {float(terms['total'].detach()):.2f}")
+    assert after < before / 5.0, (before, after)
+    assert float(terms["total"].detach()) < first / 3.0
