@@ -19,7 +19,7 @@ from typing import Any
 NUM_AGENT_CLASSES = 4  # envs.scene.AgentClass
 NUM_MAP_CLASSES = 4  # envs.scene.MapElementType
 NUM_COMMANDS = 3  # envs.scene.Command
-TOKEN_SOURCE_NAMES = ("ground_truth", "raster")  # sparsead.tokens.token_source_classes() (kept in step by a test)
+TOKEN_SOURCE_NAMES = ("ground_truth", "raster", "dense_bev")  # sparsead.tokens.token_source_classes() (kept in step by a test)
 NUM_EGO_STATUS = 3  # decoded: speed m/s, longitudinal accel m/s^2, yaw rate rad/s
 
 
@@ -30,7 +30,8 @@ class SparseADConfig:
     # --- widths -------------------------------------------------------------------------
     # The sensor front end (`sparsead.tokens.token_source_classes`): "ground_truth", tokens from the simulator's
     # objects and map points; "raster", a CNN over the `bev_raster` observation whose cells propose the queries
-    # and which the decoders sample around their references (`sparsead.raster_tokens`). The checkpoint records
+    # and which the decoders sample around their references (`sparsead.raster_tokens`); "dense_bev", the dense
+    # variant for comparison (a grid of BEV queries over the range, attended to in full). The checkpoint records
     # it; `SparseAD(config)` builds it.
     token_source: str = "ground_truth"
     raster_resolution_m_per_px: float = 0.8  # the bev_raster observation's (envs.render.RasterConfig), over
@@ -38,6 +39,7 @@ class SparseADConfig:
     raster_backbone_channels: tuple[int, ...] = (32, 64)  # stride-2 conv stages, then one more to embed_dim
     raster_sampling_points: int = 4  # locations sampled around each reference point, per decoder layer
     raster_sampling_max_offset_m: float = 6.0  # how far from its reference a location may lie
+    dense_bev_layers: int = 1  # "dense_bev" (the dense variant, for comparison): BEV-query encoder layers
     embed_dim: int = 64  # C, channels of every query and token
     num_heads: int = 4
     ffn_dim: int = 256
@@ -173,7 +175,7 @@ class SparseADConfig:
                              f"got {self.token_source!r}")
         raster_px = 2.0 * self.perception_range_m / self.raster_resolution_m_per_px
         stride = 2 ** (len(self.raster_backbone_channels) + 1)
-        if self.token_source == "raster" and (abs(raster_px - round(raster_px)) > 1e-6 or round(raster_px) % stride):
+        if self.token_source in ("raster", "dense_bev") and (abs(raster_px - round(raster_px)) > 1e-6 or round(raster_px) % stride):
             raise ValueError(f"SparseADConfig: the raster's {raster_px:g} pixels (2 x perception_range_m / "
                              f"raster_resolution_m_per_px) must be a whole multiple of the backbone's stride {stride}")
         if len(self.box_code_weights) != 8:

@@ -69,3 +69,39 @@ class RasterTokenSource(nn.Module):
         tokens = features.flatten(2).transpose(1, 2)  # (B, h w, C), row-major as the centres
         padding = torch.zeros(b, h * w, dtype=torch.bool, device=raster.device)
         return SensorTokens(tokens, self.pos_encoder(positions), padding, positions, feature_map=features)
+
+
+class DenseBevTokenSource(RasterTokenSource):
+    """The dense-BEV variant (BEVFormer / UniAD style), for the sparse-against-dense comparison: the same
+    backbone, then a grid of BEV queries, one per feature-map cell over the whole range, each layer a
+    self-attention among all of them and a sampling of the image features around its cell; the BEV
+    features are the tokens, which the decoders attend to in full (no sampling). Its cost grows with the
+    grid, i.e. with the square of the range at a fixed m/px."""
+
+    def __init__(self, config: SparseADConfig):
+        super().__init__(config)
+        from sparsead.layers import AttentionBlock, DeformableSampling, FFNBlock
+
+        c, cells = config.embed_dim, self._grid_cells()
+        self.bev_queries = nn.Parameter(torch.randn(cells, c) * 0.02)
+        self.bev_self_attn = nn.ModuleList(AttentionBlock(c, config.num_heads, config.dropout)
+                                           for _ in range(config.dense_bev_layers))
+        self.bev_sampling = nn.ModuleList(
+            DeformableSampling(c, 1, config.raster_sampling_points, config.perception_range_m,
+                               config.raster_sampling_max_offset_m) for _ in range(config.dense_bev_layers))
+        self.bev_ffn = nn.ModuleList(FFNBlock(c, config.ffn_dim, config.dropout) for _ in range(config.dense_bev_layers))
+
+    def _grid_cells(self) -> int:
+        px = round(2.0 * self.config.perception_range_m / self.config.raster_resolution_m_per_px)
+        side = px // 2 ** (len(self.config.raster_backbone_channels) + 1)
+        return side * side
+
+    def forward(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens:
+        image = super().forward(batch_obs)  # the backbone's cells and feature map
+        b = image.tokens.shape[0]
+        bev = self.bev_queries[None].expand(b, -1, -1)
+        refs = image.positions[:, :, None]  # (B, G, 1, 2) each BEV query at its own cell
+        for attn, sample, ffn in zip(self.bev_self_attn, self.bev_sampling, self.bev_ffn):
+            bev = attn(bev, image.pos_embed, bev, image.pos_embed)
+            bev = ffn(sample(bev, image.pos_embed, refs, image.feature_map))
+        return SensorTokens(bev, image.pos_embed, image.padding_mask, image.positions, feature_map=None)

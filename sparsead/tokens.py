@@ -244,9 +244,9 @@ class GroundTruthTokenSource(nn.Module):
 
 def token_source_classes() -> dict[str, type[nn.Module]]:
     """`SparseADConfig.token_source` name -> its class."""
-    from sparsead.raster_tokens import RasterTokenSource
+    from sparsead.raster_tokens import DenseBevTokenSource, RasterTokenSource
 
-    return {"ground_truth": GroundTruthTokenSource, "raster": RasterTokenSource}
+    return {"ground_truth": GroundTruthTokenSource, "raster": RasterTokenSource, "dense_bev": DenseBevTokenSource}
 
 
 def make_token_source(config: SparseADConfig) -> nn.Module:

@@ -163,3 +163,22 @@ def test_a_tiny_raster_model_overfits_a_few_rendered_frames():
     print(f"raster tiny: plan L2 {before:.3f} -> {after:.3f} m, loss {first:.2f} -> {float(terms['total'].detach()):.2f}")
     assert after < before / 5.0, (before, after)
     assert float(terms["total"].detach()) < first / 3.0
+
+
+def test_the_dense_variant_attends_to_a_bev_grid_over_the_whole_range():
+    from sparsead.raster_tokens import DenseBevTokenSource
+    from sparsead.policy import SparseADPolicy
+
+    model = build_model("tiny", token_source="dense_bev")
+    source = model.token_source
+    assert isinstance(source, DenseBevTokenSource) and source.bev_queries.shape[0] == 16 * 16  # 128 px / 8
+    for decoder in (model.obstacles.decoder, model.map_perception.decoder):
+        assert all(hasattr(layer, "token_attn") and not hasattr(layer, "token_sampling") for layer in decoder.layers)
+    obs = _raster_env_observation()
+    tokens = source(stack_observations([obs]))
+    assert tokens.tokens.shape == (1, 256, model.config.embed_dim) and tokens.feature_map is None
+    policy = SparseADPolicy(model)
+    policy.reset(0)
+    assert np.isfinite(policy.act(obs).waypoints_xy_m).all()
+    wide = build_model("tiny", token_source="dense_bev", perception_range_m=102.4, token_range_m=102.4)
+    assert wide.token_source.bev_queries.shape[0] == 32 * 32  # twice the range, four times the grid
