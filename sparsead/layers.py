@@ -193,6 +193,15 @@ def gather_rows(x: Tensor, index: Tensor) -> Tensor:
     return x.reshape((b * n,) + x.shape[2:]).index_select(0, flat).view(index.shape + x.shape[2:])
 
 
+def sample_feature_map(feature_map: Tensor, locations_m: Tensor, range_m: float) -> Tensor:
+    """Bilinear samples of a BEV feature map (B, C, h, w) over the ego-frame square [-range_m, range_m]^2
+    (row 0 the far front, column 0 the far left, as `envs.render`'s raster) at locations (B, Q, N, 2)
+    metres -> (B, Q, N, C), zeros off the map."""
+    grid = torch.stack([-locations_m[..., 1], -locations_m[..., 0]], -1) / range_m  # (x: column, y: row)
+    sampled = F.grid_sample(feature_map, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return sampled.permute(0, 2, 3, 1)  # (B, C, Q, N) -> (B, Q, N, C)
+
+
 class DeformableSampling(nn.Module):
     """Sparse feature aggregation on a bird's-eye feature map (the paper's sampling around anchors, with BEV
     features in place of camera features): each query samples `points` locations around each of its R
@@ -224,11 +233,7 @@ class DeformableSampling(nn.Module):
 
     def sample(self, feature_map: Tensor, locations_m: Tensor) -> Tensor:
         """feature_map (B, C, h, w), locations (B, Q, N, 2) metres -> (B, Q, N, C), zeros outside the map."""
-        b, q, n, _ = locations_m.shape
-        grid = torch.stack([-locations_m[..., 1], -locations_m[..., 0]], -1) / self.range_m  # (x: column, y: row)
-        sampled = F.grid_sample(feature_map, grid.reshape(b, q, n, 2), mode="bilinear", padding_mode="zeros",
-                                align_corners=False)  # (B, C, Q, N)
-        return sampled.permute(0, 2, 3, 1)
+        return sample_feature_map(feature_map, locations_m, self.range_m)
 
     def forward(self, x: Tensor, x_pos: Tensor | None, refs_m: Tensor, feature_map: Tensor) -> Tensor:
         """x (B, Q, C), refs_m (B, Q, R, 2) metres, feature_map (B, C, h, w) -> (B, Q, C)."""

@@ -27,6 +27,7 @@ from sparsead.layers import (
     BEVPositionalEncoding,
     DeformableSampling,
     CurvePositionalEncoding,
+    sample_feature_map,
     FFNBlock,
     MotionAwareLayerNorm,
     inverse_sigmoid,
@@ -299,9 +300,9 @@ class MapPointRefinement(nn.Module):
 
     RELATIVE_HIDDEN = 16  # width of the relative-position encoder's hidden layer
 
-    def __init__(self, dim: int, num_points: int, k: int, max_offset_m: float):
+    def __init__(self, dim: int, num_points: int, k: int, max_offset_m: float, range_m: float = 51.2):
         super().__init__()
-        self.k, self.max_offset_m = k, max_offset_m
+        self.k, self.max_offset_m, self.range_m = k, max_offset_m, range_m
         width = max(dim // 2, 8)
         self.query = nn.Linear(dim, width)
         self.point_embed = nn.Embedding(num_points, dim)
@@ -315,24 +316,44 @@ class MapPointRefinement(nn.Module):
             self.offset_head.net[-1].weight.mul_(0.1)
             self.offset_head.net[-1].bias.zero_()
 
+    def _ring_offsets_m(self, feature_map: Tensor, like: Tensor) -> Tensor:
+        """(k, 2) metres: the point itself and k - 1 locations evenly on a circle of half a feature cell around it."""
+        cell_m = 0.5 * 2.0 * self.range_m / feature_map.shape[-1]
+        angles = torch.arange(self.k - 1, device=like.device, dtype=like.dtype) * (2.0 * math.pi / max(self.k - 1, 1))
+        ring = torch.stack([torch.cos(angles), torch.sin(angles)], -1) * cell_m
+        return torch.cat([ring.new_zeros(1, 2), ring], 0)
+
     def forward(self, queries: Tensor, points: Tensor, tokens: SensorTokens) -> Tensor:
-        """queries (B, No, C), points (B, No, S, 2) metres -> offsets (B, No, S, 2) metres."""
+        """queries (B, No, C), points (B, No, S, 2) metres -> offsets (B, No, S, 2) metres. With a raster
+        source's feature map, the point's k neighbours are not searched among the tokens but sampled on the
+        map: at the point and around it on a ring of half a cell (`_ring_offsets_m`), a cost that does not grow
+        with the map."""
         b, no, s, _ = points.shape
         c = queries.shape[-1]
         flat = points.reshape(b, no * s, 2)
-        # Padding tokens are moved far away rather than their (P, T) distances filled afterwards: the
-        # same neighbours, one pass over the distances fewer; a padding neighbour is masked below.
-        searched = tokens.positions.masked_fill(tokens.padding_mask[..., None], REFINE_PADDING_FAR_M)
-        distance = torch.cdist(flat, searched)
-        k = min(self.k, distance.shape[-1])
-        near = distance.topk(k, dim=-1, largest=False)  # (B, P, k), P = No * S
-        index = near.indices.reshape(b, no * s * k)
-        near_padding = torch.gather(tokens.padding_mask, 1, index).view(b, no * s, k)
-        relative = (gather_rows(tokens.positions, index).view(b, no * s, k, 2) - flat[:, :, None]) / REFINE_RELATIVE_SCALE_M
-        rel = self.relative_pe(relative)  # (B, P, k, C)
+        if tokens.feature_map is not None:
+            ring = self._ring_offsets_m(tokens.feature_map, flat)  # (k, 2)
+            where = flat[:, :, None] + ring  # (B, P, k, 2)
+            features = sample_feature_map(tokens.feature_map, where, self.range_m)  # (B, P, k, C)
+            k = ring.shape[0]
+            near_padding = torch.zeros(b, no * s, k, dtype=torch.bool, device=flat.device)
+            rel = self.relative_pe((ring / REFINE_RELATIVE_SCALE_M)[None, None].expand(b, no * s, -1, -1))
+            keys, values = self.key(features) + rel, self.value(features) + rel
+        else:
+            # Padding tokens are moved far away rather than their (P, T) distances filled afterwards: the
+            # same neighbours, one pass over the distances fewer; a padding neighbour is masked below.
+            searched = tokens.positions.masked_fill(tokens.padding_mask[..., None], REFINE_PADDING_FAR_M)
+            distance = torch.cdist(flat, searched)
+            k = min(self.k, distance.shape[-1])
+            near = distance.topk(k, dim=-1, largest=False)  # (B, P, k), P = No * S
+            index = near.indices.reshape(b, no * s * k)
+            near_padding = torch.gather(tokens.padding_mask, 1, index).view(b, no * s, k)
+            relative = (gather_rows(tokens.positions, index).view(b, no * s, k, 2) - flat[:, :, None]) / REFINE_RELATIVE_SCALE_M
+            rel = self.relative_pe(relative)  # (B, P, k, C)
+            width = rel.shape[-1]
+            keys = gather_rows(self.key(tokens.tokens), index).view(b, no * s, k, width) + rel
+            values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
         width = rel.shape[-1]
-        keys = gather_rows(self.key(tokens.tokens), index).view(b, no * s, k, width) + rel
-        values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
         content = (queries[:, :, None] + self.point_embed.weight[None, None]).reshape(b, no * s, c)
         # Broadcast multiply-and-sum over the k neighbours: as einsums these are thousands of 1 x k matrix
         # products, which a batched matmul runs several times slower on the CPU.
@@ -385,7 +406,8 @@ class MapPerception(nn.Module):
         # Least-squares (min-norm) control point change that moves the sampled points by given offsets.
         self.register_buffer("basis_pinv", torch.stack([torch.linalg.pinv(bs) for bs in basis]), persistent=False)
         self.refinements = nn.ModuleList(
-            MapPointRefinement(c, config.map_sample_points, config.map_refine_neighbours, config.map_refine_max_offset_m)
+            MapPointRefinement(c, config.map_sample_points, config.map_refine_neighbours, config.map_refine_max_offset_m,
+                               config.perception_range_m)
             for _ in range(config.map_decoder_layers if config.map_refine_neighbours > 0 else 0))
 
     def sample_curves(self, control_points: Tensor, prior_class: Tensor, num_points: int) -> Tensor:

@@ -1,10 +1,11 @@
 """SparseAD from rendered views: a small CNN over the `bev_raster` observation (`envs.render`).
 
 `RasterTokenSource` turns the raster (B, C_in, S, S) into a feature map (B, C, h, w) at 1 / 2^(stages)
-of its resolution. Its cells are the sensor tokens (at their centres, with the BEV PE) from which the
-decoders propose queries, anchor tracks and refine map points, and the feature map itself is what their
-layers sample around each query's references (`sparsead.layers.DeformableSampling`): sparse queries, no
-dense BEV queries. Noise is not modelled here (the raster is what a renderer drew); `set_noise` refuses.
+of its resolution. Its cells are the sensor tokens (at their centres) from which the decoders propose
+queries and anchor tracks, and the feature map itself is what their layers sample around each query's
+references (`sparsead.layers.DeformableSampling`) and the map refinement samples around each curve point:
+sparse queries, no dense BEV queries, no attention over every cell. `DenseBevTokenSource` is the dense
+variant it is compared with (`bench/bench_sparse_vs_dense.py`). Noise is not modelled here (the raster is what a renderer drew); `set_noise` refuses.
 """
 
 from __future__ import annotations
@@ -68,7 +69,10 @@ class RasterTokenSource(nn.Module):
         positions = cell_centres_m(h, w, self.config.perception_range_m, raster.device)[None].expand(b, -1, -1)
         tokens = features.flatten(2).transpose(1, 2)  # (B, h w, C), row-major as the centres
         padding = torch.zeros(b, h * w, dtype=torch.bool, device=raster.device)
-        return SensorTokens(tokens, self.pos_encoder(positions), padding, positions, feature_map=features)
+        # The decoders sample the map and never attend to the tokens, so their PE would go unread: zeros (a view,
+        # no work per cell); the dense variant, whose decoders do attend, encodes the positions itself.
+        unread = tokens.new_zeros(1, 1, c).expand(b, h * w, c)
+        return SensorTokens(tokens, unread, padding, positions, feature_map=features)
 
 
 class DenseBevTokenSource(RasterTokenSource):
@@ -99,9 +103,10 @@ class DenseBevTokenSource(RasterTokenSource):
     def forward(self, batch_obs: Mapping[str, Tensor]) -> SensorTokens:
         image = super().forward(batch_obs)  # the backbone's cells and feature map
         b = image.tokens.shape[0]
+        pos = self.pos_encoder(image.positions)  # (B, G, C): every BEV query is attended to
         bev = self.bev_queries[None].expand(b, -1, -1)
         refs = image.positions[:, :, None]  # (B, G, 1, 2) each BEV query at its own cell
         for attn, sample, ffn in zip(self.bev_self_attn, self.bev_sampling, self.bev_ffn):
-            bev = attn(bev, image.pos_embed, bev, image.pos_embed)
-            bev = ffn(sample(bev, image.pos_embed, refs, image.feature_map))
-        return SensorTokens(bev, image.pos_embed, image.padding_mask, image.positions, feature_map=None)
+            bev = attn(bev, pos, bev, pos)
+            bev = ffn(sample(bev, pos, refs, image.feature_map))
+        return SensorTokens(bev, pos, image.padding_mask, image.positions, feature_map=None)
