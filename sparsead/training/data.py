@@ -11,6 +11,7 @@ array per key so a batch is a single fancy index.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,9 @@ class FrameTable:
     starts: np.ndarray  # (E,) int64
     lengths: np.ndarray  # (E,) int64
     episode_keys: tuple[str, ...]
+    # rows (B,) and their observations -> (B, C, S, S) uint8 `bev_raster`, for a model that reads it
+    # (`sparsead.training.rasters.FrameRasterizer`); None: batches hold no raster
+    rasterize: Callable[[np.ndarray, dict[str, np.ndarray]], np.ndarray] | None = None
 
     @staticmethod
     def from_episodes(episodes: list[EpisodeData]) -> "FrameTable":
@@ -59,7 +63,10 @@ class FrameTable:
         return np.repeat(np.arange(len(self.lengths)), self.lengths)
 
     def batch(self, rows: np.ndarray) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-        obs = {k: torch.from_numpy(v[rows]) for k, v in self.obs.items()}
+        taken = {k: v[rows] for k, v in self.obs.items()}
+        obs = {k: torch.from_numpy(v) for k, v in taken.items()}
+        if self.rasterize is not None:
+            obs["bev_raster"] = torch.from_numpy(self.rasterize(rows, taken))
         labels = {k: torch.from_numpy(np.ascontiguousarray(v[rows])) for k, v in self.labels.items()}
         return obs, labels
 

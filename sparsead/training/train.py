@@ -193,6 +193,16 @@ def validate(model: SparseAD, table: FrameTable, max_episodes: int, plan_metric:
     return flat
 
 
+RASTER_SOURCES = ("raster", "dense_bev")  # token sources that read the bev_raster observation
+
+
+def _reads_raster(cfg: TrainConfig) -> bool:
+    """Whether the model to train reads `bev_raster` (its checkpoint's config, or the named one's with the options)."""
+    if cfg.init_checkpoint is not None:
+        return read_config(cfg.init_checkpoint).token_source in RASTER_SOURCES
+    return cfg.model_overrides.get("token_source", get_config(cfg.model).token_source) in RASTER_SOURCES
+
+
 def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None, *,
           plan_metric: PlanMetric) -> TrainResult:
     """Train as `cfg` says; `plan_metric` scores the validation plans (see `PlanMetric`)."""
@@ -200,8 +210,11 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     torch.manual_seed(cfg.seed)
     start = time.perf_counter()
     read_manifest(cfg.data_root)  # a clear error when the dataset is missing
-    train_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["train"], cfg.sources))
-    val_table = FrameTable.from_episodes(load_episodes(cfg.data_root, ["val"], ("expert",)))
+    raster_model = _reads_raster(cfg)
+    train_episodes = load_episodes(cfg.data_root, ["train"], cfg.sources, with_log=raster_model)
+    val_episodes = load_episodes(cfg.data_root, ["val"], ("expert",), with_log=raster_model)
+    train_table = FrameTable.from_episodes(train_episodes)
+    val_table = FrameTable.from_episodes(val_episodes)
     if cfg.init_checkpoint is not None:
         model_cfg = read_config(cfg.init_checkpoint)
         structural = sorted(set(cfg.model_overrides) - loss_fields() - additive_fields())
@@ -215,6 +228,12 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         added = {}
         model_cfg = get_config(cfg.model, **cfg.model_overrides)
     add_ear_labels(train_table, model_cfg)
+    if model_cfg.token_source in RASTER_SOURCES:  # shards store no raster: drawn on the fly, as the env draws it
+        from sparsead.training.rasters import rasterizer_for
+
+        train_table = dataclasses.replace(train_table, rasterize=rasterizer_for(train_episodes))
+        val_table = dataclasses.replace(val_table, rasterize=rasterizer_for(val_episodes))
+    del train_episodes, val_episodes  # the tables hold what training reads (and the logs are large)
     model = SparseAD(model_cfg)
     model.reseed(cfg.seed)
     if cfg.init_checkpoint is not None:

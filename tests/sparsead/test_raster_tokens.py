@@ -182,3 +182,24 @@ def test_the_dense_variant_attends_to_a_bev_grid_over_the_whole_range():
     assert np.isfinite(policy.act(obs).waypoints_xy_m).all()
     wide = build_model("tiny", token_source="dense_bev", perception_range_m=102.4, token_range_m=102.4)
     assert wide.token_source.bev_queries.shape[0] == 32 * 32  # twice the range, four times the grid
+
+
+@pytest.mark.parametrize("scenario", ["merge", "sumo-merge-light"])
+def test_a_raster_drawn_from_the_stored_observation_is_the_envs(scenario):
+    """What training draws (`sparsead.training.rasters`) from an observation and the ego's pose is what the env
+    drew for it, pixel for pixel, where the observation holds every agent and element in range (the caps are
+    not reached)."""
+    from envs.env import ClosedLoopEnv, EnvConfig
+    from envs.observation import ObservationConfig
+    from sparsead.training.rasters import scene_of_observation
+
+    env = ClosedLoopEnv(scenario, EnvConfig(observation=ObservationConfig(bev_raster=True)))
+    obs, _ = env.reset(seed=0)
+    renderer = BevRenderer(env.unwrapped.backend.static_map())
+    for _ in range(3):
+        ego = env.unwrapped.scene.ego
+        assert len(env.unwrapped.scene.agents.ids) <= obs["agents_mask"].size
+        drawn = renderer.raster(scene_of_observation(obs, np.array([ego.x_m, ego.y_m, ego.yaw_rad])))
+        assert np.array_equal(drawn, obs["bev_raster"]), (scenario, int((drawn != obs["bev_raster"]).any(0).sum()))
+        obs, *_ = env.step(np.stack([float(obs["ego_status"][0]) * 0.5 * np.arange(1, 7), np.zeros(6)], 1))
+    env.close()

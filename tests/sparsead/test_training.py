@@ -276,3 +276,20 @@ def test_the_tensors_an_additive_field_adds_train_at_the_scaled_rate():
     assert added["lr_scale"] == 10.0 and base["lr_scale"] == 1.0
     assert len(base["params"]) + len(added["params"]) == len(list(model.parameters()))
     assert len(_param_groups(model, cfg, {})) == 1  # training from scratch: one rate
+
+
+def test_a_raster_model_trains_on_rasters_drawn_from_its_shards(data_root):
+    from sparsead.training.rasters import rasterizer_for
+
+    episodes = load_episodes(data_root, ["train"], ("expert",), with_log=True)
+    table = dataclasses.replace(FrameTable.from_episodes(episodes), rasterize=rasterizer_for(episodes))
+    obs, _ = table.batch(np.array([0, 5, table.num_frames - 1]))
+    assert obs["bev_raster"].shape == (3, 9, 128, 128) and obs["bev_raster"].dtype == torch.uint8
+    assert obs["bev_raster"][:, 7].any()  # the drivable area, from the scenario's static map at the ego's pose
+    with pytest.raises(ValueError, match="episode log"):
+        rasterizer_for(load_episodes(data_root, ["train"], ("expert",)))
+    cfg = dataclasses.replace(tiny_config(data_root), steps=2, val_every_steps=2,
+                              model_overrides={"token_source": "raster"})
+    result = train(cfg, plan_metric=l2_errors)
+    assert result.model.config.token_source == "raster" and all(np.isfinite(r["total"]) for r in result.history)
+    assert np.isfinite(result.validation[-1]["l2_avg__running_mean"])
