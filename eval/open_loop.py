@@ -337,6 +337,17 @@ def _perception_frame(obs: dict, perception: dict):
 
 
 # ----------------------------------------------------------------------------------------------
+def _raster_drawer(episode, policy):
+    """For a policy that reads `bev_raster` (its `observation_keys`) and a log that holds none: (frame, its
+    observation) -> the raster the env would have drawn (`sparsead.training.rasters`); else None."""
+    if "bev_raster" not in getattr(policy, "observation_keys", ()) or "bev_raster" in episode.obs:
+        return None
+    from sparsead.training.rasters import rasterizer_for
+
+    rasterize = rasterizer_for([episode])
+    return lambda f, obs: rasterize(np.array([f]), {k: np.asarray(v)[None] for k, v in obs.items()})[0]
+
+
 def evaluate_open_loop(episode, policy) -> dict:
     """Run `policy` along the logged episode and score every frame; returns the METRIC_COLUMNS.
 
@@ -354,8 +365,11 @@ def evaluate_open_loop(episode, policy) -> dict:
     plans = np.zeros((episode.frames, PLAN_STEPS, 2))
     motion = {suffix: [] for suffix in MOTION_CONVENTIONS_BY_SUFFIX}
     perception, act_time = [], 0.0
+    draw_raster = _raster_drawer(episode, policy)
     for f in range(episode.frames):
         obs = episode.observation(f)
+        if draw_raster is not None:
+            obs["bev_raster"] = draw_raster(f, obs)
         t0 = time.perf_counter()
         plan = policy.act(obs)
         act_time += time.perf_counter() - t0

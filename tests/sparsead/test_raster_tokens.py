@@ -203,3 +203,17 @@ def test_a_raster_drawn_from_the_stored_observation_is_the_envs(scenario):
         assert np.array_equal(drawn, obs["bev_raster"]), (scenario, int((drawn != obs["bev_raster"]).any(0).sum()))
         obs, *_ = env.step(np.stack([float(obs["ego_status"][0]) * 0.5 * np.arange(1, 7), np.zeros(6)], 1))
     env.close()
+
+
+def test_a_raster_policy_is_scored_open_loop_on_rasters_drawn_from_the_log(tmp_path):
+    from envs.shards import load_episode, shard_path, shard_key
+    from eval.collect import CollectTask, collect_episode
+    from eval.open_loop import open_loop_record
+    from sparsead.policy import SparseADPolicy
+
+    assert collect_episode(CollectTask("merge", 0, "test", "expert", str(tmp_path)))["status"] == "ok"
+    episode = load_episode(shard_path(tmp_path, shard_key("merge", 0, "expert")))
+    assert "bev_raster" not in episode.obs
+    record = open_loop_record(episode, "raster-tiny", SparseADPolicy(build_model("tiny", token_source="raster")))
+    assert record["status"] == "ok", record.get("error")
+    assert np.isfinite(record["l2_avg__running_mean"])
