@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 from envs.render import RASTER_CHANNELS
 from sparsead.config import SparseADConfig
-from sparsead.layers import BEVPositionalEncoding
+from sparsead.layers import AttentionBlock, BEVPositionalEncoding, DeformableSampling, FFNBlock
 from sparsead.tokens import SensorTokens, TokenNoise
 
 RASTER_KEY = "bev_raster"
@@ -46,7 +46,6 @@ class RasterTokenSource(nn.Module):
         for a, b in zip(widths[:-1], widths[1:]):
             stages += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.ReLU(inplace=True)]
         self.backbone = nn.Sequential(*stages, nn.Conv2d(c, c, 1))
-        self.pos_encoder = BEVPositionalEncoding(c, config.perception_range_m, config.pe_temperature)
         self.noise = TokenNoise(in_train=False, in_eval=False)
 
     def set_noise(self, noise: TokenNoise) -> None:
@@ -84,9 +83,8 @@ class DenseBevTokenSource(RasterTokenSource):
 
     def __init__(self, config: SparseADConfig):
         super().__init__(config)
-        from sparsead.layers import AttentionBlock, DeformableSampling, FFNBlock
-
         c, cells = config.embed_dim, self._grid_cells()
+        self.pos_encoder = BEVPositionalEncoding(c, config.perception_range_m, config.pe_temperature)
         self.bev_queries = nn.Parameter(torch.randn(cells, c) * 0.02)
         self.bev_self_attn = nn.ModuleList(AttentionBlock(c, config.num_heads, config.dropout)
                                            for _ in range(config.dense_bev_layers))

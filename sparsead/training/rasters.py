@@ -27,7 +27,6 @@ from envs.scene import (
     StaticMap,
 )
 
-RASTER_KEY = "bev_raster"
 DEFAULT_RASTER = RasterConfig()  # the env's (ObservationConfig.raster's default)
 
 
