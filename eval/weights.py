@@ -54,12 +54,11 @@ def cache_dir() -> Path:
 
 
 def _same_content(path: Path, blob: CheckpointBlob) -> bool:
-    try:
-        if path.stat().st_size != len(blob.data):
-            return False
-        return hashlib.sha256(path.read_bytes()).hexdigest() == blob.sha256
-    except OSError:
-        return False
+    """Whether `path` holds the blob's content: `eval.policies.file_sha256`, cached by size and mtime, so a
+    worker hashes a file once, not at every task, and a file changed since is hashed again."""
+    from eval.policies import file_sha256
+
+    return file_sha256(path) == blob.sha256
 
 
 def materialize(blob: CheckpointBlob) -> Path:

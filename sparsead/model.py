@@ -68,6 +68,8 @@ class SparseAD(nn.Module):
         super().__init__()
         self.config = config
         self.token_source = token_source if token_source is not None else make_token_source(config)
+        source_keys = tuple(self.token_source.observation_keys)
+        self._observation_keys = source_keys + tuple(k for k in MODEL_OWN_KEYS if k not in source_keys)
         self.obstacles = ObstaclePerception(config)
         self.map_perception = MapPerception(config)
         self.motion_planner = MotionPlanner(config)
@@ -86,8 +88,7 @@ class SparseAD(nn.Module):
     @property
     def observation_keys(self) -> tuple[str, ...]:
         """The observation keys the model reads: its own and its token source's (never `ego_status`)."""
-        own = tuple(k for k in MODEL_OWN_KEYS if k not in self.token_source.observation_keys)
-        return tuple(self.token_source.observation_keys) + own
+        return self._observation_keys
 
     def initial_state(self, batch_size: int, device: torch.device | str = "cpu") -> MemoryState:
         return empty_state(self.config, batch_size, device)

@@ -329,7 +329,7 @@ class MapPointRefinement(nn.Module):
         map: at the point and around it on a ring of half a cell (`_ring_offsets_m`), a cost that does not grow
         with the map."""
         b, no, s, _ = points.shape
-        c = queries.shape[-1]
+        c, width = queries.shape[-1], self.key.out_features
         flat = points.reshape(b, no * s, 2)
         if tokens.feature_map is not None:
             ring = self._ring_offsets_m(tokens.feature_map, flat)  # (k, 2)
@@ -350,10 +350,8 @@ class MapPointRefinement(nn.Module):
             near_padding = torch.gather(tokens.padding_mask, 1, index).view(b, no * s, k)
             relative = (gather_rows(tokens.positions, index).view(b, no * s, k, 2) - flat[:, :, None]) / REFINE_RELATIVE_SCALE_M
             rel = self.relative_pe(relative)  # (B, P, k, C)
-            width = rel.shape[-1]
             keys = gather_rows(self.key(tokens.tokens), index).view(b, no * s, k, width) + rel
             values = gather_rows(self.value(tokens.tokens), index).view(b, no * s, k, width) + rel
-        width = rel.shape[-1]
         content = (queries[:, :, None] + self.point_embed.weight[None, None]).reshape(b, no * s, c)
         # Broadcast multiply-and-sum over the k neighbours: as einsums these are thousands of 1 x k matrix
         # products, which a batched matmul runs several times slower on the CPU.

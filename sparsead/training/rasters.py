@@ -74,32 +74,34 @@ class FrameRasterizer:
         return np.stack(out)
 
 
-def scenario_static_map(scenario: str, seed: int) -> StaticMap:
-    """The static map an episode of `scenario` and `seed` drove on (its env reset with that seed)."""
-    from envs.env import ClosedLoopEnv
-    from scenarios.catalog import get_scenario
+_STATIC_MAPS: dict[str, StaticMap] = {}  # per process: open-loop scoring asks once per episode
 
-    env = ClosedLoopEnv(get_scenario(scenario))
-    try:
-        env.reset(seed=seed)
-        return env.unwrapped.backend.static_map()
-    finally:
-        env.close()
+
+def scenario_static_map(scenario: str, seed: int) -> StaticMap:
+    """The static map an episode of `scenario` and `seed` drove on (its env reset with that seed; built once
+    per scenario and process, as a scenario's map is the same for every seed)."""
+    if scenario not in _STATIC_MAPS:
+        from envs.env import ClosedLoopEnv
+        from scenarios.catalog import get_scenario
+
+        env = ClosedLoopEnv(get_scenario(scenario))
+        try:
+            env.reset(seed=seed)
+            _STATIC_MAPS[scenario] = env.unwrapped.backend.static_map()
+        finally:
+            env.close()
+    return _STATIC_MAPS[scenario]
 
 
 def rasterizer_for(episodes: Sequence, config: RasterConfig = DEFAULT_RASTER) -> FrameRasterizer:
     """A `FrameRasterizer` for a `FrameTable` of `episodes` (`envs.shards.EpisodeData` loaded with their logs):
-    the ego's pose at each frame's tick, and one static map per scenario (built once, from its first episode's
-    seed: a scenario's map is the same for every seed, or for a real map's starts the same network)."""
-    poses, maps, by_scenario = [], [], {}
+    the ego's pose at each frame's tick, and its scenario's static map (`scenario_static_map`)."""
+    poses, maps = [], []
     for episode in episodes:
         if episode.log is None:
             raise ValueError(f"episode {episode.meta.key}: rasters need the episode log (load_episodes(..., with_log=True))")
         ticks = np.asarray(episode.labels["frame_tick"]).astype(np.int64)
         poses.append(np.asarray(episode.log.ego_boxes, dtype=np.float64)[ticks, 0:3])
-        scenario = episode.meta.scenario
-        if scenario not in by_scenario:
-            by_scenario[scenario] = scenario_static_map(scenario, episode.meta.seed)
-        maps.append(by_scenario[scenario])
+        maps.append(scenario_static_map(episode.meta.scenario, episode.meta.seed))
     lengths = np.array([len(p) for p in poses], dtype=np.int64)
     return FrameRasterizer(np.concatenate(poses), np.repeat(np.arange(len(episodes)), lengths), maps, config)

@@ -10,16 +10,6 @@ import pytest
 import torch
 
 from envs.render import BevRenderer, RasterConfig, pixel_centres_ego_m
-from envs.scene import (
-    HISTORY_FRAMES,
-    AgentsInRange,
-    AgentsSnapshot,
-    Command,
-    EgoState,
-    MapElementsInRange,
-    Route,
-    SceneFrame,
-)
 from sparsead.batch import stack_observations
 from sparsead.layers import DeformableSampling
 from sparsead.raster_tokens import RasterTokenSource, cell_centres_m
@@ -109,19 +99,9 @@ def test_the_runner_gives_a_raster_policy_the_raster():
 
 def _raster_of(obs: dict[str, np.ndarray]) -> np.ndarray:
     """The raster of a synthetic observation: its agents and map drawn with the ego at the origin, heading +x."""
-    valid = obs["agents_mask"] > 0.5
-    boxes = obs["agents"][valid][:, :5].astype(np.float64)
-    n = len(boxes)
-    agents = AgentsInRange(np.arange(n), obs["agents"][valid][:, 7].astype(np.int64), boxes, np.zeros((n, 2)),
-                           np.zeros((n, HISTORY_FRAMES, 5)), np.zeros((n, HISTORY_FRAMES), bool))
-    keep = obs["map_mask"] > 0.5
-    elements = MapElementsInRange(obs["map_types"][keep].astype(np.int64), obs["map_points"][keep].astype(np.float64),
-                                  tuple(str(i) for i in range(int(keep.sum()))), np.zeros(int(keep.sum()), np.int64))
-    ego = EgoState(0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.6, 1.9)
-    scene = SceneFrame(0.0, ego, np.zeros((HISTORY_FRAMES, 5)), np.zeros(HISTORY_FRAMES), np.zeros(HISTORY_FRAMES, bool),
-                       agents, elements, Route(np.zeros((2, 2)), 0.0), 0.0, Command.STRAIGHT, 13.9, 51.2,
-                       AgentsSnapshot.empty())
-    return BevRenderer(None).raster(scene)
+    from sparsead.training.rasters import scene_of_observation
+
+    return BevRenderer(None).raster(scene_of_observation(obs, np.zeros(3)))
 
 
 def test_a_tiny_raster_model_overfits_a_few_rendered_frames():
