@@ -593,7 +593,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
              "memoryless_clip_fraction": args.memoryless_clips, "drive_off_clip_weight": args.drive_off_weight,
              "ego_past_dropout": args.ego_past_dropout,
              "val_every_steps": args.val_every, "lr": args.lr,
-             "planner_fraction": args.planner_fraction, "init_checkpoint": args.init_from}  # unset: TrainConfig's
+             "planner_fraction": args.planner_fraction, "init_checkpoint": args.init_from,
+             "warm_start_checkpoint": args.warm_start_from, "warm_lr_scale": args.warm_lr_scale}  # unset: TrainConfig's
     try:
         overrides = parse_model_options(args.model_option)
     except ValueError as err:
@@ -744,6 +745,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="stop after this many steps on the full run's schedule (to check a rebuild reproduces)")
     tr.add_argument("--init-from", default=None, metavar="CHECKPOINT",
                     help="fine-tune: start SparseAD from these weights (their config and anchors), e.g. a DAgger round")
+    tr.add_argument("--warm-start-from", default=None, metavar="CHECKPOINT",
+                    help="SparseAD: start from this checkpoint's config (with --model-option applied, e.g. "
+                         "token_source=raster) and every weight the new model shares with it; the rest fresh")
+    tr.add_argument("--warm-lr-scale", type=float, default=None, metavar="S",
+                    help="SparseAD warm start: the loaded weights train at S times the learning rate; default 0.25")
     tr.add_argument("--lr", type=float, default=None, help="SparseAD peak learning rate")
     tr.add_argument("--planner-fraction", type=float, default=None,
                     help="SparseAD: last fraction of the steps that trains the planner only (1: perception frozen)")

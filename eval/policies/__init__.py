@@ -122,11 +122,20 @@ def settable(hint: Any) -> bool:
         return any(settable(m) for m in members if m is not type(None))
     if typing.get_origin(hint) is Literal:
         return True
+    if _homogeneous_tuple(hint) is not None:
+        return settable(_homogeneous_tuple(hint))
     return isinstance(hint, type) and (hint in (bool, int, float, str) or issubclass(hint, (PurePath, enum.Enum)))
 
 
+def _homogeneous_tuple(hint: Any) -> Any:
+    """The item type of `tuple[X, ...]`, else None."""
+    args = typing.get_args(hint)
+    return args[0] if typing.get_origin(hint) is tuple and len(args) == 2 and args[1] is Ellipsis else None
+
+
 def parse_value(text: str, hint: Any) -> Any:
-    """`text` as a value of type `hint`; ValueError says what was expected."""
+    """`text` as a value of type `hint` (a `tuple[X, ...]` as comma-separated items); ValueError says what
+    was expected."""
     if typing.get_origin(hint) is Annotated:
         return parse_value(text, typing.get_args(hint)[0])
     members = _members(hint)
@@ -140,6 +149,12 @@ def parse_value(text: str, hint: Any) -> Any:
             except ValueError as err:
                 expected.append(str(err).removeprefix("expected "))
         raise ValueError("expected " + " or ".join(expected + (["none"] if type(None) in members else [])))
+    item = _homogeneous_tuple(hint)
+    if item is not None:
+        try:
+            return tuple(parse_value(part, item) for part in text.split(","))
+        except ValueError as err:
+            raise ValueError(f"{err} for each of comma-separated items") from None
     if typing.get_origin(hint) is Literal:
         for choice in typing.get_args(hint):
             if str(choice) == text.strip():

@@ -24,10 +24,11 @@ from typing import Callable
 
 import numpy as np
 import torch
+from safetensors.torch import load_file
 
 from envs.provenance import git_commit, peak_rss_mb
 from sparsead.checkpoint import load_into, read_config, read_metadata, tensors_added_by
-from sparsead.config import additive_fields, get_config, loss_fields
+from sparsead.config import SparseADConfig, additive_fields, get_config, loss_fields
 from envs.shards import load_episodes, read_manifest
 from sparsead.losses import SparseADLoss
 from sparsead.memory import MemoryState, clear
@@ -79,6 +80,13 @@ class TrainConfig:
     # zero-initialised tensors it adds at this multiple of the schedule's rate: they grow from nothing
     # in a few hundred steps (measured: at 1x the plan map cue learnt nothing in 700).
     added_lr_scale: float = 10.0
+    # Warm start (a model of another architecture, e.g. a raster token source, from a trained token
+    # model): the checkpoint's config with `model_overrides` applied (any field), and every tensor whose
+    # name and shape the new model shares loaded from it, with its anchors; the rest starts fresh.
+    warm_start_checkpoint: str | None = None
+    # The loaded tensors train at this multiple of the schedule's rate, the fresh ones at 1: the
+    # loaded planner and decoders adapt to the fresh front end without forgetting what they learnt.
+    warm_lr_scale: float = 0.25
 
     @property
     def planner_start_step(self) -> int:
@@ -96,6 +104,7 @@ class TrainResult:
     train_frames: int
     train_episodes: int
     drive_off_clip_share: float = 0.0  # of the drawn clips, expected: those with a drive-off frame (0 uniform)
+    warm_start_fresh: tuple[str, ...] = ()  # on a warm start: the tensors that started fresh
 
 
 def cosine_lr(step: int, cfg: TrainConfig) -> float:
@@ -117,9 +126,13 @@ def _targets(obs, labels, config, track_gt=None):
     )
 
 
-def _param_groups(model: SparseAD, cfg: TrainConfig, added: dict) -> list[dict]:
+def _param_groups(model: SparseAD, cfg: TrainConfig, added: dict, warm: frozenset[str] = frozenset()) -> list[dict]:
     """The optimiser's parameter groups: the tensors an additive field adds over the checkpoint's
-    architecture at `added_lr_scale`, the rest at 1."""
+    architecture at `added_lr_scale`; on a warm start the loaded tensors (`warm`) at `warm_lr_scale`
+    and the fresh ones at 1; the rest at 1."""
+    if warm:
+        return [{"params": [p for n, p in model.named_parameters() if n in warm], "lr_scale": cfg.warm_lr_scale},
+                {"params": [p for n, p in model.named_parameters() if n not in warm], "lr_scale": 1.0}]
     new = tensors_added_by(model, added) if added else set()
     groups = [{"params": [p for n, p in model.named_parameters() if n not in new], "lr_scale": 1.0}]
     if new:
@@ -198,9 +211,27 @@ RASTER_SOURCES = ("raster", "dense_bev")  # token sources that read the bev_rast
 
 def _reads_raster(cfg: TrainConfig) -> bool:
     """Whether the model to train reads `bev_raster` (its checkpoint's config, or the named one's with the options)."""
+    return _model_config(cfg).token_source in RASTER_SOURCES
+
+
+def _model_config(cfg: TrainConfig) -> SparseADConfig:
+    """The config of the model to train (a fine-tune's is checked in `train`)."""
     if cfg.init_checkpoint is not None:
-        return read_config(cfg.init_checkpoint).token_source in RASTER_SOURCES
-    return cfg.model_overrides.get("token_source", get_config(cfg.model).token_source) in RASTER_SOURCES
+        return read_config(cfg.init_checkpoint)
+    if cfg.warm_start_checkpoint is not None:
+        return dataclasses.replace(read_config(cfg.warm_start_checkpoint), **cfg.model_overrides)
+    return get_config(cfg.model, **cfg.model_overrides)
+
+
+def warm_start(model: SparseAD, path: str | Path) -> tuple[frozenset[str], tuple[str, ...]]:
+    """Load every tensor of `path` whose name and shape `model` shares; returns the names loaded and
+    the model's tensors left fresh (sorted)."""
+    state = load_file(str(path))
+    own = model.state_dict()
+    loaded = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    with torch.no_grad():
+        model.load_state_dict({**own, **loaded}, strict=True)
+    return frozenset(loaded), tuple(sorted(set(own) - set(loaded)))
 
 
 def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None, *,
@@ -215,6 +246,8 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     val_episodes = load_episodes(cfg.data_root, ["val"], ("expert",), with_log=raster_model)
     train_table = FrameTable.from_episodes(train_episodes)
     val_table = FrameTable.from_episodes(val_episodes)
+    if cfg.init_checkpoint is not None and cfg.warm_start_checkpoint is not None:
+        raise ValueError("TrainConfig: give init_checkpoint (a fine-tune) or warm_start_checkpoint, not both")
     if cfg.init_checkpoint is not None:
         model_cfg = read_config(cfg.init_checkpoint)
         structural = sorted(set(cfg.model_overrides) - loss_fields() - additive_fields())
@@ -226,7 +259,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         model_cfg = dataclasses.replace(model_cfg, **added)
     else:
         added = {}
-        model_cfg = get_config(cfg.model, **cfg.model_overrides)
+        model_cfg = _model_config(cfg)
     add_ear_labels(train_table, model_cfg)
     if model_cfg.token_source in RASTER_SOURCES:  # shards store no raster: drawn on the fly, as the env draws it
         from sparsead.training.rasters import rasterizer_for
@@ -236,7 +269,13 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     del train_episodes, val_episodes  # the tables hold what training reads (and the logs are large)
     model = SparseAD(model_cfg)
     model.reseed(cfg.seed)
-    if cfg.init_checkpoint is not None:
+    warm, fresh = frozenset(), ()
+    if cfg.warm_start_checkpoint is not None:
+        warm, fresh = warm_start(model, cfg.warm_start_checkpoint)  # the anchors among them
+        anchors = {**json.loads(read_metadata(cfg.warm_start_checkpoint).get("training", "{}")).get("anchors", {}),
+                   "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
+                   "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}
+    elif cfg.init_checkpoint is not None:
         load_into(model, cfg.init_checkpoint, frozenset(added))  # its anchors too: the modes it was trained with
         # loss weights changed for the fine-tune only now, so the loaded config matched the checkpoint's;
         # the saved checkpoint records them
@@ -249,7 +288,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
         model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
-    opt = torch.optim.AdamW(_param_groups(model, cfg, added), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(_param_groups(model, cfg, added, frozenset(n for n, _ in model.named_parameters() if n in warm)), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed,
                           cfg.memoryless_clip_fraction, cfg.drive_off_clip_weight, cfg.ego_past_dropout)
     history, validation = [], []
@@ -281,7 +320,7 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
         getattr(model, name).requires_grad_(True)
     model.eval()
     return TrainResult(model, history, validation, anchors, time.perf_counter() - start, peak_rss_mb(),
-                       train_table.num_frames, len(train_table.lengths), sampler.drive_off_clip_share)
+                       train_table.num_frames, len(train_table.lengths), sampler.drive_off_clip_share, fresh)
 
 
 def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | Path, checkpoint: str | Path) -> dict:
@@ -313,6 +352,9 @@ def save_training_outputs(result: TrainResult, cfg: TrainConfig, out_dir: str | 
     record["code_commit"] = git_commit()
     if cfg.init_checkpoint is not None:  # which weights it started from, by content
         record["init_checkpoint_sha256"] = hashlib.sha256(Path(cfg.init_checkpoint).read_bytes()).hexdigest()
+    if cfg.warm_start_checkpoint is not None:
+        record["warm_start"] = {"checkpoint_sha256": hashlib.sha256(Path(cfg.warm_start_checkpoint).read_bytes()).hexdigest(),
+                                "fresh_tensors": list(result.warm_start_fresh)}
     save_checkpoint(result.model, checkpoint, {"training": json.dumps(record)})
     (out_dir / "history.json").write_text(json.dumps({"history": result.history, **record}, indent=1))
     plot_training_curves(result.history, result.validation, out_dir / "training_curve.png")

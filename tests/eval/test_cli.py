@@ -275,10 +275,12 @@ def test_sparsead_config_choices_are_the_model_configs():
 def test_model_options_are_typed_by_the_config_fields():
     from eval.cli import parse_model_options
 
-    assert parse_model_options(["ego_history_query=false", "motion_max_instances=16", "dropout=0.1"]) == {
-        "ego_history_query": False, "motion_max_instances": 16, "dropout": 0.1}
+    assert parse_model_options(["ego_history_query=false", "motion_max_instances=16", "dropout=0.1",
+                                "raster_backbone_channels=32", "map_queries_per_class=1,2,2,3"]) == {
+        "ego_history_query": False, "motion_max_instances": 16, "dropout": 0.1,
+        "raster_backbone_channels": (32,), "map_queries_per_class": (1, 2, 2, 3)}  # a tuple: comma-separated
     for bad, says in (("nonsense=1", "SparseADConfig field"), ("ego_history_query=maybe", "true or false"),
-                      ("motion_max_instances=1.5", "integer"), ("map_queries_per_class=1", "cannot be given"),
+                      ("motion_max_instances=1.5", "integer"), ("raster_backbone_channels=32,x", "integer for each"),
                       ("ego_history_query", "FIELD=VALUE")):
         with pytest.raises(ValueError, match=says):
             parse_model_options([bad])

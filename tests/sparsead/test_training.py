@@ -293,3 +293,28 @@ def test_a_raster_model_trains_on_rasters_drawn_from_its_shards(data_root):
     result = train(cfg, plan_metric=l2_errors)
     assert result.model.config.token_source == "raster" and all(np.isfinite(r["total"]) for r in result.history)
     assert np.isfinite(result.validation[-1]["l2_avg__running_mean"])
+
+
+def test_a_raster_model_warm_starts_from_a_token_model_with_its_source_fresh(data_root, tmp_path):
+    base = train(tiny_config(data_root), plan_metric=l2_errors)
+    ckpt = tmp_path / "token.safetensors"
+    save_training_outputs(base, tiny_config(data_root), tmp_path / "token", ckpt)
+    cfg = dataclasses.replace(tiny_config(data_root), steps=1, lr=0.0, val_every_steps=100, warm_start_checkpoint=str(ckpt),
+                              model_overrides={"token_source": "raster"})
+    result = train(cfg, plan_metric=l2_errors)
+    assert result.model.config == dataclasses.replace(base.model.config, token_source="raster")
+    # at lr 0 every shared tensor is the token model's; the CNN and the decoders' sampling start fresh
+    shared = base.model.state_dict()
+    for name, value in result.model.state_dict().items():
+        if name not in result.warm_start_fresh:
+            torch.testing.assert_close(value, shared[name], msg=name)
+    fresh_modules = {".".join(n.split(".")[:2]) for n in result.warm_start_fresh}
+    assert fresh_modules == {"token_source.backbone", "obstacles.decoder", "map_perception.decoder"}
+    assert all("sampling" in n for n in result.warm_start_fresh if not n.startswith("token_source"))
+    record = save_training_outputs(result, cfg, tmp_path / "raster", tmp_path / "raster.safetensors")
+    assert record["warm_start"]["fresh_tensors"] == list(result.warm_start_fresh)
+    groups = _param_groups(result.model, cfg, {}, frozenset(n for n, _ in result.model.named_parameters()
+                                                             if n not in result.warm_start_fresh))
+    assert [g["lr_scale"] for g in groups] == [cfg.warm_lr_scale, 1.0]
+    with pytest.raises(ValueError, match="not both"):
+        train(dataclasses.replace(cfg, init_checkpoint=str(ckpt)), plan_metric=l2_errors)
