@@ -20,7 +20,14 @@
 #   9. the map-cue model drives the training seeds (DAgger, tagged round4, into the same dataset), and its
 #      planner alone is fine-tuned 700 steps on all of it with the lane snap switched on
 #      (`plan_lane_snap`): the shipped SparseAD `small`;
-#  10. train the ego-status MLP on the expert and DART frames of stage 1.
+#  10. the raster model (`sparsead-raster`): the shipped SparseAD drives the training seeds (a fresh dataset
+#      of expert, DART and DAgger episodes), and a SparseAD with the raster token source is trained on it,
+#      warm-started from the shipped checkpoint (its config and every weight the two share; the CNN and
+#      the decoders' sampling start fresh; the rasters drawn on the fly from the stored scenes). Its CNN
+#      stops at stride 4 (32 x 32 cells of 3.2 m: two cars side by side in adjacent lanes fall in one 6.4 m
+#      cell of the default stride 8), and a cell within 2.5 m of an object may propose it (a 3.2 m cell's
+#      centre lies up to 2.26 m from a point in it);
+#  11. train the ego-status MLP on the expert and DART frames of stage 1.
 # Same seeds, code and thread count -> the same validation numbers. On 2 cores, stage 5 took 33 min of
 # collection and 31 min of training, stage 6 20 and 38 min, stage 7 37 min, stage 8 37 and 30 min, stage 9's
 # training 38 min (measured), on top of stages 1-4.
@@ -29,6 +36,8 @@ cd "$(dirname "$0")/.."
 DATA=${DATA:-data/rebuild}
 DATA_FT=${DATA_FT:-data/rebuild-finetune}
 DATA_MAP=${DATA_MAP:-data/rebuild-map}
+DATA_RASTER=${DATA_RASTER:-data/rebuild-raster}
+RASTER_STEPS=${RASTER_STEPS:-640}
 OUT=${OUT:-runs/rebuild}
 ROUND1_STEPS=${ROUND1_STEPS:-600}
 FINAL_STEPS=${FINAL_STEPS:-}  # empty: TrainConfig's default schedule
@@ -80,6 +89,14 @@ stage finetune-snap $SPARSEAD train --config small --data "$DATA_MAP" --sources 
     --model-option plan_map_geometry=true --model-option plan_lateral_weight=4 --model-option plan_lane_snap=true \
     --planner-fraction 1 --steps "$FINETUNE_STEPS" --lr "$FINETUNE_LR" --threads 2 --seed 0 --out "$OUT/finetune-snap" \
     --checkpoint sparsead/checkpoints/sparsead_small.safetensors
+stage collect-raster $SPARSEAD collect --suite default --train-seeds 100-129 --val-seeds 130-134 \
+    --sources expert,dart,dagger --driver sparsead --driver-checkpoint sparsead/checkpoints/sparsead_small.safetensors \
+    --planner-labels-on-sumo --out "$DATA_RASTER"
+stage train-raster $SPARSEAD train --data "$DATA_RASTER" --sources expert,dart,dagger \
+    --warm-start-from sparsead/checkpoints/sparsead_small.safetensors --model-option token_source=raster \
+    --model-option raster_backbone_channels=32 --model-option proposal_gate_m=2.5 \
+    --steps "$RASTER_STEPS" --val-every 320 --threads 2 --seed 0 --out "$OUT/raster" \
+    --checkpoint sparsead/checkpoints/sparsead_raster_small.safetensors
 stage train-ego-mlp env OMP_NUM_THREADS=1 $SPARSEAD train --model ego-mlp --data "$DATA" --sources expert,dart \
     --epochs 60 --seed 0 --out "$OUT/ego-mlp" --checkpoint sparsead/checkpoints/ego_mlp.safetensors
 echo "== rebuild took $(( SECONDS / 60 )) min $(( SECONDS % 60 )) s"

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from envs.trajectory import PlannedTrajectory
+
+if TYPE_CHECKING:
+    from envs.render import RasterConfig
 
 
 @runtime_checkable
@@ -16,6 +19,10 @@ class Policy(Protocol):
     `observation` is the env's Dict observation (see `envs.observation`). Privileged policies
     (the expert) set `privileged = True` and are given the env with `attach(env)` before the
     episode, from which they read the ground-truth `SceneFrame` (`env.unwrapped.scene`).
+
+    Optional: `observation_keys` (the keys it reads; a policy naming `bev_raster` is given the env's
+    bird's-eye raster) and `raster_config` (an `envs.render.RasterConfig`: which raster; see
+    `raster_config_of`).
     """
 
     name: str
@@ -24,3 +31,14 @@ class Policy(Protocol):
     def reset(self, seed: int | None) -> None: ...
 
     def act(self, observation: dict[str, np.ndarray]) -> PlannedTrajectory: ...
+
+
+def raster_config_of(policy) -> "RasterConfig | None":
+    """The bird's-eye raster the policy reads, None for one that reads none: its optional `raster_config`,
+    else the default raster where its optional `observation_keys` name `bev_raster`."""
+    from envs.render import RasterConfig
+
+    config = getattr(policy, "raster_config", None)
+    if config is None and "bev_raster" in getattr(policy, "observation_keys", ()):
+        config = RasterConfig()
+    return config

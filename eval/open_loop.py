@@ -338,13 +338,18 @@ def _perception_frame(obs: dict, perception: dict):
 
 # ----------------------------------------------------------------------------------------------
 def _raster_drawer(episode, policy):
-    """For a policy that reads `bev_raster` (its `observation_keys`) and a log that holds none: (frame, its
-    observation) -> the raster the env would have drawn (`sparsead.training.rasters`); else None."""
-    if "bev_raster" not in getattr(policy, "observation_keys", ()) or "bev_raster" in episode.obs:
+    """For a policy that reads `bev_raster` and a log that holds none of its kind (the env's default raster
+    is stored where the env drew one): (frame, its observation) -> the raster the env would have drawn for
+    it (`sparsead.training.rasters`, the policy's `RasterConfig`); else None."""
+    from envs.policy import raster_config_of
+    from envs.render import RasterConfig
+
+    config = raster_config_of(policy)
+    if config is None or ("bev_raster" in episode.obs and config == RasterConfig()):
         return None
     from sparsead.training.rasters import rasterizer_for
 
-    rasterize = rasterizer_for([episode])
+    rasterize = rasterizer_for([episode], config)
     return lambda f, obs: rasterize(np.array([f]), {k: np.asarray(v)[None] for k, v in obs.items()})[0]
 
 

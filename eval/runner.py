@@ -27,6 +27,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from envs.policy import raster_config_of
 from envs.provenance import peak_rss_mb
 from eval.store import ResultsStore, episode_key
 
@@ -64,19 +65,15 @@ def forget_policy(name: str) -> None:
         del _POLICIES[key]
 
 
-def _reads_raster(policy) -> bool:
-    """Whether the policy reads the `bev_raster` observation (a policy's optional `observation_keys`)."""
-    return "bev_raster" in getattr(policy, "observation_keys", ())
-
-
-def _env_config(bev_raster: bool):
-    """The env's config: the default, with the bird's-eye raster observation for a policy that reads it."""
-    if not bev_raster:
+def _env_config(raster):
+    """The env's config: the default, with the bird's-eye raster observation (`raster`, a RasterConfig)
+    for a policy that reads it."""
+    if raster is None:
         return None
     from envs.env import EnvConfig
     from envs.observation import ObservationConfig
 
-    return EnvConfig(observation=ObservationConfig(bev_raster=True))
+    return EnvConfig(observation=ObservationConfig(bev_raster=True, raster=raster))
 
 
 def run_episode(task: EpisodeTask) -> dict:
@@ -102,7 +99,7 @@ def run_episode(task: EpisodeTask) -> dict:
             record["wall_time_s"] = time.perf_counter() - start
             record["worker_peak_rss_mb"] = peak_rss_mb()
             return record
-        env_key = (task.scenario, _reads_raster(policy))
+        env_key = (task.scenario, raster_config_of(policy))
         env = _ENVS.get(env_key)
         if env is None:
             env = _ENVS[env_key] = ClosedLoopEnv(spec, _env_config(env_key[1]))

@@ -54,6 +54,7 @@ class SparseADPolicy:
         stop_before_unavoidable_collision: bool = RescoreConfig.stop_before_unavoidable_collision,
         stop_or_go_by_mass: bool = RescoreConfig.stop_or_go_by_mass,
         min_go_share: float = RescoreConfig.min_go_share,
+        raster_visibility: bool = False,
     ):
         """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
         against SparseAD's own detections and predictions first (`collision-aware`, SparseDrive's
@@ -65,7 +66,8 @@ class SparseADPolicy:
         which of the latest-colliding modes the rescore takes, and `stop_before_unavoidable_collision`:
         whether it then holds short of the collision; `stop_or_go_by_mass`: whether the rescore first
         decides to stay or go, going where the modes that go hold more than `min_go_share` of the
-        probability (`sparsead.plan_selection.RescoreConfig`)."""
+        probability (`sparsead.plan_selection.RescoreConfig`). `raster_visibility`: a raster model is given
+        rasters that leave out what vehicles hide from the ego (`envs.render.RasterConfig.visibility`)."""
         if track_birth_score is not None:
             if not 0.0 < track_birth_score < 1.0:
                 raise ValueError(f"track_birth_score must be in (0, 1), got {track_birth_score}")
@@ -95,6 +97,9 @@ class SparseADPolicy:
         self.lane_aware_config = LaneAwareConfig(**{k: float(v) for k, v in costs.items()})
         self.memory = MemoryBank(cfg)
         self.last_output: SparseADOutput | None = None
+        if raster_visibility and "bev_raster" not in model.observation_keys:
+            raise ValueError(f"raster_visibility needs a model that reads bev_raster (token_source {cfg.token_source!r})")
+        self.raster_visibility = bool(raster_visibility)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -128,6 +133,18 @@ class SparseADPolicy:
     def observation_keys(self) -> tuple[str, ...]:
         """The observation keys it reads (the harness turns the `bev_raster` key on for a raster model)."""
         return self.model.observation_keys
+
+    @property
+    def raster_config(self):
+        """The `bev_raster` it reads (`envs.render.RasterConfig`: the model's range and resolution), None
+        for a model that reads none."""
+        if "bev_raster" not in self.observation_keys:
+            return None
+        from envs.render import RasterConfig
+
+        return RasterConfig(range_m=self.config.perception_range_m,
+                            resolution_m_per_px=self.config.raster_resolution_m_per_px,
+                            visibility=self.raster_visibility)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, seed: int | None) -> None:

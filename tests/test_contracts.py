@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import shapely
 
-from envs.env import ClosedLoopEnv
+from envs.env import ClosedLoopEnv, EnvConfig
 from envs.factory import make_backend
 from envs.geometry import world_to_ego
+from envs.observation import ObservationConfig
 from eval.policies import POLICIES, make_policy
 from scenarios.catalog import all_scenarios, get_scenario
 
@@ -100,8 +101,8 @@ POLICY_SCENARIOS = ("merge", "sumo-merge-light")
 @pytest.fixture(scope="module")
 def observations():
     out = {}
-    for scenario in POLICY_SCENARIOS:
-        env = ClosedLoopEnv(scenario)
+    for scenario in POLICY_SCENARIOS:  # with the bird's-eye raster, for the policies that read it
+        env = ClosedLoopEnv(scenario, EnvConfig(observation=ObservationConfig(bev_raster=True)))
         obs, _ = env.reset(seed=0)
         obs, *_ = env.step(np.stack([5.0 * 0.5 * np.arange(1, 7), np.zeros(6)], 1))  # a frame with history
         out[scenario] = (env, obs)

@@ -33,6 +33,7 @@ from envs.policy import Policy
 
 CHECKPOINT_DIR = Path(__file__).resolve().parents[2] / "sparsead" / "checkpoints"
 SPARSEAD_CHECKPOINT = CHECKPOINT_DIR / "sparsead_small.safetensors"
+SPARSEAD_RASTER_CHECKPOINT = CHECKPOINT_DIR / "sparsead_raster_small.safetensors"
 EGO_MLP_CHECKPOINT = CHECKPOINT_DIR / "ego_mlp.safetensors"
 REBUILD_HINT = "rebuild the shipped checkpoints with `bash bench/rebuild_checkpoints.sh`"
 
@@ -92,6 +93,27 @@ def _sparsead_degraded(checkpoint: CheckpointFile = SPARSEAD_CHECKPOINT, **optio
     source = policy.model.token_source
     source.set_noise(replace(source.noise, **DEGRADED_TOKEN_NOISE))
     policy.name = "sparsead-degraded"
+    return policy
+
+
+def _sparsead_raster(checkpoint: CheckpointFile = SPARSEAD_RASTER_CHECKPOINT, **options) -> Policy:
+    """The shipped SparseAD that perceives from the bird's-eye raster (`token_source = "raster"`);
+    `raster_visibility=true` gives it rasters with what vehicles hide from the ego left out."""
+    from sparsead.checkpoint import read_config
+
+    path = _checkpoint_path(checkpoint, SPARSEAD_RASTER_CHECKPOINT)
+    source = read_config(path).token_source
+    if source != "raster":
+        raise ValueError(f"sparsead-raster needs a checkpoint with token_source 'raster'; {path} has {source!r}")
+    policy = _sparsead(path, **options)
+    policy.name = "sparsead-raster"
+    return policy
+
+
+def _sparsead_raster_occluded(checkpoint: CheckpointFile = SPARSEAD_RASTER_CHECKPOINT, **options) -> Policy:
+    """The shipped raster SparseAD given rasters that leave out what vehicles hide from the ego."""
+    policy = _sparsead_raster(checkpoint, raster_visibility=True, **options)
+    policy.name = "sparsead-raster-occluded"
     return policy
 
 
@@ -306,6 +328,13 @@ POLICIES: dict[str, PolicyEntry] = {
                             ("sparsead.policy:SparseADPolicy",)),
     "sparsead-degraded": PolicyEntry(_sparsead_degraded, "shipped SparseAD with noisy, lossy perception tokens",
                                      ("eval.policies:_sparsead", "sparsead.policy:SparseADPolicy")),
+    "sparsead-raster": PolicyEntry(_sparsead_raster, "SparseAD perceiving from the bird's-eye raster (a CNN and sparse "
+                                   "sampling), the shipped raster checkpoint",
+                                   ("eval.policies:_sparsead", "sparsead.policy:SparseADPolicy")),
+    "sparsead-raster-occluded": PolicyEntry(_sparsead_raster_occluded, "the shipped raster SparseAD on rasters "
+                                            "with what vehicles hide from the ego left out (2-D ray casting)",
+                                            ("eval.policies:_sparsead_raster", "eval.policies:_sparsead",
+                                             "sparsead.policy:SparseADPolicy")),
     "ego-mlp": PolicyEntry(_ego_mlp, "MLP on ego status, ego history and command only (AD-MLP foil)",
                            ("sparsead.ego_mlp:EgoMLPPolicy",)),
 }

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from envs.render import BevRenderer, RasterConfig, pixel_centres_ego_m
+from envs.render import RASTER_CHANNELS, BevRenderer, RasterConfig, pixel_centres_ego_m
 from sparsead.batch import stack_observations
 from sparsead.layers import DeformableSampling
 from sparsead.raster_tokens import RasterTokenSource, cell_centres_m
@@ -197,3 +197,36 @@ def test_a_raster_policy_is_scored_open_loop_on_rasters_drawn_from_the_log(tmp_p
     record = open_loop_record(episode, "raster-tiny", SparseADPolicy(build_model("tiny", token_source="raster")))
     assert record["status"] == "ok", record.get("error")
     assert np.isfinite(record["l2_avg__running_mean"])
+
+
+def test_the_raster_policies_load_raster_checkpoints_and_the_occluded_one_is_given_occluded_rasters(tmp_path):
+    from envs.policy import raster_config_of
+    from envs.shards import load_episode, shard_key, shard_path
+    from eval.collect import CollectTask, collect_episode
+    from eval.open_loop import _raster_drawer
+    from eval.policies import make_policy
+    from eval.runner import _env_config
+    from sparsead.policy import SparseADPolicy
+
+    raster_path, token_path = tmp_path / "raster.safetensors", tmp_path / "token.safetensors"
+    SparseADPolicy(build_model("tiny", token_source="raster")).save(raster_path)
+    SparseADPolicy(build_model("tiny")).save(token_path)
+    plain = make_policy("sparsead-raster", checkpoint=raster_path)
+    occluded = make_policy("sparsead-raster-occluded", checkpoint=raster_path)
+    assert (plain.name, occluded.name) == ("sparsead-raster", "sparsead-raster-occluded")
+    assert raster_config_of(plain) == RasterConfig() and raster_config_of(occluded) == RasterConfig(visibility=True)
+    assert raster_config_of(make_policy("sparsead", checkpoint=token_path)) is None
+    assert _env_config(raster_config_of(occluded)).observation.raster.visibility
+    with pytest.raises(ValueError, match="token_source 'raster'.*'ground_truth'"):
+        make_policy("sparsead-raster", checkpoint=token_path)
+    with pytest.raises(ValueError, match="raster_visibility needs a model that reads bev_raster"):
+        make_policy("sparsead", checkpoint=token_path, raster_visibility=True)
+    # open loop: the occluded policy's rasters are drawn from the log with the hidden vehicles left out
+    assert collect_episode(CollectTask("highway-dense", 0, "test", "expert", str(tmp_path)))["status"] == "ok"
+    episode = load_episode(shard_path(tmp_path, shard_key("highway-dense", 0, "expert")))
+    frames = range(0, episode.frames, 4)
+    obs = [episode.observation(f) for f in frames]
+    full = np.stack([_raster_drawer(episode, plain)(f, o) for f, o in zip(frames, obs)])
+    seen = np.stack([_raster_drawer(episode, occluded)(f, o) for f, o in zip(frames, obs)])
+    vehicles = RASTER_CHANNELS.index("vehicle")
+    assert (seen[:, vehicles] <= full[:, vehicles]).all() and seen[:, vehicles].sum() < full[:, vehicles].sum()
