@@ -5,7 +5,9 @@ simulator's time per planning step measured in the same run.
 collision-aware rescore it ships with; trained: its detections are confident, so the motion planner gets
 every agent, as in closed loop; `--checkpoint` for another), `base` untrained weights. Synthetic
 observations from `envs.observation.observation_space` with 10, 50 and 100 real agents (and 30 of 48
-map elements real). Run: `.venv/bin/python bench/bench_sparsead_act.py` (well under 2 minutes).
+map elements real). Then the shipped `small` (collision-aware) at 50 agents in lockstep batches
+(`SparseADPolicy.act_batch`, `--batches`): milliseconds per episode's frame against `act`, and the largest
+plan difference from `act`'s. Run: `.venv/bin/python bench/bench_sparsead_act.py` (about 2 minutes).
 """
 
 from __future__ import annotations
@@ -82,6 +84,7 @@ def main() -> None:
     parser.add_argument("--configs", nargs="+", default=["small", "base"])
     parser.add_argument("--agents", nargs="+", type=int, default=[10, 50, 100])
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_SMALL, help="weights for `small`")
+    parser.add_argument("--batches", nargs="*", type=int, default=[4, 8], help="lockstep batch sizes (act_batch)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
@@ -119,6 +122,39 @@ def main() -> None:
                 times.append((time.perf_counter() - t0) * 1000)
             print(f"  {n:4d} agents: {np.median(times):8.1f} ms/act (median of {reps}, min {min(times):.1f}), "
                   f"{np.median(times) / budget_ms:.2f}x the simulator's {budget_ms:.1f} ms per planning step")
+    if args.batches and args.checkpoint.exists():
+        lockstep(args.checkpoint, args.batches, rng)
+
+
+def lockstep(checkpoint: Path, batches: list[int], rng: np.random.Generator, agents: int = 50, frames: int = 6) -> None:
+    """ms per episode's frame of `act_batch` over `act`, each episode its own synthetic frames and memory."""
+    size = max(batches)
+    runs = [[synthetic_observation(rng, agents) for _ in range(frames)] for _ in range(size)]
+    alone_ms, alone_plans = [], []
+    policy = SparseADPolicy.from_checkpoint(checkpoint)
+    for run in runs:
+        policy.reset(0)
+        plans = []
+        for obs in run:
+            t0 = time.perf_counter()
+            plans.append(policy.act(obs).waypoints_xy_m)
+            alone_ms.append((time.perf_counter() - t0) * 1000)
+        alone_plans.append(plans)
+    base = float(np.median(alone_ms))
+    print(f"\n[small, collision-aware, {agents} agents, lockstep] act: {base:.1f} ms per frame (median)")
+    for b in batches:
+        peers = [policy] + [policy.spawn() for _ in range(b - 1)]
+        for peer in peers:
+            peer.reset(0)
+        per_frame, worst = [], 0.0
+        for k in range(frames):
+            t0 = time.perf_counter()
+            out = policy.act_batch([runs[i][k] for i in range(b)], peers)
+            per_frame.append((time.perf_counter() - t0) * 1000 / b)
+            worst = max(worst, max(float(np.abs(o.waypoints_xy_m - alone_plans[i][k]).max()) for i, o in enumerate(out)))
+        ms = float(np.median(per_frame[1:]))  # the first call of a batch size warms up
+        print(f"  batch {b}: {ms:8.1f} ms per episode's frame, {base / ms:.2f}x act's speed; largest plan "
+              f"difference from act's {worst:.1e} m")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,11 @@ class Policy(Protocol):
 
     Optional: `observation_keys` (the keys it reads; a policy naming `bev_raster` is given the env's
     bird's-eye raster) and `raster_config` (an `envs.render.RasterConfig`: which raster; see
-    `raster_config_of`).
+    `raster_config_of`). For lockstep rollouts (`sparsead run --lockstep N`, `eval.rollout.rollout_lockstep`):
+    `spawn()` (a policy for another episode, sharing this one's model, with its own episode state) and
+    `act_batch(observations, peers)` (`peers[i].act(observations[i])` for every i in one call, the peers
+    this policy and its spawns), and `lockstep_exact` (False where batched plans are not the policy's own,
+    e.g. random noise drawn from a shared stream); a policy without them acts one episode at a time.
     """
 
     name: str

@@ -249,7 +249,9 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     console.print(f"suite [bold]{suite_name}[/bold]: {len(plan.scenarios)} scenarios x {len(plan.seeds)} seeds; "
                   f"policies {', '.join(plan.policies)} (+ expert reference); agents {', '.join(plan.agents)}; "
                   f"plan: {total} episodes, {total - missing} already in {out}, {missing} to run{retried}; "
-                  f"{args.executor} executor, {workers} workers")
+                  f"{args.executor} executor, {workers} workers"
+                  + (f", up to {args.lockstep} highway-env episodes in lockstep per worker"
+                     if getattr(args, "lockstep", 1) > 1 else ""))
     bar = tqdm(total=missing, unit="episode", dynamic_ncols=True, disable=missing == 0)
 
     def on_record(record: dict) -> None:
@@ -258,7 +260,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
             bar.write(f"episode failed: {record['policy']} {record['scenario']} seed {record['seed']} "
                       f"({record['agents']}): {record['error']}")
 
-    run(plan, store, executor, on_record=on_record, keep_failed=args.keep_failed)
+    run(plan, store, executor, on_record=on_record, keep_failed=args.keep_failed, lockstep=getattr(args, "lockstep", 1))
     bar.close()
     after = work_list(plan, store, args.keep_failed)
     if after.waiting:
@@ -270,6 +272,7 @@ def _execute(plan, out: Path, args: argparse.Namespace, console, suite_name: str
     rss = [r.get("worker_peak_rss_mb") for r in ran]
     throughput = {  # of this invocation: the episodes it ran over its whole wall time (references included)
         "episodes_run": len(ran), "wall_time_s": wall_s, "workers": workers, "executor": args.executor,
+        "lockstep": getattr(args, "lockstep", 1),
         "episodes_per_min": 60.0 * len(ran) / wall_s if ran else 0.0,
         "worker_peak_rss_mb": max((x for x in rss if x is not None and x == x), default=None),
     }
@@ -657,6 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run directory (default runs/<suite>); rerun to resume (refused if the policy options, "
                             "checkpoint content included, differ from those it was run with)")
     run_p.add_argument("--workers", type=positive_int, default=None, help="parallel episodes (default: number of cores)")
+    run_p.add_argument("--lockstep", type=positive_int, default=1, metavar="N",
+                       help="each worker steps up to N highway-env episodes of a policy at once, planning them in one "
+                            "batched call (SparseAD, ego-MLP; others act one by one); records equal the default's "
+                            "up to float rounding (default 1: one episode at a time)")
     run_p.add_argument("--executor", choices=("local", "ray"), default="local")
     run_p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     run_p.add_argument("--agents", default="reactive",

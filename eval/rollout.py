@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 import traceback
 from dataclasses import dataclass, field
+from typing import Callable
 
 from envs.episode_log import EpisodeLog
 from envs.policy import Policy
@@ -50,3 +51,87 @@ def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_opti
     except Exception as err:  # one bad episode must not end the run
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
         return RolloutResult(None, steps, time.perf_counter() - start, "error", error=detail, act_time_s=act_time)
+
+
+def lockstep_ready(policy) -> bool:
+    """Whether the policy can drive episodes in lockstep: it has `spawn` and `act_batch` (optional methods of
+    the policy protocol, `envs.policy`) and says its batched plans are its own (`lockstep_exact`, default True)."""
+    return (callable(getattr(policy, "act_batch", None)) and callable(getattr(policy, "spawn", None))
+            and bool(getattr(policy, "lockstep_exact", True)))
+
+
+@dataclass
+class _Running:
+    """One episode of a lockstep rollout while it runs."""
+
+    env: object
+    policy: object
+    start: float
+    obs: dict | None = None
+    steps: int = 0
+    act_time: float = 0.0
+    plans: list = field(default_factory=list)
+    result: RolloutResult | None = None
+
+
+def rollout_lockstep(envs, policies, seeds, keep_plans: bool = False, reset_options=None,
+                     on_end: Callable[[int, RolloutResult], None] | None = None) -> list[RolloutResult]:
+    """`rollout` for several episodes at once, `policies[i]` driving `envs[i]` from `seeds[i]`: at every planning
+    step the episodes still running plan in one `policies[0].act_batch` call (the policies are `policies[0]`
+    and its `spawn`s). An episode that ends or fails leaves; the others go on. If the batched call raises,
+    each episode acts alone, so that an error ends only the episode that caused it. A batched call's time
+    is shared equally among its episodes. `reset_options`: one dict (or None) per episode; `on_end(i, result)`
+    is called as episode i ends (to store it at once)."""
+    lead = policies[0]
+    options = list(reset_options) if reset_options is not None else [None] * len(envs)
+    running = [_Running(env, policy, time.perf_counter()) for env, policy in zip(envs, policies)]
+    def ended(episode: _Running) -> None:
+        if on_end is not None:
+            on_end(running.index(episode), episode.result)
+
+    for episode, seed, option in zip(running, seeds, options):
+        try:
+            episode.obs, _ = episode.env.reset(seed=seed, options=option)
+            if getattr(episode.policy, "privileged", False):
+                episode.policy.attach(episode.env)
+            episode.policy.reset(seed)
+        except Exception as err:
+            _end_with_error(episode, err)
+            ended(episode)
+    while active := [e for e in running if e.result is None]:
+        t0 = time.perf_counter()
+        try:
+            plans = lead.act_batch([e.obs for e in active], [e.policy for e in active])
+        except Exception:
+            plans = None
+        share = (time.perf_counter() - t0) / len(active)
+        for k, episode in enumerate(active):
+            try:
+                if plans is None:  # alone, so that the error is the episode's own
+                    t0 = time.perf_counter()
+                    plan = episode.policy.act(episode.obs)
+                    episode.act_time += time.perf_counter() - t0
+                else:
+                    plan = plans[k]
+                    episode.act_time += share
+                if keep_plans:
+                    episode.plans.append(plan)
+                episode.obs, _, terminated, truncated, info = episode.env.step(plan.waypoints_xy_m)
+                episode.steps += 1
+                if terminated or truncated:
+                    reason = ("collision" if info["collided"] else
+                              "route_completed" if info.get("route_completed") else "time_limit")
+                    episode.result = RolloutResult(episode.env.unwrapped.episode_log(), episode.steps,
+                                                   time.perf_counter() - episode.start, reason,
+                                                   act_time_s=episode.act_time, plans=episode.plans)
+                    ended(episode)
+            except Exception as err:
+                _end_with_error(episode, err)
+                ended(episode)
+    return [e.result for e in running]
+
+
+def _end_with_error(episode: _Running, err: Exception) -> None:
+    detail = "".join(traceback.format_exception_only(type(err), err)).strip()
+    episode.result = RolloutResult(None, episode.steps, time.perf_counter() - episode.start, "error", error=detail,
+                                   act_time_s=episode.act_time)

@@ -57,12 +57,14 @@ class EpisodeTask:
 # Per worker process: envs by scenario and policies by (name, options), reused across episodes.
 _ENVS: dict = {}
 _POLICIES: dict = {}
+_PEERS: dict = {}  # policies by (name, options): the instance above and its spawns, for lockstep batches
 
 
 def forget_policy(name: str) -> None:
     """Drop this process's built instances of policy `name` (a policy object that is unregistered)."""
-    for key in [k for k in _POLICIES if k[0] == name]:
-        del _POLICIES[key]
+    for cache in (_POLICIES, _PEERS):
+        for key in [k for k in cache if k[0] == name]:
+            del cache[key]
 
 
 def _env_config(raster):
@@ -78,54 +80,198 @@ def _env_config(raster):
 
 def run_episode(task: EpisodeTask) -> dict:
     """Run one episode in this process and return its flat record (never raises)."""
-    from envs.env import ClosedLoopEnv
-    from eval.metrics.closed_loop import compute_closed_loop_metrics
-    from eval.policies import make_policy
     from eval.rollout import rollout
-    from scenarios.catalog import get_scenario
 
     record = failed_record(task, "")  # filled in as the episode gets along
-    record["worker_pid"] = os.getpid()
     start = time.perf_counter()
     try:
-        spec = get_scenario(task.scenario)
-        record.update(family=spec.family, simulator=spec.simulator, tags=",".join(spec.tags))
-        policy_key = (task.policy, task.policy_options)
-        policy = _POLICIES.get(policy_key)
-        if policy is None:
-            policy = _POLICIES[policy_key] = make_policy(task.policy, **dict(task.policy_options))
+        spec, policy = _start(task, record)
         if task.agents == OPEN_LOOP:  # no simulator: the policy plans along the expert's log
             record.update(_open_loop(task, policy))
-            record["wall_time_s"] = time.perf_counter() - start
-            record["worker_peak_rss_mb"] = peak_rss_mb()
-            return record
-        env_key = (task.scenario, raster_config_of(policy))
-        env = _ENVS.get(env_key)
-        if env is None:
-            env = _ENVS[env_key] = ClosedLoopEnv(spec, _env_config(env_key[1]))
-        options = None
-        if task.agents == NON_REACTIVE:
-            from envs.replay import LoggedAgents
-            from envs.shards import load_episode_log
-
-            options = {"replay_log": LoggedAgents(load_episode_log(task.expert_log), scenario=task.scenario)}
-        result = rollout(env, policy, task.seed, keep_plans=task.record_dir is not None, reset_options=options)
-        record.update(steps=result.steps, end_reason=result.end_reason, act_time_s=result.act_time_s)
-        record["scenario_parameters"] = json.dumps(env.unwrapped.backend.scenario_parameters(), sort_keys=True)
-        if result.log is None:
-            record["error"] = result.error
-            _ENVS.pop(env_key, None)  # a failed simulator is not reused
         else:
-            log = result.log
-            record.update(ticks=log.num_ticks, sim_time_s=log.duration_s)
-            record.update(compute_closed_loop_metrics(log, task.expert_progress_m))
-            record["status"] = "ok"
-            if task.record_dir is not None:
-                record["recording"] = _record(task, env, result, spec.ticks_per_plan)
+            env = _env_for(task, spec, policy)
+            result = rollout(env, policy, task.seed, keep_plans=task.record_dir is not None,
+                             reset_options=_reset_options(task))
+            _finish(task, spec, record, env, result)
     except Exception as err:
-        record["error"] = f"{type(err).__name__}: {err}"
-        for key in [k for k in _ENVS if k[0] == task.scenario]:
+        _fail(task, record, err)
+    return _stamp(record, start)
+
+
+def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = None) -> list[dict]:
+    """Closed-loop episodes of one policy and options in lockstep in this process, their plans made in one
+    batched call per planning step (`eval.rollout.rollout_lockstep`); one record per task, in order
+    (never raises). With `store_dir` each record is also written into that results store as its episode
+    ends, so that a run killed mid-batch keeps the batch's finished episodes. A lone task, or a policy that
+    cannot (`eval.rollout.lockstep_ready`), runs episode by episode. Each record's `lockstep_batch` says
+    how many episodes its batch started with and its `wall_time_s` spans its own episode (they overlap)."""
+    from eval.rollout import lockstep_ready, rollout_lockstep
+
+    store = ResultsStore(store_dir) if store_dir is not None else None
+    if len(tasks) == 1 or not lockstep_ready(_policy_for_or_none(tasks[0])):
+        return [_stored(run_episode(t), store) for t in tasks]
+    records = [failed_record(t, "") for t in tasks]
+    start = time.perf_counter()
+    try:
+        specs = [_start(t, r)[0] for t, r in zip(tasks, records)]
+        lead = _policy_for(tasks[0])
+        peers = _peers(tasks[0], lead, len(tasks))
+        envs = [_env_for(t, spec, lead, slot) for slot, (t, spec) in enumerate(zip(tasks, specs))]
+
+        def on_end(i: int, result) -> None:
+            records[i]["lockstep_batch"] = len(tasks)
+            _finish(tasks[i], specs[i], records[i], envs[i], result)
+            _stored(_stamp(records[i], time.perf_counter() - result.wall_time_s), store)
+
+        rollout_lockstep(envs, peers, [t.seed for t in tasks], keep_plans=any(t.record_dir is not None for t in tasks),
+                         reset_options=[_reset_options(t) for t in tasks], on_end=on_end)
+    except Exception as err:
+        for task, record in zip(tasks, records):
+            if record["status"] != "ok":
+                _fail(task, record, err)
+                _stored(_stamp(record, start), store)
+    return records
+
+
+def _policy_for_or_none(task: EpisodeTask):
+    try:
+        return _policy_for(task)
+    except Exception:  # run_episode records why
+        return None
+
+
+def _stored(record: dict, store: ResultsStore | None) -> dict:
+    if store is not None:
+        store.write(record)
+    return record
+
+
+def lockstep_groups(tasks: Iterable[EpisodeTask], size: int) -> list[tuple[EpisodeTask, ...]]:
+    """The tasks in groups of at most `size` that can run in lockstep: closed loop on highway-env, one
+    policy, options and agents mode per group, in the tasks' order. Every other task is a group of one:
+    open loop has no simulator to step, and libsumo runs one simulation per process."""
+    from scenarios.catalog import get_scenario
+
+    groups: list[tuple[EpisodeTask, ...]] = []
+    open_groups: dict[tuple, list[EpisodeTask]] = {}
+    for task in tasks:
+        if size <= 1 or task.agents == OPEN_LOOP or get_scenario(task.scenario).simulator != "highway-env":
+            groups.append((task,))
+            continue
+        kind = (task.policy, task.policy_options, task.agents)
+        group = open_groups.setdefault(kind, [])
+        group.append(task)
+        if len(group) == size:
+            groups.append(tuple(group))
+            del open_groups[kind]
+    groups.extend(tuple(g) for g in open_groups.values())
+    return groups
+
+
+@dataclass(frozen=True)
+class EpisodeGroup:
+    """Tasks run together by `run_episode_batch` (one executor task); `store_dir`: the run directory its
+    worker writes each record into as its episode ends (local workers, which share the run's disk)."""
+
+    tasks: tuple[EpisodeTask, ...]
+    store_dir: str | None = None
+
+    @property
+    def key(self) -> tuple:
+        return tuple(t.key for t in self.tasks)
+
+    @property
+    def policy(self) -> str:
+        return self.tasks[0].policy
+
+    @property
+    def policy_options(self) -> tuple:
+        return self.tasks[0].policy_options
+
+
+def run_group(group: EpisodeGroup) -> list[dict]:
+    return run_episode_batch(group.tasks, group.store_dir)
+
+
+def failed_group(group: EpisodeGroup, error: str) -> list[dict]:
+    return [failed_record(t, error) for t in group.tasks]
+
+
+def _peers(task: EpisodeTask, lead, count: int) -> list:
+    """`lead` and its spawns, `count` in all (kept per worker and policy, as the policy is)."""
+    peers = _PEERS.setdefault((task.policy, task.policy_options), [lead])
+    while len(peers) < count:
+        peers.append(lead.spawn())
+    return peers[:count]
+
+
+def _policy_for(task: EpisodeTask):
+    """This worker's instance of the task's policy (built once per worker and options)."""
+    from eval.policies import make_policy
+
+    policy_key = (task.policy, task.policy_options)
+    policy = _POLICIES.get(policy_key)
+    if policy is None:
+        policy = _POLICIES[policy_key] = make_policy(task.policy, **dict(task.policy_options))
+    return policy
+
+
+def _start(task: EpisodeTask, record: dict):
+    """The task's scenario spec and policy, the record told which scenario it is."""
+    from scenarios.catalog import get_scenario
+
+    record["worker_pid"] = os.getpid()
+    spec = get_scenario(task.scenario)
+    record.update(family=spec.family, simulator=spec.simulator, tags=",".join(spec.tags))
+    return spec, _policy_for(task)
+
+
+def _env_for(task: EpisodeTask, spec, policy, slot: int = 0):
+    """This worker's env for the task's scenario, the policy's raster and lockstep `slot` (reused)."""
+    from envs.env import ClosedLoopEnv
+
+    env_key = (task.scenario, raster_config_of(policy), slot)
+    env = _ENVS.get(env_key)
+    if env is None:
+        env = _ENVS[env_key] = ClosedLoopEnv(spec, _env_config(env_key[1]))
+    return env
+
+
+def _reset_options(task: EpisodeTask) -> dict | None:
+    if task.agents != NON_REACTIVE:
+        return None
+    from envs.replay import LoggedAgents
+    from envs.shards import load_episode_log
+
+    return {"replay_log": LoggedAgents(load_episode_log(task.expert_log), scenario=task.scenario)}
+
+
+def _finish(task: EpisodeTask, spec, record: dict, env, result) -> None:
+    """The record of a rollout: its metrics (or its error), the recording if asked for."""
+    from eval.metrics.closed_loop import compute_closed_loop_metrics
+
+    record.update(steps=result.steps, end_reason=result.end_reason, act_time_s=result.act_time_s)
+    record["scenario_parameters"] = json.dumps(env.unwrapped.backend.scenario_parameters(), sort_keys=True)
+    if result.log is None:
+        record["error"] = result.error
+        for key in [k for k, e in _ENVS.items() if e is env]:  # a failed simulator is not reused
             _ENVS.pop(key)
+        return
+    log = result.log
+    record.update(ticks=log.num_ticks, sim_time_s=log.duration_s)
+    record.update(compute_closed_loop_metrics(log, task.expert_progress_m))
+    record["status"] = "ok"
+    if task.record_dir is not None:
+        record["recording"] = _record(task, env, result, spec.ticks_per_plan)
+
+
+def _fail(task: EpisodeTask, record: dict, err: Exception) -> None:
+    record["error"] = f"{type(err).__name__}: {err}"
+    for key in [k for k in _ENVS if k[0] == task.scenario]:
+        _ENVS.pop(key)
+
+
+def _stamp(record: dict, start: float) -> dict:
     record["wall_time_s"] = time.perf_counter() - start
     record["worker_peak_rss_mb"] = peak_rss_mb()
     return record
@@ -162,7 +308,7 @@ def failed_record(task: EpisodeTask, error: str) -> dict:
             "error": error, "end_reason": "error",
             "steps": 0, "ticks": 0, "sim_time_s": 0.0, "wall_time_s": 0.0, "act_time_s": 0.0,
             "expert_progress_m": math.nan if task.expert_progress_m is None else task.expert_progress_m,
-            "worker_pid": -1, "worker_peak_rss_mb": 0.0}
+            "worker_pid": -1, "worker_peak_rss_mb": 0.0, "lockstep_batch": 1}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -559,10 +705,14 @@ def work_list(plan: RunPlan, store: ResultsStore, keep_failed: bool = False) -> 
 
 
 def run(plan: RunPlan, store: ResultsStore, executor, progress: Callable[[int], Iterable] | None = None,
-        on_record: Callable[[dict], None] | None = None, keep_failed: bool = False) -> list[dict]:
+        on_record: Callable[[dict], None] | None = None, keep_failed: bool = False, lockstep: int = 1) -> list[dict]:
     """Run the plan's episodes that `store` lacks (failed ones again unless `keep_failed`), the expert
     references first; returns the records written now. Episodes whose reference is missing or failed
-    wait (`work_list(...).waiting`). Refuses (`OptionsConflictError`) a store made with other options."""
+    wait (`work_list(...).waiting`). Refuses (`OptionsConflictError`) a store made with other options.
+    `lockstep` > 1: each worker steps up to that many highway-env episodes of a policy at once, their
+    plans made in one batched call (`run_episode_batch`; records equal up to float rounding, see
+    `sparsead.batched_act`); local workers store each episode as it ends, a Ray worker's come back when
+    its whole group ends (a killed run redoes at most those groups' finished episodes)."""
     store.claim_policy_options(plan_policy_options(plan))
     written: list[dict] = []
 
@@ -578,7 +728,11 @@ def run(plan: RunPlan, store: ResultsStore, executor, progress: Callable[[int], 
     if plan.needs_expert_logs:
         ensure_expert_logs(plan, executor)
     tasks = [t for t in work_list(plan, store, keep_failed).to_run if not is_reference(t)]
-    if tasks:
+    if tasks and lockstep > 1:
+        store_dir = str(store.run_dir) if isinstance(executor, LocalExecutor) else None
+        groups = [EpisodeGroup(g, store_dir) for g in lockstep_groups(tasks, lockstep)]
+        executor.map(groups, lambda records: [keep(r) for r in records], fn=run_group, on_failure=failed_group)
+    elif tasks:
         executor.map(tasks, keep)
     return written
 

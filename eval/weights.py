@@ -80,9 +80,11 @@ def materialize(blob: CheckpointBlob) -> Path:
 
 def localize(task, blobs: dict[str, CheckpointBlob]):
     """The task with each checkpoint option pointing at a file of this node (`materialize`); `blobs` by
-    option name."""
+    option name. A task made of tasks (`eval.runner.EpisodeGroup`: one policy and options) has each localized."""
     if not blobs:
         return task
+    if hasattr(task, "tasks"):
+        return replace(task, tasks=tuple(localize(t, blobs) for t in task.tasks))
     options = dict(task.policy_options)
     for key, blob in blobs.items():
         options[key] = materialize(blob)

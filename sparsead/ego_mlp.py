@@ -379,6 +379,26 @@ class EgoMLPPolicy:
         feats = torch.as_tensor(ego_features(observation), device=self.device)
         with torch.inference_mode():
             plan = self.model(feats)[0].double().cpu().numpy()
+        return self._planned(plan)
+
+    def spawn(self) -> "EgoMLPPolicy":
+        """A policy for another episode in lockstep: itself (it keeps no state between frames)."""
+        return self
+
+    def act_batch(self, observations, peers) -> list[PlannedTrajectory]:
+        """`act` for every observation in one forward pass (peers: one per observation, unused: stateless); the
+        same plans up to float32 rounding (a GEMM of 1 row rounds otherwise than one of many)."""
+        if len(observations) != len(peers) or not observations:
+            raise ValueError(f"act_batch needs one peer per observation, got {len(observations)} and {len(peers)}")
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        feats = torch.as_tensor(ego_features(list(observations)), device=self.device)
+        with torch.inference_mode():
+            plans = self.model(feats).double().cpu().numpy()
+        return [self._planned(plan) for plan in plans]
+
+    @staticmethod
+    def _planned(plan: np.ndarray) -> PlannedTrajectory:
         if not np.isfinite(plan).all():  # never hand the harness a NaN
             plan = np.zeros((PLAN_STEPS, 2))
         plan = np.clip(plan, -WAYPOINT_LIMIT_M, WAYPOINT_LIMIT_M)

@@ -7,7 +7,9 @@ the plan for the observation's command, per-agent predictions and decoded percep
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -22,7 +24,8 @@ from envs.trajectory import (
     AgentPredictions,
     PlannedTrajectory,
 )
-from sparsead.batch import observation_to_batch
+from sparsead.batch import observation_to_batch, stack_observations
+from sparsead.batched_act import batch_element, concat_states
 from sparsead.checkpoint import CheckpointMismatchError, check_config, load_into, read_config, save_checkpoint
 from sparsead.config import SparseADConfig, additive_fields, get_config, loss_fields
 from sparsead.memory import MemoryBank
@@ -157,13 +160,54 @@ class SparseADPolicy:
             torch.set_num_threads(self.num_threads)
         batch = observation_to_batch(observation, self.device)
         with torch.inference_mode():
-            out = self.model(batch, self.memory.get(1, self.device))
-            if self.plan_selection != "learned":
-                # the ego's footprint only: its speed, acceleration and yaw rate are never read
-                ego_size = batch["ego_status"][:, 3:5].float()
-                lanes = self.lane_aware_config if self.plan_selection == "lane-aware" else None
-                plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config, lanes)
-                out = dataclasses.replace(out, plan=plan_t, plan_mode=mode)
+            out = self._select(batch, self.model(batch, self.memory.get(1, self.device)))
+        return self._finish(observation, out)
+
+    # ------------------------------------------------------------------ lockstep (several episodes at once)
+    @property
+    def lockstep_exact(self) -> bool:
+        """Whether `act_batch` gives every episode the plan `act` would: no random token noise at evaluation
+        (the peers share the model's random stream, so noisy frames would draw each other's noise)."""
+        return not self.model.token_source.noise.in_eval
+
+    def spawn(self) -> "SparseADPolicy":
+        """A policy for another episode run in lockstep with this one: the same model and options, its own
+        memory (`reset` it before its episode)."""
+        twin = copy.copy(self)
+        twin.memory = MemoryBank(self.config)
+        twin.last_output = None
+        return twin
+
+    def act_batch(self, observations: Sequence[dict[str, np.ndarray]],
+                  peers: Sequence["SparseADPolicy"]) -> list[PlannedTrajectory]:
+        """`peers[i].act(observations[i])` for every i in one forward pass (peers: this policy and its
+        `spawn`s, each in its own episode): the same plans and outputs up to float32 rounding
+        (`sparsead.batched_act.LOCKSTEP_PLAN_TOLERANCE_M`, and why)."""
+        if len(observations) != len(peers) or not peers:
+            raise ValueError(f"act_batch needs one peer per observation, got {len(observations)} and {len(peers)}")
+        if any(p.model is not self.model for p in peers):
+            raise ValueError("act_batch's peers must share this policy's model (its spawns)")
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        size = len(peers)
+        batch = stack_observations(observations, self.device)
+        state = concat_states([p.memory.get(1, self.device) for p in peers])
+        with torch.inference_mode():
+            out = self._select(batch, self.model(batch, state))
+        return [peer._finish(obs, batch_element(out, i, size)) for i, (obs, peer) in enumerate(zip(observations, peers))]
+
+    def _select(self, batch: dict[str, torch.Tensor], out: SparseADOutput) -> SparseADOutput:
+        """The executed plan: the learned one, or rescored (`plan_selection`)."""
+        if self.plan_selection == "learned":
+            return out
+        # the ego's footprint only: its speed, acceleration and yaw rate are never read
+        ego_size = batch["ego_status"][:, 3:5].float()
+        lanes = self.lane_aware_config if self.plan_selection == "lane-aware" else None
+        plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config, lanes)
+        return dataclasses.replace(out, plan=plan_t, plan_mode=mode)
+
+    def _finish(self, observation: dict[str, np.ndarray], out: SparseADOutput) -> PlannedTrajectory:
+        """A batch-of-one output -> the planned trajectory; the memory kept (or forgotten if poisoned)."""
         plan = out.plan[0].double().cpu().numpy()
         if not np.isfinite(plan).all():  # never hand the harness a NaN; forget a poisoned memory
             plan = np.zeros((PLAN_STEPS, 2))
