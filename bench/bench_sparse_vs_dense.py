@@ -12,7 +12,10 @@ process (each configuration in a fresh process: `ru_maxrss` after the acts less 
 the ratios 102.4 m / 51.2 m per variant and dense / sparse per range. The paper's claim: sparse cost stays
 about flat when the range doubles, dense grows about 4x.
 
-    .venv/bin/python bench/bench_sparse_vs_dense.py [--frames 8] [--agents 50]
+    .venv/bin/python bench/bench_sparse_vs_dense.py [--frames 8] [--agents 50] [--backbone-channels 32]
+
+`--backbone-channels` sets `raster_backbone_channels` (default the config's 32,64: stride 8; the shipped
+`sparsead-raster` has 32: stride 4, four times the cells).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ VARIANTS = ("raster", "dense_bev")
 RESOLUTION_M_PER_PX = 0.8
 
 
-def measure(variant: str, range_m: float, frames: int, agents: int) -> dict:
+def measure(variant: str, range_m: float, frames: int, agents: int, channels: tuple[int, ...]) -> dict:
     """One configuration in this process: stage and act medians (ms) and the peak RSS the acts add (MB)."""
     import torch
 
@@ -47,7 +50,7 @@ def measure(variant: str, range_m: float, frames: int, agents: int) -> dict:
 
     torch.set_num_threads(1)
     cfg = get_config("small", token_source=variant, perception_range_m=range_m, token_range_m=range_m,
-                     raster_resolution_m_per_px=RESOLUTION_M_PER_PX)
+                     raster_resolution_m_per_px=RESOLUTION_M_PER_PX, raster_backbone_channels=channels)
     torch.manual_seed(0)
     policy = SparseADPolicy(SparseAD(cfg))
     rng = np.random.default_rng(0)
@@ -86,19 +89,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--agents", type=int, default=50)
+    parser.add_argument("--backbone-channels", default="32,64", help="raster_backbone_channels, comma-separated")
     parser.add_argument("--one", nargs=2, metavar=("VARIANT", "RANGE_M"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:  # a child: one configuration, JSON on stdout
-        print(json.dumps(measure(args.one[0], float(args.one[1]), args.frames, args.agents)))
+        channels = tuple(int(c) for c in args.backbone_channels.split(","))
+        print(json.dumps(measure(args.one[0], float(args.one[1]), args.frames, args.agents, channels)))
         return
     rows = {}
     for range_m in RANGES_M:
         for variant in VARIANTS:
             out = subprocess.run([sys.executable, __file__, "--frames", str(args.frames), "--agents", str(args.agents),
-                                  "--one", variant, str(range_m)], capture_output=True, text=True, check=True)
+                                  "--backbone-channels", args.backbone_channels, "--one", variant, str(range_m)], capture_output=True, text=True, check=True)
             rows[(variant, range_m)] = json.loads(out.stdout.strip().splitlines()[-1])
     print(f"SparseAD small, untrained, one thread, {args.agents} agents, medians of {args.frames} acts, "
-          f"{RESOLUTION_M_PER_PX} m/px")
+          f"{RESOLUTION_M_PER_PX} m/px, backbone channels {args.backbone_channels}")
     print(f"{'variant':>10} {'range m':>8} {'raster px':>10} {'cells':>6} {'stage ms':>9} {'act ms':>8} "
           f"{'peak RSS added MB':>18}")
     for (variant, range_m), r in rows.items():
