@@ -111,6 +111,7 @@ def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = No
     if len(tasks) == 1 or not lockstep_ready(_policy_for_or_none(tasks[0])):
         return [_stored(run_episode(t), store) for t in tasks]
     records = [failed_record(t, "") for t in tasks]
+    ended: set[int] = set()
     start = time.perf_counter()
     try:
         specs = [_start(t, r)[0] for t, r in zip(tasks, records)]
@@ -119,15 +120,16 @@ def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = No
         envs = [_env_for(t, spec, lead, slot) for slot, (t, spec) in enumerate(zip(tasks, specs))]
 
         def on_end(i: int, result) -> None:
+            ended.add(i)
             records[i]["lockstep_batch"] = len(tasks)
             _finish(tasks[i], specs[i], records[i], envs[i], result)
             _stored(_stamp(records[i], time.perf_counter() - result.wall_time_s), store)
 
         rollout_lockstep(envs, peers, [t.seed for t in tasks], keep_plans=any(t.record_dir is not None for t in tasks),
                          reset_options=[_reset_options(t) for t in tasks], on_end=on_end)
-    except Exception as err:
-        for task, record in zip(tasks, records):
-            if record["status"] != "ok":
+    except Exception as err:  # outside the episodes (their own errors end them alone): the rest fail with it
+        for i, (task, record) in enumerate(zip(tasks, records)):
+            if i not in ended:
                 _fail(task, record, err)
                 _stored(_stamp(record, start), store)
     return records

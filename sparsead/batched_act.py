@@ -19,9 +19,10 @@ from torch import Tensor
 
 from sparsead.memory import MemoryState
 
-# Measured bound, with margin, of |batched - alone| (`tests/sparsead/test_batched_act.py`): 7.6e-6 m on the
-# plans and 3.1e-5 m on the predictions over 8 highway-dense episodes x 6 frames.
-LOCKSTEP_PLAN_TOLERANCE_M = 1e-4
+# What `tests/sparsead/test_batched_act.py` holds |batched - alone| to. Measured: 7.6e-6 m on the plans and
+# 3.1e-5 m on the predictions over 8 highway-dense episodes x 6 frames in a batch of 8; 1.7e-4 m on the plans
+# of `bench/bench_sparsead_act.py`'s synthetic 50-agent frames (agents anywhere within 50 m) in a batch of 8.
+LOCKSTEP_PLAN_TOLERANCE_M = 1e-3
 LOCKSTEP_PREDICTION_TOLERANCE_M = 1e-3
 
 

@@ -81,17 +81,20 @@ def _comparable(summary: dict) -> dict:
     return out
 
 
-def _differences(a, b, where: str = "summary") -> list[str]:
-    """Where two JSON values differ (NaN equals NaN); [] when they are the same value for value."""
+def _differences(a, b, where: str = "summary", tol: float = 0.0) -> list[str]:
+    """Where two JSON values differ (NaN equals NaN; floats within `tol`, relative or absolute); [] when they
+    are the same value for value."""
     if isinstance(a, dict) and isinstance(b, dict):
         if a.keys() != b.keys():
             return [f"{where}: keys {sorted(a.keys() ^ b.keys())}"]
-        return [d for k in a for d in _differences(a[k], b[k], f"{where}.{k}")]
+        return [d for k in a for d in _differences(a[k], b[k], f"{where}.{k}", tol)]
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{where}: {len(a)} items against {len(b)}"]
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{i}]")]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{i}]", tol)]
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return []
+    if isinstance(a, float) and isinstance(b, float) and math.isclose(a, b, rel_tol=tol, abs_tol=tol):
         return []
     return [] if a == b and type(a) is type(b) else [f"{where}: {a!r} against {b!r}"]
 
@@ -132,3 +135,36 @@ def test_a_run_killed_anywhere_resumes_to_the_uninterrupted_summary(tmp_path):
     assert main(["report", str(killed)]) == 0
     assert not list((killed / "episodes").glob("*.tmp*"))
     assert not (killed / "episodes" / "damaged").exists()
+
+
+LOCKSTEP_SUITE = '[suite]\nname = "kill-lockstep"\nscenarios = ["merge", "highway"]\nseeds = [0, 1]\n'
+LOCKSTEP_EPISODES = 8  # 2 scenarios x 2 seeds x (expert reference + ego-mlp); ego-mlp in lockstep pairs
+
+
+def test_a_lockstep_run_killed_mid_batch_keeps_the_batchs_finished_episode_and_resumes(tmp_path):
+    suite = tmp_path / "suite.toml"
+    suite.write_text(LOCKSTEP_SUITE)
+    args = lambda out: ["run", "--suite", str(suite), "--policy", "ego-mlp", "--out", str(out),  # noqa: E731
+                        "--workers", "1", "--lockstep", "2"]
+    reference, killed = tmp_path / "uninterrupted", tmp_path / "killed"
+    assert main(args(reference)) == 0
+    expected = _comparable(_summary(reference))
+    assert len(expected["episodes"]) == LOCKSTEP_EPISODES
+    assert {e["lockstep_batch"] for e in expected["episodes"] if e["policy"] == "ego-mlp"} == {2}
+
+    # The references land first (4 files), then the first lockstep pair's episodes one by one: killed
+    # right after the first of the pair lands, before the second.
+    assert _run(args(killed), kill_at="landed:5:0") == -signal.SIGKILL
+    files = {p.name: p.stat().st_mtime_ns for p in (killed / "episodes").glob("*.parquet")}
+    assert len(files) == 5 and sum(name.startswith("ego-mlp") for name in files) == 1
+    _run(args(killed))
+    after = {p.name: p.stat().st_mtime_ns for p in (killed / "episodes").glob("*.parquet")}
+    assert len(after) == LOCKSTEP_EPISODES
+    assert all(after[name] == mtime for name, mtime in files.items())  # nothing finished was redone
+    # The pair's second episode ran in another batch on resume: its record equals the uninterrupted run's up
+    # to the batched plans' float rounding (`sparsead.batched_act`), and its `lockstep_batch` may differ.
+    resumed = _comparable(_summary(killed))
+    for summary in (resumed, expected):
+        for episode in summary["episodes"]:
+            episode.pop("lockstep_batch")
+    assert _differences(resumed, expected, tol=1e-5) == []  # 400 m driven moved 1e-4 m; intervals a little
