@@ -45,12 +45,19 @@ def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_opti
             steps += 1
             if terminated or truncated:
                 break
-        reason = "collision" if info["collided"] else "route_completed" if info.get("route_completed") else "time_limit"
-        return RolloutResult(env.unwrapped.episode_log(), steps, time.perf_counter() - start, reason,
+        return RolloutResult(env.unwrapped.episode_log(), steps, time.perf_counter() - start, _end_reason(info),
                              act_time_s=act_time, plans=plans)
     except Exception as err:  # one bad episode must not end the run
-        detail = "".join(traceback.format_exception_only(type(err), err)).strip()
-        return RolloutResult(None, steps, time.perf_counter() - start, "error", error=detail, act_time_s=act_time)
+        return RolloutResult(None, steps, time.perf_counter() - start, "error", error=_error_detail(err),
+                             act_time_s=act_time)
+
+
+def _end_reason(info: dict) -> str:
+    return "collision" if info["collided"] else "route_completed" if info.get("route_completed") else "time_limit"
+
+
+def _error_detail(err: Exception) -> str:
+    return "".join(traceback.format_exception_only(type(err), err)).strip()
 
 
 def lockstep_ready(policy) -> bool:
@@ -119,10 +126,8 @@ def rollout_lockstep(envs, policies, seeds, keep_plans: bool = False, reset_opti
                 episode.obs, _, terminated, truncated, info = episode.env.step(plan.waypoints_xy_m)
                 episode.steps += 1
                 if terminated or truncated:
-                    reason = ("collision" if info["collided"] else
-                              "route_completed" if info.get("route_completed") else "time_limit")
                     episode.result = RolloutResult(episode.env.unwrapped.episode_log(), episode.steps,
-                                                   time.perf_counter() - episode.start, reason,
+                                                   time.perf_counter() - episode.start, _end_reason(info),
                                                    act_time_s=episode.act_time, plans=episode.plans)
                     ended(episode)
             except Exception as err:
@@ -132,6 +137,5 @@ def rollout_lockstep(envs, policies, seeds, keep_plans: bool = False, reset_opti
 
 
 def _end_with_error(episode: _Running, err: Exception) -> None:
-    detail = "".join(traceback.format_exception_only(type(err), err)).strip()
-    episode.result = RolloutResult(None, episode.steps, time.perf_counter() - episode.start, "error", error=detail,
-                                   act_time_s=episode.act_time)
+    episode.result = RolloutResult(None, episode.steps, time.perf_counter() - episode.start, "error",
+                                   error=_error_detail(err), act_time_s=episode.act_time)

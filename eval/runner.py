@@ -95,7 +95,7 @@ def run_episode(task: EpisodeTask) -> dict:
             _finish(task, spec, record, env, result)
     except Exception as err:
         _fail(task, record, err)
-    return _stamp(record, start)
+    return _stamp(record, time.perf_counter() - start)
 
 
 def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = None) -> list[dict]:
@@ -123,7 +123,7 @@ def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = No
             ended.add(i)
             records[i]["lockstep_batch"] = len(tasks)
             _finish(tasks[i], specs[i], records[i], envs[i], result)
-            _stored(_stamp(records[i], time.perf_counter() - result.wall_time_s), store)
+            _stored(_stamp(records[i], result.wall_time_s), store)
 
         rollout_lockstep(envs, peers, [t.seed for t in tasks], keep_plans=any(t.record_dir is not None for t in tasks),
                          reset_options=[_reset_options(t) for t in tasks], on_end=on_end)
@@ -131,7 +131,7 @@ def run_episode_batch(tasks: tuple[EpisodeTask, ...], store_dir: str | None = No
         for i, (task, record) in enumerate(zip(tasks, records)):
             if i not in ended:
                 _fail(task, record, err)
-                _stored(_stamp(record, start), store)
+                _stored(_stamp(record, time.perf_counter() - start), store)
     return records
 
 
@@ -273,8 +273,8 @@ def _fail(task: EpisodeTask, record: dict, err: Exception) -> None:
         _ENVS.pop(key)
 
 
-def _stamp(record: dict, start: float) -> dict:
-    record["wall_time_s"] = time.perf_counter() - start
+def _stamp(record: dict, wall_time_s: float) -> dict:
+    record["wall_time_s"] = wall_time_s
     record["worker_peak_rss_mb"] = peak_rss_mb()
     return record
 

@@ -209,18 +209,30 @@ def validate(model: SparseAD, table: FrameTable, max_episodes: int, plan_metric:
 RASTER_SOURCES = ("raster", "dense_bev")  # token sources that read the bev_raster observation
 
 
-def _reads_raster(cfg: TrainConfig) -> bool:
-    """Whether the model to train reads `bev_raster` (its checkpoint's config, or the named one's with the options)."""
-    return _model_config(cfg).token_source in RASTER_SOURCES
-
-
-def _model_config(cfg: TrainConfig) -> SparseADConfig:
-    """The config of the model to train (a fine-tune's is checked in `train`)."""
+def _model_config(cfg: TrainConfig) -> tuple[SparseADConfig, dict]:
+    """The config of the model to train and, for a fine-tune, the additive fields it switches on (checked:
+    a fine-tune keeps the checkpoint's config but for loss weights and additive fields)."""
+    if cfg.init_checkpoint is not None and cfg.warm_start_checkpoint is not None:
+        raise ValueError("TrainConfig: give init_checkpoint (a fine-tune) or warm_start_checkpoint, not both")
     if cfg.init_checkpoint is not None:
-        return read_config(cfg.init_checkpoint)
+        model_cfg = read_config(cfg.init_checkpoint)
+        structural = sorted(set(cfg.model_overrides) - loss_fields() - additive_fields())
+        if structural or model_cfg.name != cfg.model:
+            raise ValueError(f"{cfg.init_checkpoint}: a fine-tune keeps the checkpoint's config "
+                             f"({model_cfg.name!r}); give no model of its own and model options only "
+                             f"for loss weights or for {sorted(additive_fields())} (not {structural})")
+        added = {k: v for k, v in cfg.model_overrides.items() if k in additive_fields()}
+        return dataclasses.replace(model_cfg, **added), added
     if cfg.warm_start_checkpoint is not None:
-        return dataclasses.replace(read_config(cfg.warm_start_checkpoint), **cfg.model_overrides)
-    return get_config(cfg.model, **cfg.model_overrides)
+        return dataclasses.replace(read_config(cfg.warm_start_checkpoint), **cfg.model_overrides), {}
+    return get_config(cfg.model, **cfg.model_overrides), {}
+
+
+def _checkpoint_anchors(model: SparseAD, path: str | Path) -> dict:
+    """The anchors record of a model loaded from `path`: its training metadata's, with the loaded tensors."""
+    return {**json.loads(read_metadata(path).get("training", "{}")).get("anchors", {}),
+            "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
+            "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}
 
 
 def warm_start(model: SparseAD, path: str | Path) -> tuple[frozenset[str], tuple[str, ...]]:
@@ -241,27 +253,14 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     torch.manual_seed(cfg.seed)
     start = time.perf_counter()
     read_manifest(cfg.data_root)  # a clear error when the dataset is missing
-    raster_model = _reads_raster(cfg)
+    model_cfg, added = _model_config(cfg)
+    raster_model = model_cfg.token_source in RASTER_SOURCES
     train_episodes = load_episodes(cfg.data_root, ["train"], cfg.sources, with_log=raster_model)
     val_episodes = load_episodes(cfg.data_root, ["val"], ("expert",), with_log=raster_model)
     train_table = FrameTable.from_episodes(train_episodes)
     val_table = FrameTable.from_episodes(val_episodes)
-    if cfg.init_checkpoint is not None and cfg.warm_start_checkpoint is not None:
-        raise ValueError("TrainConfig: give init_checkpoint (a fine-tune) or warm_start_checkpoint, not both")
-    if cfg.init_checkpoint is not None:
-        model_cfg = read_config(cfg.init_checkpoint)
-        structural = sorted(set(cfg.model_overrides) - loss_fields() - additive_fields())
-        if structural or model_cfg.name != cfg.model:
-            raise ValueError(f"{cfg.init_checkpoint}: a fine-tune keeps the checkpoint's config "
-                             f"({model_cfg.name!r}); give no model of its own and model options only "
-                             f"for loss weights or for {sorted(additive_fields())} (not {structural})")
-        added = {k: v for k, v in cfg.model_overrides.items() if k in additive_fields()}
-        model_cfg = dataclasses.replace(model_cfg, **added)
-    else:
-        added = {}
-        model_cfg = _model_config(cfg)
     add_ear_labels(train_table, model_cfg)
-    if model_cfg.token_source in RASTER_SOURCES:  # shards store no raster: drawn on the fly, as the env draws it
+    if raster_model:  # shards store no raster: drawn on the fly, as the env draws it
         from sparsead.training.rasters import rasterizer_for
 
         train_table = dataclasses.replace(train_table, rasterize=rasterizer_for(train_episodes))
@@ -272,23 +271,19 @@ def train(cfg: TrainConfig, progress: Callable[[int, dict], None] | None = None,
     warm, fresh = frozenset(), ()
     if cfg.warm_start_checkpoint is not None:
         warm, fresh = warm_start(model, cfg.warm_start_checkpoint)  # the anchors among them
-        anchors = {**json.loads(read_metadata(cfg.warm_start_checkpoint).get("training", "{}")).get("anchors", {}),
-                   "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
-                   "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}
+        anchors = _checkpoint_anchors(model, cfg.warm_start_checkpoint)
     elif cfg.init_checkpoint is not None:
         load_into(model, cfg.init_checkpoint, frozenset(added))  # its anchors too: the modes it was trained with
         # loss weights changed for the fine-tune only now, so the loaded config matched the checkpoint's;
         # the saved checkpoint records them
         model_cfg = model.config = dataclasses.replace(model_cfg, **cfg.model_overrides)
-        anchors = {**json.loads(read_metadata(cfg.init_checkpoint).get("training", "{}")).get("anchors", {}),
-                   "agent_anchors": model.motion_planner.agent_anchors.detach().clone(),
-                   "plan_anchors": model.motion_planner.plan_anchors.detach().clone()}
+        anchors = _checkpoint_anchors(model, cfg.init_checkpoint)
     else:
         anchors = fit_anchors(train_table, model_cfg.motion_modes, model_cfg.plan_modes, cfg.seed)
         model.motion_planner.agent_anchors.copy_(anchors["agent_anchors"])
         model.motion_planner.plan_anchors.copy_(anchors["plan_anchors"])
     loss_fn = SparseADLoss(model_cfg)
-    opt = torch.optim.AdamW(_param_groups(model, cfg, added, frozenset(n for n, _ in model.named_parameters() if n in warm)), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(_param_groups(model, cfg, added, warm), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = ClipSampler(train_table, cfg.clips, cfg.burn_in_frames, cfg.train_frames, cfg.seed,
                           cfg.memoryless_clip_fraction, cfg.drive_off_clip_weight, cfg.ego_past_dropout)
     history, validation = [], []

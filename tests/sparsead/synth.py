@@ -62,6 +62,20 @@ class SceneSample:
     agent_future_mask: np.ndarray  # (A, 12)
 
 
+def sample_targets(samples: list[SceneSample], batch: dict, config):
+    """`sparsead.targets.Targets` of stacked samples (`batch` = their stacked observations)."""
+    import torch
+
+    from sparsead.targets import targets_from_observation
+
+    return targets_from_observation(
+        batch, config,
+        ego_future=torch.as_tensor(np.stack([s.ego_future for s in samples])),
+        agent_futures=torch.as_tensor(np.stack([s.agent_futures for s in samples])),
+        agent_future_valid=torch.as_tensor(np.stack([s.agent_future_mask for s in samples])) > 0.5,
+    )
+
+
 def _arc(s: np.ndarray, kappa: float, offset: float) -> tuple[np.ndarray, np.ndarray]:
     """Points (..., 2) and headings at arclength s on a constant-curvature lane, lateral offset."""
     th = kappa * s

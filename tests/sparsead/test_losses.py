@@ -22,9 +22,9 @@ from sparsead.losses import (
     planning_loss,
     sigmoid_focal_loss,
 )
-from sparsead.targets import box_regression_targets, targets_from_observation
+from sparsead.targets import box_regression_targets
 from tests.sparsead.conftest import build_model
-from tests.sparsead.synth import road_scene
+from tests.sparsead.synth import road_scene, sample_targets
 
 CFG = get_config("tiny")
 BIG = 30.0
@@ -155,11 +155,7 @@ def test_sparsead_loss_end_to_end_and_gradients(rng):
     model = build_model("tiny").train()
     samples = [road_scene(rng) for _ in range(2)]
     batch = stack_observations([s.obs for s in samples])
-    tgt = targets_from_observation(
-        batch, model.config, torch.as_tensor(np.stack([s.ego_future for s in samples])),
-        torch.as_tensor(np.stack([s.agent_futures for s in samples])),
-        agent_future_valid=torch.as_tensor(np.stack([s.agent_future_mask for s in samples])) > 0.5,
-    )
+    tgt = sample_targets(samples, batch, model.config)
     out = model(batch, update_memory=False)
     terms = SparseADLoss(model.config)(out, tgt)
     expected = {"det_cls", "det_box", "map_cls", "map_pts", "motion_reg", "motion_cls", "ego_motion_reg",

@@ -11,9 +11,8 @@ import torch
 
 from sparsead.batch import stack_observations
 from sparsead.losses import SparseADLoss, plan_l2
-from sparsead.targets import targets_from_observation
 from tests.sparsead.conftest import build_model
-from tests.sparsead.synth import road_scene
+from tests.sparsead.synth import road_scene, sample_targets
 
 STEPS = 200
 FRAMES = 4
@@ -24,12 +23,7 @@ def test_tiny_overfits_a_few_frames():
     samples = [road_scene(rng, n_agents=4) for _ in range(FRAMES)]
     model = build_model("tiny", seed=0, noise_in_train=False)
     batch = stack_observations([s.obs for s in samples])
-    tgt = targets_from_observation(
-        batch, model.config,
-        ego_future=torch.as_tensor(np.stack([s.ego_future for s in samples])),
-        agent_futures=torch.as_tensor(np.stack([s.agent_futures for s in samples])),
-        agent_future_valid=torch.as_tensor(np.stack([s.agent_future_mask for s in samples])) > 0.5,
-    )
+    tgt = sample_targets(samples, batch, model.config)
     loss_fn = SparseADLoss(model.config)
 
     def l2() -> tuple[float, float]:

@@ -106,8 +106,7 @@ def _raster_of(obs: dict[str, np.ndarray]) -> np.ndarray:
 
 def test_a_tiny_raster_model_overfits_a_few_rendered_frames():
     from sparsead.losses import SparseADLoss, plan_l2
-    from sparsead.targets import targets_from_observation
-    from tests.sparsead.synth import road_scene
+    from tests.sparsead.synth import road_scene, sample_targets
 
     rng = np.random.default_rng(7)
     samples = [road_scene(rng, n_agents=4) for _ in range(4)]
@@ -116,12 +115,7 @@ def test_a_tiny_raster_model_overfits_a_few_rendered_frames():
         assert s.obs["bev_raster"].any()
     model = build_model("tiny", seed=0, token_source="raster")
     batch = stack_observations([s.obs for s in samples])
-    tgt = targets_from_observation(
-        batch, model.config,
-        ego_future=torch.as_tensor(np.stack([s.ego_future for s in samples])),
-        agent_futures=torch.as_tensor(np.stack([s.agent_futures for s in samples])),
-        agent_future_valid=torch.as_tensor(np.stack([s.agent_future_mask for s in samples])) > 0.5,
-    )
+    tgt = sample_targets(samples, batch, model.config)
     loss_fn = SparseADLoss(model.config)
 
     def l2() -> float:
