@@ -27,6 +27,9 @@ from envs.geometry import ego_to_world, polyline_arclength
 from envs.scene import EgoState
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS
 
+_SPEED_KNOTS_S = (np.arange(PLAN_STEPS) + 0.5) * PLAN_DT_S  # mid-times of the plan's segments
+_ACCELERATION_KNOTS_S = np.arange(1, PLAN_STEPS) * PLAN_DT_S  # where one segment's speed meets the next's
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -68,12 +71,15 @@ class TrajectoryController:
         self._path_xy = ego_to_world(local, ego.xy, ego.yaw_rad)
         self._path_s = polyline_arclength(self._path_xy)
         self._plan_time_s = time_s
+        # what every tick of this plan reads, computed once
+        self._path_ab = self._path_xy[1:] - self._path_xy[:-1]
+        self._seg_speeds = np.diff(self._path_s) / PLAN_DT_S  # (6,) mean speed of each 0.5 s segment
+        self._seg_accelerations = np.diff(self._seg_speeds) / PLAN_DT_S  # (5,)
 
     def _planned_speed(self, t_s: float) -> float:
         """Speed of the plan at `t_s` after it was made, m/s: linear through the mean speeds of its 0.5 s
         segments (at their mid-times), extended with the first segment's slope back to the plan's start."""
-        seg_speeds = np.diff(self._path_s) / PLAN_DT_S  # (6,)
-        knots_t = (np.arange(PLAN_STEPS) + 0.5) * PLAN_DT_S
+        seg_speeds, knots_t = self._seg_speeds, _SPEED_KNOTS_S
         if t_s < knots_t[0] and PLAN_STEPS > 1:
             return float(seg_speeds[0] + (t_s - knots_t[0]) * (seg_speeds[1] - seg_speeds[0]) / PLAN_DT_S)
         return float(np.interp(t_s, knots_t, seg_speeds))
@@ -82,9 +88,7 @@ class TrajectoryController:
         """Acceleration of the plan at `t_s`, m/s^2: linear through the segment-to-segment changes of speed."""
         if PLAN_STEPS < 2:
             return 0.0
-        seg_speeds = np.diff(self._path_s) / PLAN_DT_S
-        knots_t = (np.arange(1, PLAN_STEPS)) * PLAN_DT_S
-        return float(np.interp(t_s, knots_t, np.diff(seg_speeds) / PLAN_DT_S))
+        return float(np.interp(t_s, _ACCELERATION_KNOTS_S, self._seg_accelerations))
 
     def control(self, ego: EgoState, time_s: float, dt_s: float) -> tuple[float, float]:
         """(acceleration m/s^2, steering rad, positive left) for the next tick."""
@@ -128,8 +132,7 @@ class TrajectoryController:
 
     def _progress(self, ego: EgoState) -> float:
         """Arclength of the ego's closest point on the plan's path, m."""
-        a, b = self._path_xy[:-1], self._path_xy[1:]
-        ab = b - a
+        a, ab = self._path_xy[:-1], self._path_ab
         t = np.clip(((ego.xy - a) * ab).sum(1) / np.maximum((ab**2).sum(1), 1e-12), 0.0, 1.0)
         foot = a + t[:, None] * ab
         i = int(np.argmin(((foot - ego.xy) ** 2).sum(1)))
@@ -137,7 +140,7 @@ class TrajectoryController:
 
     def _steer(self, ego: EgoState) -> float:
         c = self.config
-        ab = self._path_xy[1:] - self._path_xy[:-1]
+        ab = self._path_ab
         s_ego = self._progress(ego)
         lookahead = max(c.min_lookahead_m, abs(ego.speed_mps) * c.lookahead_time_s)
         s_target = s_ego + lookahead

@@ -78,6 +78,7 @@ class ClosedLoopEnv(gym.Env):
         self._autopilot = False
         self._replay: LoggedAgents | None = None
         self._renderer: BevRenderer | None = None
+        self._locator: LaneLocator | None = None
         self._plan_world_m: np.ndarray | None = None  # the last plan, world frame (for render)
 
     # ----------------------------------------------------------------------------------------
@@ -119,11 +120,13 @@ class ClosedLoopEnv(gym.Env):
         self.backend.set_traffic_enabled(self._replay is None)
         self.backend.reset(self.seed_value)
         self._tick = 0
-        self._renderer, self._plan_world_m = None, None
+        self._plan_world_m = None
         static_map, route = self.backend.static_map(), self.backend.route()
+        if self._locator is None or self._locator.static_map is not static_map:
+            # built once per map: backends hand out the same map object while the road stays the same
+            self._renderer, self._locator = None, LaneLocator(static_map)
         obs_cfg = self.config.observation
         self._builder = SceneBuilder(static_map, route, obs_cfg.perception_range_m, obs_cfg.points_per_element)
-        self._locator = LaneLocator(static_map)
         ego = self.backend.ego_state()
         if self._replay is not None:
             self._replay.check_matches(self.spec_scenario.name, self.backend.sim_dt_s, static_map, route, ego)
@@ -220,7 +223,7 @@ class ClosedLoopEnv(gym.Env):
         return obs
 
     def _bev_renderer(self) -> BevRenderer:
-        if self._renderer is None:  # one per episode's map (reset forgets it)
+        if self._renderer is None:  # one per map (a reset onto another map forgets it)
             self._renderer = BevRenderer(self.backend.static_map(), self.config.observation.raster)
         return self._renderer
 

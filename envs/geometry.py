@@ -44,19 +44,18 @@ def vectors_world_to_ego(vectors_xy: np.ndarray, ego_yaw_rad: float) -> np.ndarr
     return world_to_ego(vectors_xy, np.zeros(2), ego_yaw_rad)
 
 
+_CORNER_SIGNS_ALONG = np.array([1.0, -1.0, -1.0, 1.0])  # front-left, rear-left, rear-right, front-right
+_CORNER_SIGNS_ACROSS = np.array([1.0, 1.0, -1.0, -1.0])
+
+
 def box_corners(boxes: np.ndarray) -> np.ndarray:
     """(..., 5) boxes -> (..., 4, 2) corners: front-left, rear-left, rear-right, front-right."""
     boxes = np.asarray(boxes, dtype=np.float64)
-    x, y, yaw, length, width = (boxes[..., i] for i in range(5))
+    x, y, yaw = boxes[..., 0, None], boxes[..., 1, None], boxes[..., 2, None]
     c, s = np.cos(yaw), np.sin(yaw)
-    hl, hw = length / 2.0, width / 2.0
-    local = np.stack(
-        [np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1), np.stack([hl, -hw], -1)],
-        axis=-2,
-    )  # (..., 4, 2)
-    cx = c[..., None] * local[..., 0] - s[..., None] * local[..., 1] + x[..., None]
-    cy = s[..., None] * local[..., 0] + c[..., None] * local[..., 1] + y[..., None]
-    return np.stack([cx, cy], axis=-1)
+    along = (boxes[..., 3, None] / 2.0) * _CORNER_SIGNS_ALONG  # (..., 4): +-half length (signs are exact)
+    across = (boxes[..., 4, None] / 2.0) * _CORNER_SIGNS_ACROSS
+    return np.stack([c * along - s * across + x, s * along + c * across + y], axis=-1)
 
 
 def boxes_overlap(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:

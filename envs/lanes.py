@@ -6,6 +6,7 @@ Backend-independent: works on the `StaticMap` centerlines (with their widths and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,6 +21,7 @@ CORNER_REACH_SLACK_M = 1e-6  # beyond half the ego's diagonal, for rounding, whe
 # half the margin (beyond: every segment, as without the grid).
 GRID_CELL_M = 20.0
 GRID_MARGIN_M = 8.0
+_NO_SEGMENTS = np.zeros(0, dtype=np.int64)  # a grid cell no segment is filed under
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,7 @@ class LaneLocator:
     """Vectorised point-to-centerline queries over all segments of the map's centerlines."""
 
     def __init__(self, static_map: StaticMap):
+        self.static_map = static_map
         a, b, lane, s0, width, heading = [], [], [], [], [], []
         self._roads: list[str] = []
         self._limits: list[float] = []
@@ -59,6 +62,7 @@ class LaneLocator:
         self._ab = self._b - self._a  # (S, 2), static: computed once, not at every tick
         self._length = np.maximum(np.linalg.norm(self._ab, axis=1), 1e-9)
         self._grid = self._file_segments()
+        self._cells: dict[tuple[int, int] | None, _Segments] = {}  # a grid cell's segments (None: all)
 
     def _file_segments(self) -> dict[tuple[int, int], np.ndarray]:
         """Grid cell (ix, iy) -> the ascending indices of the segments filed under it (`GRID_CELL_M`)."""
@@ -74,27 +78,18 @@ class LaneLocator:
                     cells.setdefault((ix, iy), []).append(k)
         return {cell: np.array(ks, dtype=np.int64) for cell, ks in cells.items()}
 
-    def _segments_near(self, centre: np.ndarray, reach_m: float) -> np.ndarray | None:
-        """The segments `query` must test for an ego centred at `centre` (2,) with this reach; None: all."""
+    def _cell_of(self, centre: np.ndarray, reach_m: float) -> tuple[int, int] | None:
+        """The grid cell whose segments `query` must test for an ego centred at `centre` (2,) with this
+        reach; None: all segments."""
         if self._grid is None or 2.0 * reach_m > GRID_MARGIN_M:
             return None
         ix, iy = np.floor(centre / GRID_CELL_M).astype(np.int64).tolist()
-        return self._grid.get((ix, iy), np.zeros(0, dtype=np.int64))
+        return ix, iy
 
     def _inside(self, points: np.ndarray, segments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Q, 2) points -> (Q, S') bool 'point lies on segment's lane strip', (Q, S') |lateral| m and (Q, S')
         along m, over the segments `segments` (S' indices; None: all S)."""
-        sel = slice(None) if segments is None else segments
-        a, ab, length = self._a[sel], self._ab[sel], self._length[sel]
-        rel = points[:, None, :] - a[None]  # (Q, S', 2)
-        along = (rel * ab).sum(-1) / length  # (Q, S')
-        lateral = np.abs(ab[:, 0] * rel[..., 1] - ab[:, 1] * rel[..., 0]) / length
-        # A point belongs to the segment whose foot lies on it; ends open so consecutive lanes
-        # of a route do not both claim the point at their joint.
-        on_segment = (along >= 0.0) & (along < length)
-        on_segment |= (along < 0.0) & self._first[sel] & (along > -1e-6)
-        on_segment |= (along >= length) & self._last[sel] & (along < length + 1e-6)
-        return on_segment & (lateral <= self._width[sel] / 2.0), lateral, along
+        return _strip_test(points, self._segments(segments))
 
     def _best_segments(self, inside: np.ndarray, yaws: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
         """(Q,) index of the segment each point lies on (`_inside`'s (Q, S') mask over `segments`, ascending;
@@ -121,30 +116,35 @@ class LaneLocator:
     def query(self, ego_box: np.ndarray) -> LaneQuery:
         if len(self._a) == 0:
             return LaneQuery(float("nan"), False, float("nan"))
-        centre = np.asarray(ego_box[:2], dtype=np.float64)[None]
-        # A corner lies within half the box's diagonal of the centre: only segments whose strip, widened by
-        # that, holds the centre can hold a corner (the same answer as testing every segment).
+        ego_box = np.asarray(ego_box, dtype=np.float64)
+        # A corner lies within half the box's diagonal of the centre: the grid cell of the centre holds every
+        # segment whose strip can hold the centre or a corner (the same answer as testing every segment).
         reach = 0.5 * float(np.hypot(ego_box[3], ego_box[4])) + CORNER_REACH_SLACK_M
-        candidates = self._segments_near(centre[0], reach)  # the grid's cell: the same answer as all segments
-        inside, lateral, along = self._inside(centre, candidates)
-        best = int(self._best_segments(inside, np.array([ego_box[2]]), candidates)[0])
+        cell_key = self._cell_of(ego_box[:2], reach)
+        candidates = None if cell_key is None else self._grid.get(cell_key, _NO_SEGMENTS)
+        cell = self._cells.get(cell_key)
+        if cell is None:  # gathered once per cell
+            cell = self._cells[cell_key] = self._segments(candidates)
+        # the centre (row 0) and the four corners, tested in one go
+        points = np.concatenate([ego_box[None, :2], box_corners(ego_box)])
+        inside = _strip_test(points, cell)[0]
+        best = int(self._best_segments(inside[:1], ego_box[2:3], candidates)[0])
         if best >= 0:
             heading = float(self._heading[best])
             limit = float(self._limits[self._lane[best]])
         else:
             heading, limit = float("nan"), float("nan")
-        sel = slice(None) if candidates is None else candidates
-        near = np.flatnonzero((lateral[0] <= self._width[sel] / 2.0 + reach) & (along[0] >= -reach)
-                              & (along[0] <= self._length[sel] + reach))
-        if candidates is not None:
-            near = candidates[near]
-        corners = box_corners(np.asarray(ego_box, dtype=np.float64))  # (4, 2)
-        corner_inside, _, _ = self._inside(corners, near)
-        aligned_near = np.abs(wrap_angle(self._heading[near] - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
-        lanes_hit = np.unique(self._lane[near][corner_inside.any(axis=0) & aligned_near])
+        aligned = np.abs(wrap_angle(cell.heading - ego_box[2])) <= LANE_HEADING_TOLERANCE_RAD
+        lanes_hit = np.unique(cell.lane[inside[1:].any(axis=0) & aligned])
         roads = [self._roads[k] for k in lanes_hit]
         multiple = len(roads) != len(set(roads))
         return LaneQuery(heading, multiple, limit)
+
+    def _segments(self, indices: np.ndarray | None) -> "_Segments":
+        """The segments at `indices` (None: all)."""
+        sel = slice(None) if indices is None else indices
+        return _Segments(self._a[sel], self._ab[sel], self._length[sel], self._first[sel], self._last[sel],
+                         self._width[sel], self._heading[sel], self._lane[sel])
 
     def query_every_segment(self, ego_box: np.ndarray) -> LaneQuery:
         """`query` without the grid (every segment tested): the reference it is checked against."""
@@ -153,6 +153,34 @@ class LaneLocator:
             return self.query(ego_box)
         finally:
             self._grid = grid
+
+
+class _Segments(NamedTuple):
+    """Centerline segments, (S',) each: start (S', 2), vector (S', 2), length m, first / last of their lane,
+    lane width m, heading rad, lane index."""
+
+    a: np.ndarray
+    ab: np.ndarray
+    length: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    width: np.ndarray
+    heading: np.ndarray
+    lane: np.ndarray
+
+
+def _strip_test(points: np.ndarray, seg: _Segments) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, 2) points against S' segments: (Q, S') 'the point lies on the segment's lane strip', |lateral| m
+    and along m."""
+    rel = points[:, None, :] - seg.a[None]  # (Q, S', 2)
+    along = (rel * seg.ab).sum(-1) / seg.length  # (Q, S')
+    lateral = np.abs(seg.ab[:, 0] * rel[..., 1] - seg.ab[:, 1] * rel[..., 0]) / seg.length
+    # A point belongs to the segment whose foot lies on it; ends open so consecutive lanes
+    # of a route do not both claim the point at their joint.
+    on_segment = (along >= 0.0) & (along < seg.length)
+    on_segment |= (along < 0.0) & seg.first & (along > -1e-6)
+    on_segment |= (along >= seg.length) & seg.last & (along < seg.length + 1e-6)
+    return on_segment & (lateral <= seg.width / 2.0), lateral, along
 
 
 class RouteTracker:
@@ -164,14 +192,21 @@ class RouteTracker:
     def __init__(self, route_points_xy: np.ndarray, start_xy: np.ndarray):
         self._pts = np.asarray(route_points_xy, dtype=np.float64)
         self._s = polyline_arclength(self._pts)
+        self._a = self._pts[:-1]
+        self._ab = self._pts[1:] - self._a
+        self._seg_len = np.maximum(np.linalg.norm(self._ab, axis=1), 1e-12)
         self.progress_m = self._project(np.asarray(start_xy, dtype=np.float64), window=False)
 
     def _project(self, xy: np.ndarray, window: bool = True) -> float:
-        a, b = self._pts[:-1], self._pts[1:]
-        ab = b - a
-        seg_len = np.maximum(np.linalg.norm(ab, axis=1), 1e-12)
+        # With the window, only the segments whose arclength span meets it: a point's projection onto a
+        # segment lies within the segment's span, so the others would be masked out anyway.
+        lo, hi = 0, len(self._a)
+        if window:
+            lo = max(int(np.searchsorted(self._s, self.progress_m - self.SEARCH_BACK_M, side="left")) - 1, 0)
+            hi = min(int(np.searchsorted(self._s, self.progress_m + self.SEARCH_AHEAD_M, side="right")), len(self._a))
+        a, ab, seg_len = self._a[lo:hi], self._ab[lo:hi], self._seg_len[lo:hi]
         t = np.clip(((xy - a) * ab).sum(1) / seg_len**2, 0.0, 1.0)
-        s = self._s[:-1] + t * seg_len
+        s = self._s[lo:hi] + t * seg_len
         d2 = ((a + t[:, None] * ab - xy) ** 2).sum(1)
         if window:
             outside = (s < self.progress_m - self.SEARCH_BACK_M) | (s > self.progress_m + self.SEARCH_AHEAD_M)

@@ -95,7 +95,12 @@ class SceneBuilder:
         (`tests/envs/test_scene_builder.py` checks it against the per-element clip)."""
         area = shapely.Point(ego.x_m, ego.y_m).buffer(self.range_m, quad_segs=16)
         near = np.sort(self._tree.query(area, predicate="intersects"))
-        parts, owner = shapely.get_parts(shapely.intersection(self._lines[near], area), return_index=True)
+        # Only the elements that cross the range's edge are clipped; one wholly inside is its own clip
+        # (GEOS returns its points unchanged), found at a tenth of the clip's cost.
+        clipped = self._lines[near]
+        crossing = ~shapely.contains_properly(area, clipped)
+        clipped[crossing] = shapely.intersection(clipped[crossing], area)
+        parts, owner = shapely.get_parts(clipped, return_index=True)
         lengths = shapely.length(parts)
         keep = np.flatnonzero(np.isin(shapely.get_type_id(parts), _LINE_TYPE_IDS) & (lengths > 0))
         # per element, its longest part (the first of equally long ones, as Python's max)

@@ -14,7 +14,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
 from envs.highway.events import ONSET_FIELDS, stage_event
-from envs.highway.map import build_route, build_static_map, route_lanes, to_world
+from envs.highway.map import build_route, route_lanes, static_map_of, to_world
 from scenarios.highway_params import HighwayParams
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap
 from scenarios.spec import ScenarioSpec
@@ -140,7 +140,7 @@ class HighwayBackend(SimulatorBackend):
         for obj in list(self._env.road.vehicles) + list(self._env.road.objects):
             self._assign_id(obj)
         network = self._env.road.network
-        self._static_map = build_static_map(network, self.params.speed_limit_mps)
+        self._static_map = static_map_of(network, self.params.speed_limit_mps)
         destination = self.params.config.get("destination", DESTINATIONS[self.params.layout])
         lanes = route_lanes(network, self._ego.lane_index, destination)
         self._route = build_route(network, lanes, to_world(self._ego.position), self.params.route_ahead_m)

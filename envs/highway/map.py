@@ -43,6 +43,42 @@ def lane_line(lane: AbstractLane, lateral_fraction: float) -> np.ndarray:
     return to_world(raw)
 
 
+STATIC_MAP_CACHE_SIZE = 16  # maps kept per process: one per layout a worker runs
+
+
+def _value_key(value) -> tuple:
+    """A lane attribute as an exact, hashable key (arrays by dtype, shape and bytes; floats by repr)."""
+    if isinstance(value, np.ndarray):
+        return ("ndarray", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, (list, tuple)):
+        return ("seq", tuple(_value_key(v) for v in value))
+    return (type(value).__name__, repr(value))
+
+
+def network_key(network: RoadNetwork) -> tuple:
+    """Every lane of the network, its type and all its parameters, in the graph's order: two networks with
+    the same key have the same geometry (a lane's points are a function of its parameters alone)."""
+    return tuple((start, end, index, type(lane).__name__,
+                  tuple((name, _value_key(v)) for name, v in sorted(vars(lane).items())))
+                 for start, ends in network.graph.items() for end, lanes in ends.items()
+                 for index, lane in enumerate(lanes))
+
+
+_STATIC_MAPS: dict[tuple, StaticMap] = {}
+
+
+def static_map_of(network: RoadNetwork, speed_limit_mps: float | None = None) -> StaticMap:
+    """`build_static_map`, built once per network geometry and speed limit: highway-env rebuilds the same
+    road at every reset, and the map (the drivable area's union above all) cost more than a tick."""
+    key = (network_key(network), repr(speed_limit_mps))
+    cached = _STATIC_MAPS.get(key)
+    if cached is None:
+        if len(_STATIC_MAPS) >= STATIC_MAP_CACHE_SIZE:
+            _STATIC_MAPS.pop(next(iter(_STATIC_MAPS)))
+        cached = _STATIC_MAPS[key] = build_static_map(network, speed_limit_mps)
+    return cached
+
+
 def build_static_map(network: RoadNetwork, speed_limit_mps: float | None = None) -> StaticMap:
     """All lanes as centerlines, their striped / continuous sides as dividers / boundaries."""
     polylines: list[MapPolyline] = []

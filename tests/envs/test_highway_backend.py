@@ -113,3 +113,27 @@ def test_the_simulators_own_cars_stay_on_the_drivable_area(name, seed):
         if len(outside):
             worst = max(worst, float(shapely.distance(shapely.points(outside), area.boundary).max()))
     assert worst <= 0.3
+
+
+def test_the_static_map_is_built_once_per_road_and_again_for_another():
+    from envs.highway.map import build_static_map, network_key, static_map_of
+
+    backend = HighwayBackend(get_scenario("roundabout"))
+    backend.reset(0)
+    first = backend.static_map()
+    backend.reset(7)  # highway-env rebuilds the same road: the same map object comes back
+    assert backend.static_map() is first
+    network = backend.highway_env.road.network
+    fresh = build_static_map(network, backend.params.speed_limit_mps)
+    assert [p.element_id for p in fresh.polylines] == [p.element_id for p in first.polylines]
+    for a, b in zip(fresh.polylines, first.polylines):
+        np.testing.assert_array_equal(a.points_xy_m, b.points_xy_m)
+    assert fresh.drivable_area.equals_exact(first.drivable_area, 0.0)
+    # another speed limit, or one lane moved by a millimetre, is another map
+    assert static_map_of(network, 5.0) is not first
+    lane = network.graph[next(iter(network.graph))]
+    lane = next(iter(lane.values()))[0]
+    key = network_key(network)
+    lane.center = lane.center + np.array([1e-3, 0.0])
+    assert network_key(network) != key
+    assert static_map_of(network, backend.params.speed_limit_mps) is not first

@@ -1,6 +1,7 @@
 """The lane locator's corner test looks only at segments near the ego: the same answer as testing them all."""
 
 import numpy as np
+import pytest
 
 from envs.geometry import box_corners, wrap_angle
 from envs.highway.backend import HighwayBackend
@@ -62,3 +63,35 @@ def test_the_grid_gives_the_answer_of_every_segment_on_both_simulators():
             assert 0 < found < 800  # on a lane and off every lane both occur
         finally:
             backend.close()
+
+
+def _progress_over_every_segment(points: np.ndarray, progress_m: float, xy: np.ndarray) -> float:
+    """The definition: the closest point on any route segment whose projection lies within the window
+    [progress - 5 m, progress + 40 m]; the progress unchanged when none does."""
+    from envs.geometry import polyline_arclength
+
+    s_knots = polyline_arclength(points)
+    best, best_d2 = progress_m, np.inf
+    for a, b, s0 in zip(points[:-1], points[1:], s_knots[:-1]):
+        ab = b - a
+        length = max(float(np.hypot(*ab)), 1e-12)
+        t = float(np.clip(((xy - a) * ab).sum() / length**2, 0.0, 1.0))
+        s = s0 + t * length
+        d2 = float(((a + t * ab - xy) ** 2).sum())
+        if progress_m - 5.0 <= s <= progress_m + 40.0 and d2 < best_d2:
+            best, best_d2 = s, d2
+    return best
+
+
+def test_the_route_tracker_searches_only_its_window_with_the_answer_of_every_segment():
+    from envs.lanes import RouteTracker
+
+    backend = HighwayBackend(get_scenario("roundabout"))  # a route that loops round the ring
+    backend.reset(0)
+    route = backend.route().points_xy_m
+    rng = np.random.default_rng(0)
+    tracker = RouteTracker(route, route[0])
+    for k in range(400):
+        xy = route[min(k // 4, len(route) - 1)] + rng.normal(0.0, 3.0, 2) + (rng.normal(0.0, 30.0, 2) if k % 37 == 0 else 0.0)
+        expected = _progress_over_every_segment(route, tracker.progress_m, xy)
+        assert tracker.update(xy) == pytest.approx(expected, abs=1e-9)
