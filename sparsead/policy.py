@@ -51,6 +51,7 @@ class SparseADPolicy:
         map_score_threshold: float = 0.3,
         plan_selection: Literal["learned", "collision-aware", "lane-aware"] = "collision-aware",
         track_birth_score: float | None = None,
+        lane_snap_reach_m: float | None = None,
         lane_weight_per_m: float = LaneAwareConfig.lane_weight_per_m,
         lane_tolerance_m: float = LaneAwareConfig.lane_tolerance_m,
         all_collide_tie_break: Literal["shortest-path", "learned"] = RescoreConfig.all_collide_tie_break,
@@ -64,7 +65,10 @@ class SparseADPolicy:
         rescore; see `sparsead.plan_selection`), or after that rescore also penalise modes that leave
         SparseAD's own decoded centerlines (`lane-aware`). `track_birth_score`: the detection score above which a
         new track is born, in (0, 1) (None: the checkpoint config's), an inference threshold to
-        calibrate on validation seeds. `lane_weight_per_m`, `lane_tolerance_m`: the `lane-aware` cost
+        calibrate on validation seeds. `lane_snap_reach_m`: how far across (m) a plan anchor's waypoint may
+        lie from a decoded centerline and still be snapped onto it (`sparsead.lane_snap`; None: the
+        checkpoint config's `plan_lane_snap_reach_m`); it does nothing where the planner does not snap
+        (`plan_lane_snap` false). `lane_weight_per_m`, `lane_tolerance_m`: the `lane-aware` cost
         (`sparsead.plan_selection.LaneAwareConfig`). `all_collide_tie_break`: where every mode collides,
         which of the latest-colliding modes the rescore takes, and `stop_before_unavoidable_collision`:
         whether it then holds short of the collision; `stop_or_go_by_mass`: whether the rescore first
@@ -75,6 +79,13 @@ class SparseADPolicy:
             if not 0.0 < track_birth_score < 1.0:
                 raise ValueError(f"track_birth_score must be in (0, 1), got {track_birth_score}")
             model.config = dataclasses.replace(model.config, track_birth_score=float(track_birth_score))
+        if lane_snap_reach_m is not None and not lane_snap_reach_m > 0.0:
+            raise ValueError(f"lane_snap_reach_m must be > 0 m, got {lane_snap_reach_m}")
+        if lane_snap_reach_m is not None and model.config.plan_lane_snap:
+            model.config = dataclasses.replace(model.config, plan_lane_snap_reach_m=float(lane_snap_reach_m))
+            planner = model.motion_planner
+            planner.config = model.config
+            planner.lane_snap = dataclasses.replace(planner.lane_snap, reach_m=float(lane_snap_reach_m))
         cfg = model.config
         if (cfg.plan_steps, cfg.dt_s) != (PLAN_STEPS, PLAN_DT_S):
             raise ValueError(f"config plans {cfg.plan_steps} steps at {cfg.dt_s} s; the harness needs {PLAN_STEPS} at {PLAN_DT_S} s")

@@ -107,3 +107,28 @@ def test_switched_on_from_a_checkpoint_the_plans_move_by_the_snap_of_their_ancho
                            snapped.motion_planner.lane_snap).view(1, *pa.shape) - pa
     torch.testing.assert_close(b.plans - a.plans, moved, atol=1e-5, rtol=0)
     assert bool(moved.abs().sum() > 1.0)  # the random scene's decoded centerlines do move some anchors
+
+
+def test_the_policys_snap_reach_replaces_the_checkpoints_and_reaches_further(tmp_path, rng):
+    import pytest
+
+    from sparsead.policy import SparseADPolicy
+
+    path = tmp_path / "snapping.safetensors"
+    cfg = dataclasses.replace(get_config("tiny"), plan_lane_snap=True, plan_map_min_score=-1.0)
+    SparseADPolicy.untrained(cfg, seed=0).save(path)  # every decoded element read, as above
+    default = SparseADPolicy.from_checkpoint(path, plan_selection="learned")
+    wide = SparseADPolicy.from_checkpoint(path, plan_selection="learned", lane_snap_reach_m=6.0)
+    assert default.model.motion_planner.lane_snap.reach_m == cfg.plan_lane_snap_reach_m == 2.5
+    assert wide.model.motion_planner.lane_snap.reach_m == wide.config.plan_lane_snap_reach_m == 6.0
+    obs = random_observation(rng)
+    a, b = default.act(obs).waypoints_xy_m, wide.act(obs).waypoints_xy_m
+    plans_a, plans_b = default.last_output.plans, wide.last_output.plans
+    assert plans_a.shape == plans_b.shape and not torch.equal(plans_a, plans_b)  # anchors 2.5-6 m off now move
+    assert a.shape == b.shape == (6, 2)
+    # a planner that does not snap is left as it is; a reach that is not positive is refused
+    plain = tmp_path / "plain.safetensors"
+    save_checkpoint(SparseAD(get_config("tiny")), plain)
+    assert SparseADPolicy.from_checkpoint(plain, lane_snap_reach_m=6.0).config.plan_lane_snap_reach_m == 2.5
+    with pytest.raises(ValueError, match="lane_snap_reach_m"):
+        SparseADPolicy.from_checkpoint(path, lane_snap_reach_m=0.0)
