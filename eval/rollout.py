@@ -29,12 +29,7 @@ def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_opti
     start = time.perf_counter()
     steps, act_time, plans = 0, 0.0, []
     try:
-        obs, info = env.reset(seed=seed, options=reset_options)
-        # Attached after the reset: an env reused from an earlier episode may have lost the simulator
-        # (libsumo is one per process) to another env since, and its reset takes it back.
-        if getattr(policy, "privileged", False):
-            policy.attach(env)
-        policy.reset(seed)
+        obs = _begin(env, policy, seed, reset_options)
         while True:
             t0 = time.perf_counter()
             plan = policy.act(obs)
@@ -50,6 +45,17 @@ def rollout(env, policy: Policy, seed: int, keep_plans: bool = False, reset_opti
     except Exception as err:  # one bad episode must not end the run
         return RolloutResult(None, steps, time.perf_counter() - start, "error", error=_error_detail(err),
                              act_time_s=act_time)
+
+
+def _begin(env, policy: Policy, seed: int, reset_options: dict | None) -> dict:
+    """Reset the env and the policy for an episode; its first observation."""
+    obs, _ = env.reset(seed=seed, options=reset_options)
+    # Attached after the reset: an env reused from an earlier episode may have lost the simulator
+    # (libsumo is one per process) to another env since, and its reset takes it back.
+    if getattr(policy, "privileged", False):
+        policy.attach(env)
+    policy.reset(seed)
+    return obs
 
 
 def _end_reason(info: dict) -> str:
@@ -92,16 +98,15 @@ def rollout_lockstep(envs, policies, seeds, keep_plans: bool = False, reset_opti
     lead = policies[0]
     options = list(reset_options) if reset_options is not None else [None] * len(envs)
     running = [_Running(env, policy, time.perf_counter()) for env, policy in zip(envs, policies)]
+    index = {id(e): i for i, e in enumerate(running)}
+
     def ended(episode: _Running) -> None:
         if on_end is not None:
-            on_end(running.index(episode), episode.result)
+            on_end(index[id(episode)], episode.result)
 
     for episode, seed, option in zip(running, seeds, options):
         try:
-            episode.obs, _ = episode.env.reset(seed=seed, options=option)
-            if getattr(episode.policy, "privileged", False):
-                episode.policy.attach(episode.env)
-            episode.policy.reset(seed)
+            episode.obs = _begin(episode.env, episode.policy, seed, option)
         except Exception as err:
             _end_with_error(episode, err)
             ended(episode)

@@ -240,7 +240,6 @@ class MotionPlanner(nn.Module):
                 for last in (self.plan_map_encoder.net[-1], self.plan_map_skip):
                     last.weight.zero_()
                     last.bias.zero_()
-        self.lane_snap = LaneSnapConfig(reach_m=cfg.plan_lane_snap_reach_m, full_snap_m=cfg.plan_lane_snap_full_m)
         self.ear_head = MLP(2 * c, c, 6, 2)
         self.ego_status_head = MLP(c, c, NUM_EGO_STATUS, 2)
         for head in (self.traj_head, self.plan_head):
@@ -264,6 +263,12 @@ class MotionPlanner(nn.Module):
         f = torch.cat([rel / TRAJ_SCALE_M, torch.sin(dyaw)[..., None], torch.cos(dyaw)[..., None], torch.ones_like(dyaw)[..., None]], -1)
         f = f * hist_valid[..., None].to(f.dtype)
         return f.flatten(-2)
+
+    @property
+    def lane_snap(self) -> LaneSnapConfig:
+        """The anchors' lane snap, from the config (which an inference option may replace)."""
+        cfg = self.config
+        return LaneSnapConfig(reach_m=cfg.plan_lane_snap_reach_m, full_snap_m=cfg.plan_lane_snap_full_m)
 
     def forward(self, inp: MotionInputs) -> MotionPlannerOutput:
         cfg = self.config

@@ -83,9 +83,7 @@ class SparseADPolicy:
             raise ValueError(f"lane_snap_reach_m must be > 0 m, got {lane_snap_reach_m}")
         if lane_snap_reach_m is not None and model.config.plan_lane_snap:
             model.config = dataclasses.replace(model.config, plan_lane_snap_reach_m=float(lane_snap_reach_m))
-            planner = model.motion_planner
-            planner.config = model.config
-            planner.lane_snap = dataclasses.replace(planner.lane_snap, reach_m=float(lane_snap_reach_m))
+            model.motion_planner.config = model.config  # the planner reads its snap from its own config
         cfg = model.config
         if (cfg.plan_steps, cfg.dt_s) != (PLAN_STEPS, PLAN_DT_S):
             raise ValueError(f"config plans {cfg.plan_steps} steps at {cfg.dt_s} s; the harness needs {PLAN_STEPS} at {PLAN_DT_S} s")
