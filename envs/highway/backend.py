@@ -14,6 +14,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
 from envs.highway.events import ONSET_FIELDS, stage_event
+from envs.highway.road_rules import RoadRulesPredictingOnce
 from envs.highway.map import build_route, route_lanes, static_map_of, to_world
 from scenarios.highway_params import HighwayParams
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap
@@ -48,7 +49,10 @@ class _Roundabout(_ScoresOwnRewards, RoundaboutEnv):
 
 
 class _Intersection(_ScoresOwnRewards, IntersectionEnv):
-    pass
+    def _make_road(self) -> None:
+        super()._make_road()
+        # The road as upstream built it, its rules predicting each vehicle once per enforcement.
+        self.road.__class__ = RoadRulesPredictingOnce
 
 
 ENV_CLASSES = {"highway": _Highway, "merge": _Merge, "roundabout": _Roundabout, "intersection": _Intersection}

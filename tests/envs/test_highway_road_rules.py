@@ -1,0 +1,51 @@
+"""The intersection's road rules, each vehicle predicted once per enforcement, decide as upstream's."""
+
+import numpy as np
+from highway_env.road.regulation import RegulatedRoad
+
+from envs.highway.backend import HighwayBackend
+from envs.highway.road_rules import RoadRulesPredictingOnce
+from scenarios.catalog import get_scenario
+
+
+def _state(backend: HighwayBackend) -> np.ndarray:
+    road = backend.highway_env.road
+    return np.array([[*v.position, v.heading, v.speed, getattr(v, "target_speed", np.nan),
+                      float(getattr(v, "is_yielding", False))] for v in road.vehicles])
+
+
+def test_the_intersection_steps_as_with_upstreams_road_rules():
+    ours, upstream = HighwayBackend(get_scenario("intersection-dense")), HighwayBackend(get_scenario("intersection-dense"))
+    ours.reset(4), upstream.reset(4)
+    assert type(ours.highway_env.road) is RoadRulesPredictingOnce
+    upstream.highway_env.road.__class__ = RegulatedRoad  # the rules as highway-env ships them
+    yielded = 0
+    for tick in range(120):  # 12 s: the ego drives into the junction while traffic crosses and spawns
+        for backend in (ours, upstream):
+            backend.set_ego_control(0.5 if tick < 40 else 0.0, 0.0)
+            backend.tick()
+        a, b = _state(ours), _state(upstream)
+        assert a.shape == b.shape, f"tick {tick}: {len(a)} vehicles against upstream's {len(b)}"
+        np.testing.assert_array_equal(a, b, err_msg=f"tick {tick}")
+        yielded += int(a[:, 5].sum())
+    assert yielded > 0  # the rules did make vehicles yield, so the comparison tested their decisions
+
+
+def test_each_vehicle_is_predicted_once_per_enforcement():
+    backend = HighwayBackend(get_scenario("intersection-dense"))
+    backend.reset(4)
+    road = backend.highway_env.road
+    for _ in range(30):
+        backend.tick()
+    calls: list[int] = []
+    for v in road.vehicles:  # count each vehicle's predictions through one enforcement
+        def counted(times, v=v, predict=v.predict_trajectory_constant_speed):
+            calls.append(id(v))
+            return predict(times)
+        v.predict_trajectory_constant_speed = counted
+    road.enforce_road_rules()
+    assert len(road.vehicles) >= 3
+    assert sorted(calls) == sorted(id(v) for v in road.vehicles)  # N predictions, not N(N-1)
+    # Outside an enforcement the test is upstream's, predicting afresh.
+    a, b = road.vehicles[:2]
+    assert road.is_conflict_possible(a, b) == RegulatedRoad.is_conflict_possible(a, b)
