@@ -1,7 +1,20 @@
 """Harness overhead: wall time per simulated second of our env (expert policy, scene and observation
-building, per-tick logging and collision checks, metrics) against raw highway-env stepping the same
-configuration at the same simulator rate. Prints the ratios, with and without the expert's own planning
-time (the harness overhead), from medians of alternating runs.
+building, per-tick logging and collision checks, metrics) against highway-env simulating the same
+episode with nothing else. Prints the ratios, with and without the expert's own planning time (the
+harness overhead), from medians of alternating runs.
+
+Two baselines:
+- **the same episode replayed** (the denominator of the harness overhead): our backend, reset with the
+  same seed, is handed the ego controls our env applied, tick by tick, and ticks (highway-env's
+  `road.act()` and `road.step()`, and on the intersection the traffic spawns highway-env's own env makes);
+  no scene, observation, logging or metric. The bench checks that it ends where our episode ended, so the
+  simulator did the same work in both.
+- **raw highway-env at a constant action** (this bench's denominator before): `road.act()` and
+  `road.step()` from the same reset with a zero action and no spawns. Its ego drives another episode than
+  ours (straight on, not along the route), so highway-env's own cost differs: on the intersection its
+  road rules check fewer conflicts, and no traffic enters. It runs the intersection's road rules as
+  highway-env ships them; the replay runs ours (`envs.highway.road_rules`, the same decisions), and on the
+  intersection the bench also replays the episode under upstream's rules: the simulator's own speed-up.
 
     .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3]
 """
@@ -14,17 +27,28 @@ import time
 import numpy as np
 
 from envs.env import ClosedLoopEnv
-from envs.highway.backend import make_highway_env
-from scenarios.highway_params import HighwayParams
+from highway_env.road.regulation import RegulatedRoad
+
+from envs.highway.backend import HighwayBackend, make_highway_env
+from envs.highway.road_rules import RoadRulesPredictingOnce
 from eval.metrics.closed_loop import compute_closed_loop_metrics
 from eval.policies import make_policy
 from eval.rollout import rollout
 from scenarios.catalog import get_scenario
+from scenarios.highway_params import HighwayParams
 
 
-def raw_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
+def _upstream_road_rules(env) -> None:
+    """The intersection's road rules as highway-env ships them (ours predict each vehicle once per
+    enforcement, `envs.highway.road_rules`): what raw highway-env costs."""
+    if isinstance(env.road, RoadRulesPredictingOnce):
+        env.road.__class__ = RegulatedRoad
+
+
+def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
     env = make_highway_env(HighwayParams.from_spec(spec), spec.sim_hz, spec.duration_s)
     env.reset(seed=seed)
+    _upstream_road_rules(env)
     ticks = int(seconds * spec.sim_hz)
     start = time.perf_counter()
     for _ in range(ticks):  # what highway-env's own step does per tick, with a constant action
@@ -34,14 +58,44 @@ def raw_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
     return (time.perf_counter() - start) / seconds
 
 
-def ours_seconds_per_sim_second(spec, seconds: float, seed: int) -> tuple[float, float]:
+def ours_seconds_per_sim_second(spec, seed: int) -> tuple[float, float, list[tuple[float, float]], np.ndarray]:
+    """(wall, expert planning) per simulated second, the ego controls applied per tick, the ego's last box."""
     env = ClosedLoopEnv(spec)
     policy = make_policy("expert")
+    controls: list[tuple[float, float]] = []
+    apply_control = env.backend.set_ego_control
+
+    def recorded(acceleration_mps2: float, steering_rad: float) -> None:
+        controls.append((acceleration_mps2, steering_rad))
+        apply_control(acceleration_mps2, steering_rad)
+
+    env.backend.set_ego_control = recorded
     start = time.perf_counter()
     result = rollout(env, policy, seed)
     compute_closed_loop_metrics(result.log, None)
     wall = time.perf_counter() - start
-    return wall / result.log.duration_s, result.act_time_s / result.log.duration_s
+    if result.log is None:
+        raise RuntimeError(f"the expert's episode failed: {result.error}")
+    return (wall / result.log.duration_s, result.act_time_s / result.log.duration_s, controls,
+            env.backend.ego_state().box)
+
+
+def replayed_seconds_per_sim_second(spec, seed: int, controls: list[tuple[float, float]],
+                                    last_ego_box: np.ndarray, upstream_rules: bool = False) -> float:
+    backend = HighwayBackend(spec)
+    backend.reset(seed)
+    if upstream_rules:
+        _upstream_road_rules(backend.highway_env)
+    start = time.perf_counter()
+    for acceleration_mps2, steering_rad in controls:
+        backend.set_ego_control(acceleration_mps2, steering_rad)
+        backend.tick()
+    wall = time.perf_counter() - start
+    replayed = backend.ego_state().box
+    if not np.array_equal(replayed, last_ego_box):
+        raise RuntimeError(f"the replay ended elsewhere than our episode ({replayed} against {last_ego_box}): "
+                           "it did not simulate the same episode")
+    return wall / (len(controls) * backend.sim_dt_s)
 
 
 def main() -> None:
@@ -51,18 +105,29 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="alternating runs of each; medians are printed")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
-    ours, policy, raw = [], [], []
+    regulated = spec.name.startswith("intersection")
+    ours, policy, replayed, upstream, constant = [], [], [], [], []
     for _ in range(args.repeats):
-        o, p = ours_seconds_per_sim_second(spec, spec.duration_s, args.seed)
-        ours.append(o), policy.append(p), raw.append(raw_seconds_per_sim_second(spec, spec.duration_s, args.seed))
-    ours_s, policy_s, raw_s = (float(np.median(x)) for x in (ours, policy, raw))
+        o, p, controls, last_box = ours_seconds_per_sim_second(spec, args.seed)
+        ours.append(o), policy.append(p)
+        replayed.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box))
+        if regulated:
+            upstream.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream_rules=True))
+        constant.append(constant_action_seconds_per_sim_second(spec, spec.duration_s, args.seed))
+    ours_s, policy_s, replayed_s, constant_s = (float(np.median(x)) for x in (ours, policy, replayed, constant))
     harness_s = float(np.median(np.subtract(ours, policy)))
     print(f"scenario {spec.name} ({spec.sim_hz:g} Hz simulation, {spec.plan_hz:g} Hz planning), "
-          f"medians of {args.repeats} runs")
-    print(f"raw highway-env : {raw_s * 1e3:8.1f} ms wall per simulated second")
-    print(f"our env + expert: {ours_s * 1e3:8.1f} ms wall per simulated second (expert planning {policy_s * 1e3:.1f} ms of it)")
-    print(f"ratio ours / raw: {ours_s / raw_s:.2f}x; without the expert's planning (harness overhead): "
-          f"{harness_s / raw_s:.2f}x")
+          f"medians of {args.repeats} runs, ms wall per simulated second")
+    print(f"our env + expert                      : {ours_s * 1e3:8.1f} (expert planning {policy_s * 1e3:.1f} of it)")
+    print(f"highway-env, the same episode replayed: {replayed_s * 1e3:8.1f}")
+    if regulated:
+        print(f"  the same, upstream's road rules     : {float(np.median(upstream)) * 1e3:8.1f} "
+              "(each vehicle predicted for every pair it is in)")
+    print(f"highway-env at a constant action      : {constant_s * 1e3:8.1f}{' (upstream road rules)' if regulated else ''}")
+    print(f"harness overhead (ours without the expert's planning / the replay): {harness_s / replayed_s:.2f}x; "
+          f"ours / the replay: {ours_s / replayed_s:.2f}x")
+    print(f"against the constant action (the bench before): harness overhead {harness_s / constant_s:.2f}x, "
+          f"ours {ours_s / constant_s:.2f}x")
 
 
 if __name__ == "__main__":
