@@ -3,8 +3,9 @@
 import numpy as np
 from highway_env.road.regulation import RegulatedRoad
 
+from envs.highway import road_rules
 from envs.highway.backend import HighwayBackend
-from envs.highway.road_rules import RoadRulesPredictingOnce
+from envs.highway.road_rules import RoadRulesPredictingOnce, _kinematic_prediction_sharing_the_road
 from scenarios.catalog import get_scenario
 
 
@@ -31,7 +32,7 @@ def test_the_intersection_steps_as_with_upstreams_road_rules():
     assert yielded > 0  # the rules did make vehicles yield, so the comparison tested their decisions
 
 
-def test_each_vehicle_is_predicted_once_per_enforcement():
+def test_each_vehicle_is_predicted_once_per_enforcement(monkeypatch):
     backend = HighwayBackend(get_scenario("intersection-dense"))
     backend.reset(4)
     road = backend.highway_env.road
@@ -43,9 +44,31 @@ def test_each_vehicle_is_predicted_once_per_enforcement():
             calls.append(id(v))
             return predict(times)
         v.predict_trajectory_constant_speed = counted
+
+    def ego_counted(vehicle, times):
+        calls.append(id(vehicle))
+        return _kinematic_prediction_sharing_the_road(vehicle, times)
+    monkeypatch.setattr(road_rules, "_kinematic_prediction_sharing_the_road", ego_counted)
     road.enforce_road_rules()
     assert len(road.vehicles) >= 3
+    assert backend.highway_env.unwrapped.vehicle in road.vehicles
     assert sorted(calls) == sorted(id(v) for v in road.vehicles)  # N predictions, not N(N-1)
     # Outside an enforcement the test is upstream's, predicting afresh.
     a, b = road.vehicles[:2]
     assert road.is_conflict_possible(a, b) == RegulatedRoad.is_conflict_possible(a, b)
+
+
+def test_the_egos_prediction_sharing_the_road_is_upstreams():
+    backend = HighwayBackend(get_scenario("intersection-dense"))
+    backend.reset(4)
+    backend.set_ego_control(0.3, 0.05)  # a steering ego: the constant-steering prediction turns
+    for _ in range(15):
+        backend.tick()
+    ego, road = backend.highway_env.unwrapped.vehicle, backend.highway_env.road
+    times = np.arange(0.25, 3, 0.25)
+    vehicles_before = list(road.vehicles)
+    positions, headings = _kinematic_prediction_sharing_the_road(ego, times)
+    upstream_positions, upstream_headings = ego.predict_trajectory_constant_speed(times)
+    np.testing.assert_array_equal(np.array(positions), np.array(upstream_positions))
+    assert headings == upstream_headings and headings[-1] != headings[0]
+    assert road.vehicles == vehicles_before and ego.action == {"acceleration": 0.3, "steering": -0.05}
