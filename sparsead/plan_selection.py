@@ -17,13 +17,17 @@ Our choices where SparseDrive's differ, each named in `RescoreConfig`:
   or the learned score ("learned");
 - and then that mode is executed only up to its last waypoint before the collision, where it holds
   (`stop_before_unavoidable_collision`): SparseAD's modes at low speed all creep on (none stands
-  still), and a creeping mode runs into a stopped car it predicts.
+  still), and a creeping mode runs into a stopped car it predicts;
+- optionally (`low_ttc_penalty`, off by default), a mode that would bring the ego within the closed-loop
+  TTC bound of a predicted agent at one of its planned steps loses that much of its logit: PDM-Closed's
+  TTC term (Dauner et al. 2023), scored on SparseAD's own predictions (`plan_low_ttc`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -34,6 +38,10 @@ from sparsead.layers import gather_rows
 from sparsead.motion_planner import most_likely_trajectories
 
 PLAN_SELECTIONS = ("learned", "collision-aware", "lane-aware")
+# The closed-loop TTC metric's conventions (nuPlan's; `eval.metrics.closed_loop.common`, a layer above)
+STOPPED_SPEED_MPS = 0.05
+REAR_AXLE_BACK_FRACTION = 0.25
+BEHIND_MIN_ANGLE_RAD = float(np.deg2rad(150.0))
 ALL_COLLIDE_TIE_BREAKS = ("shortest-path", "learned")
 
 
@@ -59,10 +67,18 @@ class RescoreConfig:
     stop_or_go_by_mass: bool = False
     stay_within_m: float = 2.0
     min_go_share: float = 0.5
+    # Subtracted from the logit of a mode with a low time to collision (`plan_low_ttc`) where not every
+    # mode collides; 0 turns the test off. Not in SparseDrive: our addition, measured on validation seeds
+    # (README). `ttc_bound_s` and `ttc_step_s` as the closed-loop metric's (METRICS.md).
+    low_ttc_penalty: float = 0.0
+    ttc_bound_s: float = 0.95
+    ttc_step_s: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_go_share < 1.0:
             raise ValueError(f"min_go_share must lie in [0, 1), got {self.min_go_share}")
+        if not self.low_ttc_penalty >= 0.0:
+            raise ValueError(f"low_ttc_penalty must be >= 0, got {self.low_ttc_penalty}")
         if self.all_collide_tie_break not in ALL_COLLIDE_TIE_BREAKS:
             raise ValueError(f"all_collide_tie_break must be one of {ALL_COLLIDE_TIE_BREAKS}, "
                              f"got {self.all_collide_tie_break!r}")
@@ -171,6 +187,60 @@ def plan_collisions(
     return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
 
 
+def plan_low_ttc(
+    plans: Tensor,  # (B, K, P, 2) ego plans, ego frame, t = dt .. P dt
+    ego_size: Tensor,  # (B, 2) length_m, width_m
+    agent_boxes: Tensor,  # (B, N, 7) x, y, yaw, length, width, vx, vy now, ego frame
+    agent_futures: Tensor,  # (B, N, P', 2) the agents' predicted positions at the same times, P' >= P
+    agent_valid: Tensor,  # (B, N) bool: agents that count
+    plan_dt_s: float,
+    config: RescoreConfig = RescoreConfig(),
+) -> Tensor:
+    """(B, K) bool: at some planned step of mode k, the time to collision with a counted agent is below
+    `ttc_bound_s`, tested as the closed-loop metric tests it (METRICS.md, `eval.metrics.closed_loop.ttc`)
+    on the plan instead of the log: the ego at its waypoint, moving at the velocity of the step that led
+    there, and each agent at its predicted position, moving at its predicted step's velocity, both
+    carried on at constant velocity to t = step, 2 step, ... below the bound; overlapping boxes at such
+    a t are a low TTC. As in the metric, a step where the ego stands (0.05 m/s or less), an agent the
+    ego box already overlaps there (a collision, `plan_collisions`) and an agent behind the ego
+    (nuPlan's `is_agent_behind`: more than 150 degrees off the ego's heading, seen from its rear axle)
+    do not count. The ego box is scaled by `ego_dim_scale`, as in `plan_collisions`."""
+    b, k, p, _ = plans.shape
+    n = agent_boxes.shape[1]
+    if n == 0:
+        return torch.zeros(b, k, dtype=torch.bool, device=plans.device)
+    ego_yaw, _ = trajectory_headings(plans)  # (B, K, P)
+    ego_dims = (ego_size * config.ego_dim_scale)[:, None, None, :].expand(b, k, p, 2)
+    ego = torch.cat([plans, ego_yaw[..., None], ego_dims], -1).cpu().double().numpy()  # (B, K, P, 5)
+    ego_v = ((plans - torch.cat([plans.new_zeros(b, k, 1, 2), plans[:, :, :-1]], 2)) / plan_dt_s).cpu().double().numpy()
+
+    fut = agent_futures[:, :, :p]  # (B, N, P, 2)
+    yaw, _ = trajectory_headings(fut, origin=agent_boxes[..., 0:2])
+    moved = (fut[:, :, -1] - agent_boxes[..., 0:2]).norm(dim=-1) >= config.static_displacement_m
+    yaw = torch.where(moved[..., None], yaw, agent_boxes[..., 2:3].expand(b, n, p))
+    dims = agent_boxes[:, :, None, 3:5].expand(b, n, p, 2)
+    agents = torch.cat([fut, yaw[..., None], dims], -1).cpu().double().numpy()  # (B, N, P, 5)
+    agent_v = ((fut - torch.cat([agent_boxes[:, :, None, 0:2], fut[:, :, :-1]], 2)) / plan_dt_s).cpu().double().numpy()
+
+    taus = config.ttc_step_s * np.arange(1, int(np.ceil(config.ttc_bound_s / config.ttc_step_s - 1e-9)))  # (S,) < bound
+    ego_t = np.repeat(ego[..., None, :], len(taus), axis=-2)  # (B, K, P, S, 5)
+    ego_t[..., :2] += ego_v[..., None, :] * taus[:, None]
+    agents_t = np.repeat(agents[..., None, :], len(taus), axis=-2)  # (B, N, P, S, 5)
+    agents_t[..., :2] += agent_v[..., None, :] * taus[:, None]
+    hit = boxes_overlap_near(ego_t[:, :, None], agents_t[:, None]).any(-1)  # (B, K, N, P)
+
+    now = boxes_overlap_near(ego[:, :, None], agents[:, None])  # (B, K, N, P): a collision, not a TTC
+    back_m = REAR_AXLE_BACK_FRACTION * ego[..., 3]
+    heading = np.stack([np.cos(ego[..., 2]), np.sin(ego[..., 2])], -1)  # (B, K, P, 2)
+    ray = agents[:, None, :, :, :2] - (ego[..., :2] - back_m[..., None] * heading)[:, :, None]  # (B, K, N, P, 2)
+    along = (ray * heading[:, :, None]).sum(-1)
+    across = heading[:, :, None, :, 0] * ray[..., 1] - heading[:, :, None, :, 1] * ray[..., 0]
+    behind = np.abs(np.arctan2(across, along)) > BEHIND_MIN_ANGLE_RAD
+    moving = np.linalg.norm(ego_v, axis=-1) > STOPPED_SPEED_MPS  # (B, K, P)
+    low = hit & ~now & ~behind & moving[:, :, None] & agent_valid.cpu().numpy()[:, None, :, None]
+    return torch.from_numpy(low.any(-1).any(-1)).to(plans.device)
+
+
 def path_lengths_m(plans: Tensor) -> Tensor:
     """(B, K) length of each plan's path from the ego (the origin) through its waypoints (B, K, P, 2), m."""
     path = path_from_ego(plans)
@@ -203,13 +273,15 @@ def collision_aware_scores(plan_logits: Tensor, collisions: Tensor, config: Resc
 
 
 def rescore_output(
-    out, ego_size: Tensor, config: RescoreConfig = RescoreConfig(), lane_aware: LaneAwareConfig | None = None
+    out, ego_size: Tensor, config: RescoreConfig = RescoreConfig(), lane_aware: LaneAwareConfig | None = None,
+    plan_dt_s: float = 0.5,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Collision-aware choice on a `SparseADOutput`: (plan (B, P, 2), mode (B,), rescored logits (B, Kp)).
 
     Agents are the motion planner's instances (every confident detection, nearest first), each moved
     along its most likely predicted mode; ego_size (B, 2) length_m, width_m. With `lane_aware`, the
-    rescored logits then lose each mode's lane-departure cost (`LaneAwareConfig`)."""
+    rescored logits then lose each mode's lane-departure cost (`LaneAwareConfig`). `plan_dt_s`: the plan's
+    step, s (for the low-TTC test's velocities)."""
     det, index = out.detections, out.motion_index
     futures = most_likely_trajectories(out.instance_trajs, out.instance_mode_logits)  # (B, N, T, 2)
     valid = (gather_rows(det.scores, index) >= config.agent_score_threshold) & ~gather_rows(det.padding, index)
@@ -217,6 +289,10 @@ def rescore_output(
     ar = torch.arange(index.shape[0], device=index.device)
     logits = out.plan_logits[ar, out.command]  # (B, Kp) the learned scores of the command's modes
     rescored = collision_aware_scores(logits, collisions, config, out.command_plans)
+    if config.low_ttc_penalty > 0.0:
+        low = plan_low_ttc(out.command_plans, ego_size, gather_rows(det.boxes, index), futures, valid, plan_dt_s, config)
+        some_mode_free = ~collisions.any(-1).all(-1, keepdim=True)  # where all collide, the latest does
+        rescored = rescored - config.low_ttc_penalty * (low & some_mode_free).to(rescored.dtype)
     if lane_aware is not None:
         m = out.map
         centerline = (m.labels == int(MapElementType.CENTERLINE)) & ~m.padding

@@ -58,6 +58,7 @@ class SparseADPolicy:
         stop_before_unavoidable_collision: bool = RescoreConfig.stop_before_unavoidable_collision,
         stop_or_go_by_mass: bool = RescoreConfig.stop_or_go_by_mass,
         min_go_share: float = RescoreConfig.min_go_share,
+        low_ttc_penalty: float = RescoreConfig.low_ttc_penalty,
         raster_visibility: bool = False,
     ):
         """`plan_selection`: execute the command's best-scored mode (`learned`) or rescore the modes
@@ -73,7 +74,9 @@ class SparseADPolicy:
         which of the latest-colliding modes the rescore takes, and `stop_before_unavoidable_collision`:
         whether it then holds short of the collision; `stop_or_go_by_mass`: whether the rescore first
         decides to stay or go, going where the modes that go hold more than `min_go_share` of the
-        probability (`sparsead.plan_selection.RescoreConfig`). `raster_visibility`: a raster model is given
+        probability, and `low_ttc_penalty`: how much of its logit a mode loses that would bring the ego
+        within the TTC bound of a predicted agent (0: not tested; `sparsead.plan_selection.RescoreConfig`).
+        `raster_visibility`: a raster model is given
         rasters that leave out what vehicles hide from the ego (`envs.render.RasterConfig.visibility`)."""
         if track_birth_score is not None:
             if not 0.0 < track_birth_score < 1.0:
@@ -101,7 +104,8 @@ class SparseADPolicy:
         self.rescore_config = RescoreConfig(all_collide_tie_break=all_collide_tie_break,
                                             stop_before_unavoidable_collision=bool(stop_before_unavoidable_collision),
                                             stop_or_go_by_mass=bool(stop_or_go_by_mass),
-                                            min_go_share=float(min_go_share))
+                                            min_go_share=float(min_go_share),
+                                            low_ttc_penalty=float(low_ttc_penalty))
         costs = dict(lane_weight_per_m=lane_weight_per_m, lane_tolerance_m=lane_tolerance_m)
         negative = {k: v for k, v in costs.items() if not v >= 0.0}
         if negative:
@@ -212,7 +216,7 @@ class SparseADPolicy:
         # the ego's footprint only: its speed, acceleration and yaw rate are never read
         ego_size = batch["ego_status"][:, 3:5].float()
         lanes = self.lane_aware_config if self.plan_selection == "lane-aware" else None
-        plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config, lanes)
+        plan_t, mode, _ = rescore_output(out, ego_size, self.rescore_config, lanes, self.config.dt_s)
         return dataclasses.replace(out, plan=plan_t, plan_mode=mode)
 
     def _finish(self, observation: dict[str, np.ndarray], out: SparseADOutput) -> PlannedTrajectory:

@@ -13,6 +13,7 @@ from sparsead.plan_selection import (
     path_lengths_m,
     path_points_at,
     plan_collisions,
+    plan_low_ttc,
     stop_before_collision,
     stop_or_go_mode,
 )
@@ -179,6 +180,71 @@ def test_stop_or_go_is_off_by_default_and_switched_by_the_policy_option():
     assert make_policy("sparsead", stop_or_go_by_mass=True).rescore_config.stop_or_go_by_mass is True
     with pytest.raises(ValueError, match="min_go_share"):
         make_policy("sparsead", stop_or_go_by_mass=True, min_go_share=1.0)
+
+
+EGO_SIZE = torch.tensor([[4.0, 2.0]], dtype=torch.float64)  # 4.4 x 2.2 m once scaled by 1.1
+
+
+def _stopped_car(x_m, y_m=0.0):
+    box = torch.tensor([[[x_m, y_m, 0.0, 4.0, 2.0, 0.0, 0.0]]], dtype=torch.float64)
+    return box, box[:, :, None, 0:2].expand(1, 1, 12, 2)
+
+
+def _one_step_then_stop(x_m=5.0):
+    plans = torch.zeros(1, 1, 6, 2, dtype=torch.float64)
+    plans[0, 0, :, 0] = x_m  # 5 m in the first 0.5 s (10 m/s), then it stands
+    return plans
+
+
+def test_low_ttc_where_the_gap_closes_within_the_bound_and_a_centimetre_more_misses():
+    # The first step ends at x = 5 m at 10 m/s: the ego box's front at 7.2 m, carried on to t = 0.9 s
+    # (the last t below 0.95 s) reaches 16.2 m. A stopped car whose rear is at 16.2 m is touched there
+    # (touching counts); with its rear at 16.21 m it is not, and from step 2 on the ego stands.
+    touching_box, touching_future = _stopped_car(18.2)
+    assert plan_low_ttc(_one_step_then_stop(), EGO_SIZE, touching_box, touching_future, torch.tensor([[True]]), 0.5).tolist() == [[True]]
+    missed_box, missed_future = _stopped_car(18.21)
+    assert plan_low_ttc(_one_step_then_stop(), EGO_SIZE, missed_box, missed_future, torch.tensor([[True]]), 0.5).tolist() == [[False]]
+    # not counted (below the score threshold, padding): no low TTC
+    assert not plan_low_ttc(_one_step_then_stop(), EGO_SIZE, touching_box, touching_future, torch.tensor([[False]]), 0.5).any()
+
+
+def test_low_ttc_at_a_later_step_of_the_faster_mode_only():
+    # a stopped car at 40 m (rear at 38 m): at 10 m/s the last step (x = 30 m, front 32.2 m) closes the
+    # 5.8 m in 0.58 s; at 5 m/s the last step (front 17.2 m) is 20.8 m away: 4.2 s
+    box, future = _stopped_car(40.0)
+    low = plan_low_ttc(straight_plans([10.0, 5.0]), EGO_SIZE, box, future, torch.tensor([[True]]), 0.5)
+    assert low.tolist() == [[True, False]]
+
+
+def test_no_low_ttc_for_an_overlap_a_standing_ego_or_an_agent_behind():
+    valid = torch.tensor([[True]])
+    # the first step already overlaps the car: that is a collision (plan_collisions), not a TTC
+    box, future = _stopped_car(6.0)
+    assert not plan_low_ttc(_one_step_then_stop(), EGO_SIZE, box, future, valid, 0.5).any()
+    # the ego stands (every waypoint at the origin) while a car drives at it from the front
+    oncoming = torch.tensor([[[8.0, 0.0, np.pi, 4.0, 2.0, -10.0, 0.0]]], dtype=torch.float64)
+    t = torch.arange(1, 13, dtype=torch.float64) * 0.5
+    oncoming_future = torch.stack([8.0 - 10.0 * t, torch.zeros_like(t)], -1)[None, None]
+    standing = torch.zeros(1, 1, 6, 2, dtype=torch.float64)
+    assert not plan_low_ttc(standing, EGO_SIZE, oncoming, oncoming_future, valid, 0.5).any()
+    # a faster car closing in from behind (more than 150 degrees off the heading, from the rear axle)
+    behind = torch.tensor([[[-6.0, 0.0, 0.0, 4.0, 2.0, 15.0, 0.0]]], dtype=torch.float64)
+    behind_future = torch.stack([-6.0 + 15.0 * t, torch.zeros_like(t)], -1)[None, None]
+    slow = straight_plans([5.0])
+    assert not plan_low_ttc(slow, EGO_SIZE, behind, behind_future, valid, 0.5).any()
+    # the same car ahead of the ego, driving at it head on, is a low TTC
+    ahead = torch.tensor([[[20.0, 0.0, np.pi, 4.0, 2.0, -10.0, 0.0]]], dtype=torch.float64)
+    ahead_future = torch.stack([20.0 - 10.0 * t, torch.zeros_like(t)], -1)[None, None]
+    assert plan_low_ttc(slow, EGO_SIZE, ahead, ahead_future, valid, 0.5).all()
+
+
+def test_the_low_ttc_penalty_is_off_by_default_refused_below_zero_and_switched_by_the_policy_option():
+    from eval.policies import make_policy
+
+    assert RescoreConfig().low_ttc_penalty == 0.0
+    assert make_policy("sparsead", low_ttc_penalty=10.0).rescore_config.low_ttc_penalty == 10.0
+    with pytest.raises(ValueError, match="low_ttc_penalty"):
+        make_policy("sparsead", low_ttc_penalty=-1.0)
 
 
 def test_lane_departure_is_the_mean_excess_beyond_the_tolerance_from_the_nearest_valid_centerline():
