@@ -14,6 +14,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
 from envs.highway.events import ONSET_FIELDS, stage_event
+from envs.highway.lane_search import BoundedLaneSearch
 from envs.highway.road_rules import RoadRulesPredictingOnce
 from envs.highway.map import build_route, route_lanes, static_map_of, to_world
 from scenarios.highway_params import HighwayParams
@@ -126,6 +127,9 @@ class HighwayBackend(SimulatorBackend):
             self._env.reset(seed=int(seed))
         except Exception as err:  # upstream failures become episode failures
             raise SimulatorError(f"highway-env reset failed: {err!r}") from err
+        # The network as upstream built it, its closest-lane search visiting only the lanes that can be the
+        # closest (`envs.highway.lane_search`: the same answers).
+        self._env.road.network.__class__ = BoundedLaneSearch
         self._ego = self._env.unwrapped.vehicle
         self._ego.action = {"acceleration": 0.0, "steering": 0.0}
         self._seed = int(seed)
