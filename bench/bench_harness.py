@@ -12,9 +12,9 @@ Two baselines:
 - **raw highway-env at a constant action** (this bench's denominator before): `road.act()` and
   `road.step()` from the same reset with a zero action and no spawns. Its ego drives another episode than
   ours (straight on, not along the route), so highway-env's own cost differs: on the intersection its
-  road rules check fewer conflicts, and no traffic enters. It runs the intersection's road rules as
-  highway-env ships them; the replay runs ours (`envs.highway.road_rules`, the same decisions), and on the
-  intersection the bench also replays the episode under upstream's rules: the simulator's own speed-up.
+  road rules check fewer conflicts, and no traffic enters. It runs highway-env as it ships; the replay
+  runs our backend's road (`envs.highway.lane_search`, `envs.highway.road_rules`: the same answers, less
+  work), and the bench also replays the episode on upstream's road: the simulator's own speed-up.
 
     .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3]
 """
@@ -28,8 +28,10 @@ import numpy as np
 
 from envs.env import ClosedLoopEnv
 from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import RoadNetwork
 
 from envs.highway.backend import HighwayBackend, make_highway_env
+from envs.highway.lane_search import BoundedLaneSearch
 from envs.highway.road_rules import RoadRulesPredictingOnce
 from eval.metrics.closed_loop import compute_closed_loop_metrics
 from eval.policies import make_policy
@@ -38,17 +40,20 @@ from scenarios.catalog import get_scenario
 from scenarios.highway_params import HighwayParams
 
 
-def _upstream_road_rules(env) -> None:
-    """The intersection's road rules as highway-env ships them (ours predict each vehicle once per
-    enforcement, `envs.highway.road_rules`): what raw highway-env costs."""
+def _upstream_simulation(env) -> None:
+    """highway-env's road as it ships: the intersection's road rules predicting each vehicle for every pair
+    (ours once per enforcement, `envs.highway.road_rules`) and the closest-lane search over every lane (ours
+    over those that can be the closest, `envs.highway.lane_search`): what raw highway-env costs."""
     if isinstance(env.road, RoadRulesPredictingOnce):
         env.road.__class__ = RegulatedRoad
+    if isinstance(env.road.network, BoundedLaneSearch):
+        env.road.network.__class__ = RoadNetwork
 
 
 def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
     env = make_highway_env(HighwayParams.from_spec(spec), spec.sim_hz, spec.duration_s)
     env.reset(seed=seed)
-    _upstream_road_rules(env)
+    _upstream_simulation(env)
     ticks = int(seconds * spec.sim_hz)
     start = time.perf_counter()
     for _ in range(ticks):  # what highway-env's own step does per tick, with a constant action
@@ -81,11 +86,11 @@ def ours_seconds_per_sim_second(spec, seed: int) -> tuple[float, float, list[tup
 
 
 def replayed_seconds_per_sim_second(spec, seed: int, controls: list[tuple[float, float]],
-                                    last_ego_box: np.ndarray, upstream_rules: bool = False) -> float:
+                                    last_ego_box: np.ndarray, upstream: bool = False) -> float:
     backend = HighwayBackend(spec)
     backend.reset(seed)
-    if upstream_rules:
-        _upstream_road_rules(backend.highway_env)
+    if upstream:
+        _upstream_simulation(backend.highway_env)
     start = time.perf_counter()
     for acceleration_mps2, steering_rad in controls:
         backend.set_ego_control(acceleration_mps2, steering_rad)
@@ -105,14 +110,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="alternating runs of each; medians are printed")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
-    regulated = spec.name.startswith("intersection")
     ours, policy, replayed, upstream, constant = [], [], [], [], []
     for _ in range(args.repeats):
         o, p, controls, last_box = ours_seconds_per_sim_second(spec, args.seed)
         ours.append(o), policy.append(p)
         replayed.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box))
-        if regulated:
-            upstream.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream_rules=True))
+        upstream.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream=True))
         constant.append(constant_action_seconds_per_sim_second(spec, spec.duration_s, args.seed))
     ours_s, policy_s, replayed_s, constant_s = (float(np.median(x)) for x in (ours, policy, replayed, constant))
     harness_s = float(np.median(np.subtract(ours, policy)))
@@ -120,10 +123,10 @@ def main() -> None:
           f"medians of {args.repeats} runs, ms wall per simulated second")
     print(f"our env + expert                      : {ours_s * 1e3:8.1f} (expert planning {policy_s * 1e3:.1f} of it)")
     print(f"highway-env, the same episode replayed: {replayed_s * 1e3:8.1f}")
-    if regulated:
-        print(f"  the same, upstream's road rules     : {float(np.median(upstream)) * 1e3:8.1f} "
-              "(each vehicle predicted for every pair it is in)")
-    print(f"highway-env at a constant action      : {constant_s * 1e3:8.1f}{' (upstream road rules)' if regulated else ''}")
+    upstream_s = float(np.median(upstream))
+    print(f"  the same, upstream's simulation     : {upstream_s * 1e3:8.1f} (its lane search and road rules; "
+          f"ours {upstream_s / replayed_s:.2f}x faster)")
+    print(f"highway-env at a constant action      : {constant_s * 1e3:8.1f} (upstream's simulation)")
     print(f"harness overhead (ours without the expert's planning / the replay): {harness_s / replayed_s:.2f}x; "
           f"ours / the replay: {ours_s / replayed_s:.2f}x")
     print(f"against the constant action (the bench before): harness overhead {harness_s / constant_s:.2f}x, "
