@@ -14,8 +14,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.backend import SimulatorBackend, SimulatorError
 from envs.geometry import wrap_angle
 from envs.highway.events import ONSET_FIELDS, stage_event
-from envs.highway.lane_search import BoundedLaneSearch
-from envs.highway.road_rules import RoadRulesPredictingOnce
+from envs.highway.pruned_road import install as install_pruned_road
 from envs.highway.map import build_route, route_lanes, static_map_of, to_world
 from scenarios.highway_params import HighwayParams
 from envs.scene import AgentClass, AgentsSnapshot, EgoState, Route, StaticMap
@@ -50,10 +49,7 @@ class _Roundabout(_ScoresOwnRewards, RoundaboutEnv):
 
 
 class _Intersection(_ScoresOwnRewards, IntersectionEnv):
-    def _make_road(self) -> None:
-        super()._make_road()
-        # The road as upstream built it, its rules predicting each vehicle once per enforcement.
-        self.road.__class__ = RoadRulesPredictingOnce
+    pass
 
 
 ENV_CLASSES = {"highway": _Highway, "merge": _Merge, "roundabout": _Roundabout, "intersection": _Intersection}
@@ -127,9 +123,9 @@ class HighwayBackend(SimulatorBackend):
             self._env.reset(seed=int(seed))
         except Exception as err:  # upstream failures become episode failures
             raise SimulatorError(f"highway-env reset failed: {err!r}") from err
-        # The network as upstream built it, its closest-lane search visiting only the lanes that can be the
-        # closest (`envs.highway.lane_search`: the same answers).
-        self._env.road.network.__class__ = BoundedLaneSearch
+        # The road and network as upstream built them, their all-pairs and all-lanes searches pre-filtered
+        # (`envs.highway.pruned_road`: the same answers, for less work).
+        install_pruned_road(self._env.unwrapped)
         self._ego = self._env.unwrapped.vehicle
         self._ego.action = {"acceleration": 0.0, "steering": 0.0}
         self._seed = int(seed)

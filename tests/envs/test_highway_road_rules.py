@@ -18,7 +18,7 @@ def _state(backend: HighwayBackend) -> np.ndarray:
 def test_the_intersection_steps_as_with_upstreams_road_rules():
     ours, upstream = HighwayBackend(get_scenario("intersection-dense")), HighwayBackend(get_scenario("intersection-dense"))
     ours.reset(4), upstream.reset(4)
-    assert type(ours.highway_env.road) is RoadRulesPredictingOnce
+    assert isinstance(ours.highway_env.road, RoadRulesPredictingOnce)
     upstream.highway_env.road.__class__ = RegulatedRoad  # the rules as highway-env ships them
     yielded = 0
     for tick in range(120):  # 12 s: the ego drives into the junction while traffic crosses and spawns
