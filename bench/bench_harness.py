@@ -13,8 +13,8 @@ Two baselines:
   `road.step()` from the same reset with a zero action and no spawns. Its ego drives another episode than
   ours (straight on, not along the route), so highway-env's own cost differs: on the intersection its
   road rules check fewer conflicts, and no traffic enters. It runs highway-env as it ships; the replay
-  runs our backend's road (`envs.highway.lane_search`, `envs.highway.road_rules`: the same answers, less
-  work), and the bench also replays the episode on upstream's road: the simulator's own speed-up.
+  runs our backend's road (`envs.highway.pruned_road`, `lane_search`, `road_rules`: the same answers,
+  less work), and the bench also replays the episode on upstream's road: the simulator's own speed-up.
 
     .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3]
 """
@@ -28,11 +28,9 @@ import numpy as np
 
 from envs.env import ClosedLoopEnv
 from highway_env.road.regulation import RegulatedRoad
-from highway_env.road.road import RoadNetwork
+from highway_env.road.road import Road, RoadNetwork
 
 from envs.highway.backend import HighwayBackend, make_highway_env
-from envs.highway.lane_search import BoundedLaneSearch
-from envs.highway.road_rules import RoadRulesPredictingOnce
 from eval.metrics.closed_loop import compute_closed_loop_metrics
 from eval.policies import make_policy
 from eval.rollout import rollout
@@ -43,11 +41,13 @@ from scenarios.highway_params import HighwayParams
 def _upstream_simulation(env) -> None:
     """highway-env's road as it ships: the intersection's road rules predicting each vehicle for every pair
     (ours once per enforcement, `envs.highway.road_rules`) and the closest-lane search over every lane (ours
-    over those that can be the closest, `envs.highway.lane_search`): what raw highway-env costs."""
-    if isinstance(env.road, RoadRulesPredictingOnce):
+    over those that can be the closest, `envs.highway.lane_search`) and its all-pairs collision and neighbour
+    loops (ours pre-filtered, `envs.highway.pruned_road`): what raw highway-env costs."""
+    if isinstance(env.road, RegulatedRoad):
         env.road.__class__ = RegulatedRoad
-    if isinstance(env.road.network, BoundedLaneSearch):
-        env.road.network.__class__ = RoadNetwork
+    elif isinstance(env.road, Road):
+        env.road.__class__ = Road
+    env.road.network.__class__ = RoadNetwork
 
 
 def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
@@ -124,7 +124,7 @@ def main() -> None:
     print(f"our env + expert                      : {ours_s * 1e3:8.1f} (expert planning {policy_s * 1e3:.1f} of it)")
     print(f"highway-env, the same episode replayed: {replayed_s * 1e3:8.1f}")
     upstream_s = float(np.median(upstream))
-    print(f"  the same, upstream's simulation     : {upstream_s * 1e3:8.1f} (its lane search and road rules; "
+    print(f"  the same, upstream's simulation     : {upstream_s * 1e3:8.1f} (highway-env's road as it ships; "
           f"ours {upstream_s / replayed_s:.2f}x faster)")
     print(f"highway-env at a constant action      : {constant_s * 1e3:8.1f} (upstream's simulation)")
     print(f"harness overhead (ours without the expert's planning / the replay): {harness_s / replayed_s:.2f}x; "
