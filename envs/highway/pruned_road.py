@@ -7,11 +7,9 @@ Python per tick. Here one numpy pass per call finds the pairs that can pass upst
 those go on to upstream's code, in upstream's order:
 - collisions: a pair is skipped where the centres are farther apart than upstream's pre-check allows,
   (diagonal_a + diagonal_b) / 2 + speed_a dt, by more than `PRUNE_SLACK_M` (upstream skips it too);
-- neighbours: a road user is skipped where its distance from a box around the lane exceeds how far
-  from the lane's centreline `on_lane(..., margin=1)` admits anything: half the width plus the margin
-  (laterally) plus a vehicle length (beyond either end), plus a sine lane's amplitude (the bound's
-  argument is `envs.highway.lane_search`'s). Lanes of other types, and connected-lane searches, are
-  upstream's.
+- neighbours: a road user is skipped where, in the lane's own coordinates (computed for all at once),
+  it lies farther across or beyond the ends than `on_lane(..., margin=1)` admits (`_may_be_on_lane`).
+  Lanes of other types, and connected-lane searches, are upstream's.
 `install(env)` gives a freshly reset env these roads and `envs.highway.lane_search`'s network.
 """
 
@@ -23,7 +21,7 @@ from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.objects import Landmark
 
-from envs.highway.lane_search import BoundedLaneSearch, lane_box_and_slack
+from envs.highway.lane_search import BoundedLaneSearch
 from envs.highway.road_rules import RoadRulesPredictingOnce
 
 PRUNE_SLACK_M = 1e-6  # pre-filters keep this much more than upstream's tests, so rounding cannot drop a pair
@@ -55,15 +53,11 @@ class PrunedRoad(Road):
         if not lane_index or self.neighbour_vehicles_connected_lanes:
             return super().neighbour_vehicles(vehicle, lane_index)
         lane = self.network.get_lane(lane_index)
-        reach = _on_lane_reach_m(lane)
-        if reach is None:
-            return super().neighbour_vehicles(vehicle, lane_index)
-        (xmin, ymin, xmax, ymax), slack = lane_box_and_slack(lane)
         others = self.vehicles + self.objects
         xy = np.array([o.position for o in others], dtype=np.float64).reshape(-1, 2)
-        dx = np.maximum(np.maximum(xmin - xy[:, 0], xy[:, 0] - xmax), 0.0)
-        dy = np.maximum(np.maximum(ymin - xy[:, 1], xy[:, 1] - ymax), 0.0)
-        near = np.flatnonzero(~(np.hypot(dx, dy) > reach + slack + PRUNE_SLACK_M))
+        near = _may_be_on_lane(lane, xy)
+        if near is None:
+            return super().neighbour_vehicles(vehicle, lane_index)
 
         # upstream's loop (highway-env 1.12, one lane), over the road users that can be on the lane
         s = lane.local_coordinates(vehicle.position)[0]
@@ -85,13 +79,26 @@ class PrunedRoad(Road):
         return v_front, v_rear
 
 
-def _on_lane_reach_m(lane: AbstractLane) -> float | None:
-    """How far from the lane's centreline (before a sine lane's amplitude) `on_lane(margin=1)` admits a
-    position: half its width plus the margin across, one vehicle length beyond either end; None where the
-    lane's width or geometry is not one the bound covers."""
-    if not isinstance(lane, (StraightLane, SineLane, CircularLane)):
+def _may_be_on_lane(lane: AbstractLane, xy: np.ndarray) -> np.ndarray | None:
+    """Indices (ascending) of the positions (N, 2) that `lane.on_lane(..., margin=1)` may admit: a necessary
+    condition in the lane's own coordinates, computed for all at once and widened by `PRUNE_SLACK_M`;
+    None for a lane type it does not cover. A straight lane admits |lateral| <= width / 2 + margin and
+    -L <= longitudinal < length + L (L a vehicle length); a sine lane's lateral is its straight base's
+    less at most its amplitude; a circular lane's |lateral| is the distance from its circle."""
+    half = float(lane.width) / 2.0 + ON_LANE_MARGIN_M + PRUNE_SLACK_M
+    if isinstance(lane, StraightLane):  # a SineLane is one
+        d = xy - lane.start
+        along = d @ lane.direction
+        lateral = np.abs(d @ lane.direction_lateral)
+        if isinstance(lane, SineLane):
+            half += abs(float(lane.amplitude))
+        reach = float(lane.VEHICLE_LENGTH) + PRUNE_SLACK_M
+        keep = ~(lateral > half) & ~(along < -reach) & ~(along >= float(lane.length) + reach)
+    elif isinstance(lane, CircularLane):
+        keep = ~(np.abs(np.hypot(xy[:, 0] - lane.center[0], xy[:, 1] - lane.center[1]) - abs(float(lane.radius))) > half)
+    else:
         return None
-    return float(lane.width) / 2.0 + ON_LANE_MARGIN_M + float(lane.VEHICLE_LENGTH)
+    return np.flatnonzero(keep)
 
 
 class PrunedRegulatedRoad(RoadRulesPredictingOnce, PrunedRoad):

@@ -73,3 +73,20 @@ def test_the_neighbour_search_reaches_as_far_as_on_lane_admits():
         across = Vehicle(road, [-4.9, 2.9])  # behind the start and 2.9 m across: on it
         road.vehicles = [ego, too_far, beyond_end, across]
         assert road.neighbour_vehicles(ego, ("a", "b", 0)) == (beyond_end, across), cls
+
+
+def test_the_neighbour_search_reaches_across_a_ring_lane_as_far_as_on_lane_admits():
+    # A 4 m wide ring lane of radius 20 m, counter-clockwise from phase 0 to pi: on_lane admits 3 m across.
+    from highway_env.road.lane import CircularLane
+    from highway_env.vehicle.kinematics import Vehicle
+
+    network = RoadNetwork()
+    network.add_lane("a", "b", CircularLane([0.0, 0.0], 20.0, 0.0, np.pi, clockwise=True, width=4.0))
+    for cls in (PrunedRoad, Road):
+        road = cls(network=network)
+        ego = Vehicle(road, [20.0, 0.0])
+        outside = Vehicle(road, [0.0, 22.9])  # a quarter round, 2.9 m outside the circle: on the lane
+        inside = Vehicle(road, [-17.05 * np.sqrt(0.5), 17.05 * np.sqrt(0.5)])  # farther round, 2.95 m inside
+        off = Vehicle(road, [0.0, 23.1])  # 3.1 m outside: not
+        road.vehicles = [ego, off, outside, inside]
+        assert road.neighbour_vehicles(ego, ("a", "b", 0)) == (outside, None), cls
