@@ -38,7 +38,7 @@ from scenarios.catalog import get_scenario
 from scenarios.highway_params import HighwayParams
 
 
-def _upstream_simulation(env) -> None:
+def restore_upstream_road(env) -> None:
     """highway-env's road as it ships: the intersection's road rules predicting each vehicle for every pair
     (ours once per enforcement, `envs.highway.road_rules`) and the closest-lane search over every lane (ours
     over those that can be the closest, `envs.highway.lane_search`) and its all-pairs collision and neighbour
@@ -53,7 +53,7 @@ def _upstream_simulation(env) -> None:
 def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
     env = make_highway_env(HighwayParams.from_spec(spec), spec.sim_hz, spec.duration_s)
     env.reset(seed=seed)
-    _upstream_simulation(env)
+    restore_upstream_road(env)
     ticks = int(seconds * spec.sim_hz)
     start = time.perf_counter()
     for _ in range(ticks):  # what highway-env's own step does per tick, with a constant action
@@ -90,7 +90,7 @@ def replayed_seconds_per_sim_second(spec, seed: int, controls: list[tuple[float,
     backend = HighwayBackend(spec)
     backend.reset(seed)
     if upstream:
-        _upstream_simulation(backend.highway_env)
+        restore_upstream_road(backend.highway_env)
     start = time.perf_counter()
     for acceleration_mps2, steering_rad in controls:
         backend.set_ego_control(acceleration_mps2, steering_rad)
