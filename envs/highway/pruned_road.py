@@ -10,11 +10,13 @@ those go on to upstream's code, in upstream's order:
 - neighbours: a road user is skipped where, in the lane's own coordinates (computed for all at once),
   it lies farther across or beyond the ends than `on_lane(..., margin=1)` admits (`_may_be_on_lane`).
   Lanes of other types, and connected-lane searches, are upstream's.
-`install(env)` gives a freshly reset env these roads and `envs.highway.lane_search`'s network.
+`install(env)` gives a freshly reset env these roads and `envs.highway.lane_search`'s network, on the
+highway-env release whose code they mirror (`MIRRORED_RELEASE`); on another it leaves upstream's classes.
 """
 
 from __future__ import annotations
 
+import highway_env
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.regulation import RegulatedRoad
@@ -24,6 +26,7 @@ from highway_env.vehicle.objects import Landmark
 from envs.highway.lane_search import BoundedLaneSearch
 from envs.highway.road_rules import RoadRulesPredictingOnce
 
+MIRRORED_RELEASE = "1.12."  # the loops replaced here are highway-env 1.12's, line for line
 PRUNE_SLACK_M = 1e-6  # pre-filters keep this much more than upstream's tests, so rounding cannot drop a pair
 ON_LANE_MARGIN_M = 1.0  # `Road.neighbour_vehicles` asks `on_lane(..., margin=1)`
 
@@ -111,7 +114,10 @@ _OURS = {Road: PrunedRoad, RegulatedRoad: PrunedRegulatedRoad}
 
 def install(env) -> None:
     """Give a freshly reset highway-env env our road and network classes (the same objects, the same
-    state: the subclasses add none but caches). A road or network of another class is left as it is."""
+    state: the subclasses add none but caches). A road or network of another class, or another highway-env
+    release than the one mirrored, is left as it is."""
+    if not highway_env.__version__.startswith(MIRRORED_RELEASE):
+        return
     road = env.road
     ours = _OURS.get(type(road))
     if ours is not None:

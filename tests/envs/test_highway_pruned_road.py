@@ -90,3 +90,13 @@ def test_the_neighbour_search_reaches_across_a_ring_lane_as_far_as_on_lane_admit
         off = Vehicle(road, [0.0, 23.1])  # 3.1 m outside: not
         road.vehicles = [ego, off, outside, inside]
         assert road.neighbour_vehicles(ego, ("a", "b", 0)) == (outside, None), cls
+
+
+def test_another_highway_env_release_keeps_upstreams_road(monkeypatch):
+    import highway_env
+
+    monkeypatch.setattr(highway_env, "__version__", "1.13.0")  # code the mirrored loops may no longer match
+    backend = HighwayBackend(get_scenario("intersection"))
+    backend.reset(0)
+    assert type(backend.highway_env.road) is RegulatedRoad
+    assert type(backend.highway_env.road.network) is RoadNetwork
