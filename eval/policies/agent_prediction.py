@@ -13,6 +13,7 @@ from envs.geometry import polyline_arclength, wrap_angle
 from envs.scene import StaticMap
 
 JOINED_M = 0.5  # lane ends and starts this close are joined
+NEAR_SLACK_M = 1e-6  # pre-filters keep this much more, so rounding cannot drop a segment
 
 
 def heading(vector: np.ndarray) -> float:
@@ -110,21 +111,58 @@ class RoadMap:
             return marked
         d = np.gradient(path[:n], axis=0)
         heading = np.arctan2(d[:, 1], d[:, 0])
-        ab = self._b - self._a
-        rel = path[:n, None, :] - self._a[None]  # (n, M, 2)
+        # Only segments within reach of the path's box can be within either distance below of a path
+        # point; the others would only add distances that pass neither test (the same answer).
+        near = self._segments_near(path[:n], max(half_width_m, on_lane_m))
+        a, ab = self._a[near], self._b[near] - self._a[near]
+        rel = path[:n, None, :] - a[None]  # (n, M', 2)
         t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
         distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
-        angle = np.abs(wrap_angle(heading[:, None] - self.heading[None]))
+        angle = np.abs(wrap_angle(heading[:, None] - self.heading[near][None]))
         crossed = ((distance <= half_width_m) & (angle > min_angle_rad) & (np.pi - angle > min_angle_rad)).any(axis=1)
         marked[:n] = crossed
         for first in np.flatnonzero(crossed & ~np.concatenate([[False], crossed[:-1]])):
             along = np.where(angle[first] < min_angle_rad, distance[first], np.inf)
             segment = int(np.argmin(along))
             if along[segment] <= on_lane_m:  # back to where the path's lane into the junction begins
-                lane_start = self._lanes[self._lane[segment]][0]
+                lane_start = self._lanes[self._lane[near[segment]]][0]
                 entry = int(np.argmin(np.linalg.norm(path[: first + 1] - lane_start, axis=1)))
                 marked[entry:first] = True
         return marked
+
+    def _segments_near(self, points: np.ndarray, reach_m: float) -> np.ndarray:
+        """Indices (ascending) of the segments whose bounding box comes within `reach_m` (plus 1e-6 m, for
+        rounding) of the points' (K, 2) bounding box: every segment within `reach_m` of some point."""
+        lo, hi = points.min(axis=0) - reach_m - NEAR_SLACK_M, points.max(axis=0) + reach_m + NEAR_SLACK_M
+        seg_lo, seg_hi = np.minimum(self._a, self._b), np.maximum(self._a, self._b)
+        return np.flatnonzero(((seg_hi >= lo) & (seg_lo <= hi)).all(axis=1))
+
+    def nearest_segments(self, xy: np.ndarray, yaw: np.ndarray, max_offset_m: float,
+                         max_heading_error_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For points (N, 2) heading `yaw` (N,): the nearest segment (N,) among those within `max_offset_m`
+        and heading within `max_heading_error_rad` (the first of equally near ones), whether there is one
+        (N,) bool, and where along it the point projects (N,), 0..1. Distances are computed only for the
+        (point, segment) pairs whose box test leaves them within `max_offset_m` (plus a rounding slack):
+        every other pair is farther, so it could not be chosen."""
+        n, m = len(xy), len(self._a)
+        ab = self._b - self._a
+        seg_lo, seg_hi = np.minimum(self._a, self._b), np.maximum(self._a, self._b)
+        reach = max_offset_m + NEAR_SLACK_M
+        pair = ((xy[:, None, :] >= seg_lo[None] - reach) & (xy[:, None, :] <= seg_hi[None] + reach)).all(axis=-1)
+        point_of, segment_of = np.nonzero(pair)  # (P,) each
+        rel = xy[point_of] - self._a[segment_of]  # (P, 2)
+        ab_p = ab[segment_of]
+        t_p = np.clip((rel * ab_p).sum(-1) / np.maximum((ab_p**2).sum(-1), 1e-12), 0.0, 1.0)
+        distance_p = np.linalg.norm(rel - t_p[..., None] * ab_p, axis=-1)
+        aligned = np.abs(wrap_angle(yaw[point_of] - self.heading[segment_of])) < max_heading_error_rad
+        distance = np.full((n, m), np.inf)
+        distance[point_of, segment_of] = np.where(aligned & (distance_p <= max_offset_m), distance_p, np.inf)
+        t = np.zeros((n, m))
+        t[point_of, segment_of] = t_p
+        nearest = np.argmin(distance, axis=1) if m else np.zeros(n, dtype=int)
+        rows = np.arange(n)
+        found = np.isfinite(distance[rows, nearest]) if m else np.zeros(n, dtype=bool)
+        return nearest, found, (t[rows, nearest] if m else np.zeros(n))
 
     def lane_futures(self, agents, eligible: np.ndarray, times: np.ndarray, travelled: np.ndarray, speed: np.ndarray,
                      max_heading_error_rad: float, max_offset_m: float, max_routes: int,
@@ -139,15 +177,10 @@ class RoadMap:
             return out
         xy, yaw = agents.boxes[:, :2], agents.boxes[:, 2]
         ab = self._b - self._a
-        rel = xy[:, None, :] - self._a[None]  # (N, M, 2)
-        t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
-        distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
-        aligned = np.abs(wrap_angle(yaw[:, None] - self.heading[None])) < max_heading_error_rad
-        distance = np.where(aligned & (distance <= max_offset_m), distance, np.inf)
-        nearest = np.argmin(distance, axis=1)
-        for j in np.flatnonzero(eligible & np.isfinite(distance[np.arange(len(agents)), nearest])):
+        nearest, on_lane, t = self.nearest_segments(xy, yaw, max_offset_m, max_heading_error_rad)
+        for j in np.flatnonzero(eligible & on_lane):
             m = nearest[j]
-            s_start = self._s0[m] + t[j, m] * np.linalg.norm(ab[m])
+            s_start = self._s0[m] + t[j] * np.linalg.norm(ab[m])
             s_at = s_start + travelled[j]
             futures = []
             for route in self._routes(int(self._lane[m]), float(s_at[-1]), max_routes):
