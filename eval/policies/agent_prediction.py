@@ -98,7 +98,8 @@ class RoadMap:
                       and abs(wrap_angle(heading(q[1] - q[0]) - end_heading)) <= successor_angle_rad]
             if beside:
                 self._successors[i] = [min(beside)[1]]
-        self._routes_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._lane_length_m = [float(polyline_arclength(p)[-1]) for p in self._lanes]
+        self._routes_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def junctions(self, path: np.ndarray, half_width_m: float, min_angle_rad: float, on_lane_m: float,
                   count: int) -> np.ndarray:
@@ -184,9 +185,8 @@ class RoadMap:
             s_at = s_start + travelled[j]
             futures = []
             for route in self._routes(int(self._lane[m]), float(s_at[-1]), max_routes):
-                points, s_points = self._route_polyline(route)
-                heading = np.unwrap(np.arctan2(np.diff(points[:, 1]), np.diff(points[:, 0])))
-                course = np.interp(s_at, 0.5 * (s_points[:-1] + s_points[1:]), heading)
+                points, s_points, s_middles, heading = self._route_polyline(route)
+                course = np.interp(s_at, s_middles, heading)
                 futures.append(np.concatenate([along_polyline(points, s_points, s_at), course[:, None],
                                                speed[j, :, None]], axis=1))
             if lane_change_heading_rad is not None and abs(float(wrap_angle(yaw[j] - self.heading[m]))) > lane_change_heading_rad:
@@ -198,19 +198,23 @@ class RoadMap:
 
     def _routes(self, lane: int, reach_m: float, max_routes: int) -> list[tuple[int, ...]]:
         """Lane sequences from `lane` through its successors, each until it is `reach_m` long or ends."""
-        done, todo = [], [((lane,), float(polyline_arclength(self._lanes[lane])[-1]))]
+        done, todo = [], [((lane,), self._lane_length_m[lane])]
         while todo:
             route, length = todo.pop(0)
             nxt = self._successors[route[-1]]
             if length >= reach_m or not nxt or len(done) + len(todo) + len(nxt) > max_routes:
                 done.append(route)
                 continue
-            todo += [(route + (k,), length + float(polyline_arclength(self._lanes[k])[-1])) for k in nxt]
+            todo += [(route + (k,), length + self._lane_length_m[k]) for k in nxt]
         return done
 
-    def _route_polyline(self, route: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    def _route_polyline(self, route: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """A route's points, their arclengths, its segments' middle arclengths and unwrapped headings."""
         if route not in self._routes_cache:
             points = np.concatenate([self._lanes[k] for k in route])
             keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
-            self._routes_cache[route] = (points[keep], polyline_arclength(points[keep]))
+            points = points[keep]
+            s_points = polyline_arclength(points)
+            heading = np.unwrap(np.arctan2(np.diff(points[:, 1]), np.diff(points[:, 0])))
+            self._routes_cache[route] = (points, s_points, 0.5 * (s_points[:-1] + s_points[1:]), heading)
         return self._routes_cache[route]
