@@ -25,11 +25,10 @@ import argparse
 import time
 
 import numpy as np
-
-from envs.env import ClosedLoopEnv
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 
+from envs.env import ClosedLoopEnv
 from envs.highway.backend import HighwayBackend, make_highway_env
 from eval.metrics.closed_loop import compute_closed_loop_metrics
 from eval.policies import make_policy

@@ -8,7 +8,8 @@ Here each vehicle is predicted once per enforcement and upstream's own test runs
 and the ego's copy shares the road instead of copying it (the copy only reads the road while it steps).
 The values are the same: nothing a prediction reads (position, heading, speed, lane, route, the ego's
 steering) changes while the rules are enforced, which set only target speeds, colours and yield flags
-(`tests/envs/test_highway_road_rules.py` checks every pair's answer against upstream's).
+(`tests/envs/test_highway_road_rules.py` steps the intersection beside upstream's rules and compares every
+vehicle, tick by tick, and counts N predictions per enforcement).
 """
 
 from __future__ import annotations
