@@ -16,7 +16,10 @@ Two baselines:
   runs our backend's road (`envs.highway.pruned_road`, `lane_search`, `road_rules`: the same answers,
   less work), and the bench also replays the episode on upstream's road: the simulator's own speed-up.
 
-    .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3]
+`--clock cpu` times everything in this one-threaded process's CPU time instead of wall time (the expert's
+planning too): the machine's other load then moves the figures less.
+
+    .venv/bin/python bench/bench_harness.py [--scenario highway] [--seed 0] [--repeats 3] [--clock wall|cpu]
 """
 
 from __future__ import annotations
@@ -49,23 +52,38 @@ def restore_upstream_road(env) -> None:
     env.road.network.__class__ = RoadNetwork
 
 
-def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int) -> float:
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def constant_action_seconds_per_sim_second(spec, seconds: float, seed: int, clock=time.perf_counter) -> float:
     env = make_highway_env(HighwayParams.from_spec(spec), spec.sim_hz, spec.duration_s)
     env.reset(seed=seed)
     restore_upstream_road(env)
     ticks = int(seconds * spec.sim_hz)
-    start = time.perf_counter()
+    start = clock()
     for _ in range(ticks):  # what highway-env's own step does per tick, with a constant action
         env.action_type.act(np.zeros(2))
         env.road.act()
         env.road.step(1.0 / spec.sim_hz)
-    return (time.perf_counter() - start) / seconds
+    return (clock() - start) / seconds
 
 
-def ours_seconds_per_sim_second(spec, seed: int) -> tuple[float, float, list[tuple[float, float]], np.ndarray]:
-    """(wall, expert planning) per simulated second, the ego controls applied per tick, the ego's last box."""
+def ours_seconds_per_sim_second(spec, seed: int, clock=time.perf_counter
+                                ) -> tuple[float, float, list[tuple[float, float]], np.ndarray]:
+    """(all, expert planning) seconds of `clock` per simulated second, the ego controls applied per tick, the
+    ego's last box."""
     env = ClosedLoopEnv(spec)
     policy = make_policy("expert")
+    planning = [0.0]
+    act = policy.act
+
+    def timed_act(observation):
+        start = clock()
+        plan = act(observation)
+        planning[0] += clock() - start
+        return plan
+
+    policy.act = timed_act
     controls: list[tuple[float, float]] = []
     apply_control = env.backend.set_ego_control
 
@@ -74,32 +92,31 @@ def ours_seconds_per_sim_second(spec, seed: int) -> tuple[float, float, list[tup
         apply_control(acceleration_mps2, steering_rad)
 
     env.backend.set_ego_control = recorded
-    start = time.perf_counter()
+    start = clock()
     result = rollout(env, policy, seed)
     compute_closed_loop_metrics(result.log, None)
-    wall = time.perf_counter() - start
+    spent = clock() - start
     if result.log is None:
         raise RuntimeError(f"the expert's episode failed: {result.error}")
-    return (wall / result.log.duration_s, result.act_time_s / result.log.duration_s, controls,
-            env.backend.ego_state().box)
+    return spent / result.log.duration_s, planning[0] / result.log.duration_s, controls, env.backend.ego_state().box
 
 
 def replayed_seconds_per_sim_second(spec, seed: int, controls: list[tuple[float, float]],
-                                    last_ego_box: np.ndarray, upstream: bool = False) -> float:
+                                    last_ego_box: np.ndarray, upstream: bool = False, clock=time.perf_counter) -> float:
     backend = HighwayBackend(spec)
     backend.reset(seed)
     if upstream:
         restore_upstream_road(backend.highway_env)
-    start = time.perf_counter()
+    start = clock()
     for acceleration_mps2, steering_rad in controls:
         backend.set_ego_control(acceleration_mps2, steering_rad)
         backend.tick()
-    wall = time.perf_counter() - start
+    spent = clock() - start
     replayed = backend.ego_state().box
     if not np.array_equal(replayed, last_ego_box):
         raise RuntimeError(f"the replay ended elsewhere than our episode ({replayed} against {last_ego_box}): "
                            "it did not simulate the same episode")
-    return wall / (len(controls) * backend.sim_dt_s)
+    return spent / (len(controls) * backend.sim_dt_s)
 
 
 def main() -> None:
@@ -107,19 +124,21 @@ def main() -> None:
     parser.add_argument("--scenario", default="highway")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="alternating runs of each; medians are printed")
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
+    clock = CLOCKS[args.clock]
     ours, policy, replayed, upstream, constant = [], [], [], [], []
     for _ in range(args.repeats):
-        o, p, controls, last_box = ours_seconds_per_sim_second(spec, args.seed)
+        o, p, controls, last_box = ours_seconds_per_sim_second(spec, args.seed, clock)
         ours.append(o), policy.append(p)
-        replayed.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box))
-        upstream.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream=True))
-        constant.append(constant_action_seconds_per_sim_second(spec, spec.duration_s, args.seed))
+        replayed.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, clock=clock))
+        upstream.append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream=True, clock=clock))
+        constant.append(constant_action_seconds_per_sim_second(spec, spec.duration_s, args.seed, clock))
     ours_s, policy_s, replayed_s, constant_s = (float(np.median(x)) for x in (ours, policy, replayed, constant))
     harness_s = float(np.median(np.subtract(ours, policy)))
     print(f"scenario {spec.name} ({spec.sim_hz:g} Hz simulation, {spec.plan_hz:g} Hz planning), "
-          f"medians of {args.repeats} runs, ms wall per simulated second")
+          f"medians of {args.repeats} runs, ms ({args.clock} clock) per simulated second")
     print(f"our env + expert                      : {ours_s * 1e3:8.1f} (expert planning {policy_s * 1e3:.1f} of it)")
     print(f"highway-env, the same episode replayed: {replayed_s * 1e3:8.1f}")
     upstream_s = float(np.median(upstream))

@@ -23,25 +23,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_harness import restore_upstream_road, ours_seconds_per_sim_second  # noqa: E402
+from bench_harness import ours_seconds_per_sim_second, replayed_seconds_per_sim_second  # noqa: E402
 
-from envs.highway.backend import HighwayBackend  # noqa: E402
 from scenarios.catalog import get_scenario  # noqa: E402
-
-
-def replay_cpu_seconds_per_sim_second(spec, seed: int, controls, last_ego_box: np.ndarray, upstream: bool) -> float:
-    backend = HighwayBackend(spec)
-    backend.reset(seed)
-    if upstream:
-        restore_upstream_road(backend.highway_env)
-    start = time.process_time()
-    for acceleration_mps2, steering_rad in controls:
-        backend.set_ego_control(acceleration_mps2, steering_rad)
-        backend.tick()
-    cpu = time.process_time() - start
-    if not np.array_equal(backend.ego_state().box, last_ego_box):
-        raise RuntimeError(f"{spec.name}: the replay ended elsewhere than the episode")
-    return cpu / (len(controls) * backend.sim_dt_s)
 
 
 def main() -> None:
@@ -58,7 +42,8 @@ def main() -> None:
         times = {True: [], False: []}
         for _ in range(args.repeats):
             for upstream in (True, False):
-                times[upstream].append(replay_cpu_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream))
+                times[upstream].append(replayed_seconds_per_sim_second(spec, args.seed, controls, last_box, upstream,
+                                                                       clock=time.process_time))
         up, ours = float(np.median(times[True])), float(np.median(times[False]))
         print(f"{name:>20} {up * 1e3:14.1f} {ours * 1e3:9.1f} {up / ours:8.2f}x")
 
