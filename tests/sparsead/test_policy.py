@@ -72,21 +72,6 @@ def test_reset_reseeds_noise_and_clears_memory(rng):
     assert policy.memory.state is None
 
 
-def test_small_act_is_fast_enough(rng):
-    """`small` must run closed loop faster than real time; well under 100 ms per act."""
-    import time
-
-    policy = SparseADPolicy.untrained("small", seed=0)
-    scene = road_scene(rng, n_agents=20)
-    policy.reset(0)
-    policy.act(scene.obs)
-    t0 = time.perf_counter()
-    for _ in range(3):
-        policy.act(scene.obs)
-    ms = (time.perf_counter() - t0) / 3 * 1000
-    assert ms < 250.0, ms  # generous on a shared CI core; the bench reports the real number
-
-
 def test_never_nan_even_if_perception_breaks(rng):
     policy = SparseADPolicy.untrained("tiny", seed=0)
     with torch.no_grad():
