@@ -168,23 +168,31 @@ def plan_collisions(
 ) -> Tensor:
     """(B, K, P) bool: plan mode k's ego box overlaps some counted agent's box at step p."""
     b, k, p, _ = plans.shape
-    n = agent_boxes.shape[1]
-    if n == 0:
+    if agent_boxes.shape[1] == 0:
         return torch.zeros(b, k, p, dtype=torch.bool, device=plans.device)
-    ego_yaw, _ = trajectory_headings(plans)  # (B, K, P): 0 (the ego's heading now) until it moves
-    ego_dims = (ego_size * config.ego_dim_scale)[:, None, None, :].expand(b, k, p, 2)
-    ego = torch.cat([plans, ego_yaw[..., None], ego_dims], -1)  # (B, K, P, 5)
+    ego, agents = _planned_boxes(plans, ego_size, agent_boxes, agent_futures, config)
 
+    # inference only (no gradient): the harness's numpy test, so a plan collides as the metric says
+    hit = boxes_overlap_near(ego[:, :, None].cpu().double().numpy(), agents[:, None].cpu().double().numpy())  # (B, K, N, P)
+    return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
+
+
+def _planned_boxes(plans: Tensor, ego_size: Tensor, agent_boxes: Tensor, agent_futures: Tensor,
+                   config: RescoreConfig) -> tuple[Tensor, Tensor]:
+    """The ego's box at each planned step of each mode (B, K, P, 5), scaled by `ego_dim_scale`, its heading
+    that of the step (0, the ego's heading now, until it moves), and each agent's (B, N, P, 5) at its predicted
+    positions, heading its way (its box heading where it moves less than `static_displacement_m`)."""
+    b, k, p, _ = plans.shape
+    n = agent_boxes.shape[1]
+    ego_yaw, _ = trajectory_headings(plans)  # (B, K, P)
+    ego_dims = (ego_size * config.ego_dim_scale)[:, None, None, :].expand(b, k, p, 2)
+    ego = torch.cat([plans, ego_yaw[..., None], ego_dims], -1)
     fut = agent_futures[:, :, :p]  # (B, N, P, 2)
     yaw, _ = trajectory_headings(fut, origin=agent_boxes[..., 0:2])
     moved = (fut[:, :, -1] - agent_boxes[..., 0:2]).norm(dim=-1) >= config.static_displacement_m
     yaw = torch.where(moved[..., None], yaw, agent_boxes[..., 2:3].expand(b, n, p))
     dims = agent_boxes[:, :, None, 3:5].expand(b, n, p, 2)
-    agents = torch.cat([fut, yaw[..., None], dims], -1)  # (B, N, P, 5)
-
-    # inference only (no gradient): the harness's numpy test, so a plan collides as the metric says
-    hit = boxes_overlap_near(ego[:, :, None].cpu().double().numpy(), agents[:, None].cpu().double().numpy())  # (B, K, N, P)
-    return (torch.from_numpy(hit).to(plans.device) & agent_valid[:, None, :, None]).any(2)
+    return ego, torch.cat([fut, yaw[..., None], dims], -1)
 
 
 def plan_low_ttc(
@@ -206,20 +214,12 @@ def plan_low_ttc(
     (nuPlan's `is_agent_behind`: more than 150 degrees off the ego's heading, seen from its rear axle)
     do not count. The ego box is scaled by `ego_dim_scale`, as in `plan_collisions`."""
     b, k, p, _ = plans.shape
-    n = agent_boxes.shape[1]
-    if n == 0:
+    if agent_boxes.shape[1] == 0:
         return torch.zeros(b, k, dtype=torch.bool, device=plans.device)
-    ego_yaw, _ = trajectory_headings(plans)  # (B, K, P)
-    ego_dims = (ego_size * config.ego_dim_scale)[:, None, None, :].expand(b, k, p, 2)
-    ego = torch.cat([plans, ego_yaw[..., None], ego_dims], -1).cpu().double().numpy()  # (B, K, P, 5)
+    ego_boxes, agents_at_steps = _planned_boxes(plans, ego_size, agent_boxes, agent_futures, config)
+    ego, agents = ego_boxes.cpu().double().numpy(), agents_at_steps.cpu().double().numpy()  # (B, K, P, 5), (B, N, P, 5)
+    fut = agents_at_steps[..., :2]  # (B, N, P, 2), as predicted
     ego_v = ((plans - torch.cat([plans.new_zeros(b, k, 1, 2), plans[:, :, :-1]], 2)) / plan_dt_s).cpu().double().numpy()
-
-    fut = agent_futures[:, :, :p]  # (B, N, P, 2)
-    yaw, _ = trajectory_headings(fut, origin=agent_boxes[..., 0:2])
-    moved = (fut[:, :, -1] - agent_boxes[..., 0:2]).norm(dim=-1) >= config.static_displacement_m
-    yaw = torch.where(moved[..., None], yaw, agent_boxes[..., 2:3].expand(b, n, p))
-    dims = agent_boxes[:, :, None, 3:5].expand(b, n, p, 2)
-    agents = torch.cat([fut, yaw[..., None], dims], -1).cpu().double().numpy()  # (B, N, P, 5)
     agent_v = ((fut - torch.cat([agent_boxes[:, :, None, 0:2], fut[:, :, :-1]], 2)) / plan_dt_s).cpu().double().numpy()
 
     taus = config.ttc_step_s * np.arange(1, int(np.ceil(config.ttc_bound_s / config.ttc_step_s - 1e-9)))  # (S,) < bound
