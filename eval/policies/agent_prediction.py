@@ -72,8 +72,9 @@ class RoadMap:
         self._lane = np.concatenate([np.full(len(p) - 1, i) for i, p in enumerate(self._lanes)]).astype(int) \
             if self._lanes else np.zeros(0, dtype=int)
         self._s0 = np.concatenate([polyline_arclength(p)[:-1] for p in self._lanes]) if self._lanes else np.zeros(0)
-        ab = self._b - self._a
-        self.heading = np.arctan2(ab[:, 1], ab[:, 0])
+        self._ab = self._b - self._a  # each segment's vector
+        self._box_lo, self._box_hi = np.minimum(self._a, self._b), np.maximum(self._a, self._b)  # its bounding box
+        self.heading = np.arctan2(self._ab[:, 1], self._ab[:, 0])
         # Lane B continues lane A where it starts at A's end, or a little ahead of it and heading about
         # the same way (highway-env's roundabout leaves gaps of metres between its entries, exits and
         # ring); not where it only starts beside A's end (the next lane over).
@@ -115,7 +116,7 @@ class RoadMap:
         # Only segments within reach of the path's box can be within either distance below of a path
         # point; the others would only add distances that pass neither test (the same answer).
         near = self._segments_near(path[:n], max(half_width_m, on_lane_m))
-        a, ab = self._a[near], self._b[near] - self._a[near]
+        a, ab = self._a[near], self._ab[near]
         rel = path[:n, None, :] - a[None]  # (n, M', 2)
         t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
         distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
@@ -135,8 +136,7 @@ class RoadMap:
         """Indices (ascending) of the segments whose bounding box comes within `reach_m` (plus 1e-6 m, for
         rounding) of the points' (K, 2) bounding box: every segment within `reach_m` of some point."""
         lo, hi = points.min(axis=0) - reach_m - NEAR_SLACK_M, points.max(axis=0) + reach_m + NEAR_SLACK_M
-        seg_lo, seg_hi = np.minimum(self._a, self._b), np.maximum(self._a, self._b)
-        return np.flatnonzero(((seg_hi >= lo) & (seg_lo <= hi)).all(axis=1))
+        return np.flatnonzero(((self._box_hi >= lo) & (self._box_lo <= hi)).all(axis=1))
 
     def nearest_segments(self, xy: np.ndarray, yaw: np.ndarray, max_offset_m: float,
                          max_heading_error_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -146,10 +146,9 @@ class RoadMap:
         (point, segment) pairs whose box test leaves them within `max_offset_m` (plus a rounding slack):
         every other pair is farther, so it could not be chosen."""
         n, m = len(xy), len(self._a)
-        ab = self._b - self._a
-        seg_lo, seg_hi = np.minimum(self._a, self._b), np.maximum(self._a, self._b)
+        ab = self._ab
         reach = max_offset_m + NEAR_SLACK_M
-        pair = ((xy[:, None, :] >= seg_lo[None] - reach) & (xy[:, None, :] <= seg_hi[None] + reach)).all(axis=-1)
+        pair = ((xy[:, None, :] >= self._box_lo[None] - reach) & (xy[:, None, :] <= self._box_hi[None] + reach)).all(axis=-1)
         point_of, segment_of = np.nonzero(pair)  # (P,) each
         rel = xy[point_of] - self._a[segment_of]  # (P, 2)
         ab_p = ab[segment_of]
@@ -177,11 +176,10 @@ class RoadMap:
         if not len(agents) or not len(self._a):
             return out
         xy, yaw = agents.boxes[:, :2], agents.boxes[:, 2]
-        ab = self._b - self._a
         nearest, on_lane, t = self.nearest_segments(xy, yaw, max_offset_m, max_heading_error_rad)
         for j in np.flatnonzero(eligible & on_lane):
             m = nearest[j]
-            s_start = self._s0[m] + t[j] * np.linalg.norm(ab[m])
+            s_start = self._s0[m] + t[j] * np.linalg.norm(self._ab[m])
             s_at = s_start + travelled[j]
             futures = []
             for route in self._routes(int(self._lane[m]), float(s_at[-1]), max_routes):
