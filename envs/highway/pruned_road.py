@@ -34,6 +34,18 @@ ON_LANE_MARGIN_M = 1.0  # `Road.neighbour_vehicles` asks `on_lane(..., margin=1)
 class PrunedRoad(Road):
     """`Road.step` and `Road.neighbour_vehicles` with their candidates pre-filtered (see the module)."""
 
+    # While `act` runs: the road users and their positions (N, 2), gathered once for every neighbour search
+    # the vehicles' decisions make (none of them moves or joins the road until `step`).
+    _acting: tuple[list, np.ndarray] | None = None
+
+    def act(self) -> None:
+        others = self.vehicles + self.objects
+        self._acting = (others, _positions(others))
+        try:
+            super().act()
+        finally:
+            self._acting = None
+
     def step(self, dt: float) -> None:
         for vehicle in self.vehicles:
             vehicle.step(dt)
@@ -41,7 +53,7 @@ class PrunedRoad(Road):
         n = len(vehicles)
         if n == 0:
             return
-        xy = np.array([o.position for o in others], dtype=np.float64).reshape(-1, 2)
+        xy = _positions(others)
         diagonal = np.array([o.diagonal for o in others], dtype=np.float64)
         speed = np.array([v.speed for v in vehicles], dtype=np.float64)
         distance = np.hypot(xy[None, :, 0] - xy[:n, None, 0], xy[None, :, 1] - xy[:n, None, 1])  # (n, n + objects)
@@ -56,8 +68,9 @@ class PrunedRoad(Road):
         if not lane_index or self.neighbour_vehicles_connected_lanes:
             return super().neighbour_vehicles(vehicle, lane_index)
         lane = self.network.get_lane(lane_index)
-        others = self.vehicles + self.objects
-        xy = np.array([o.position for o in others], dtype=np.float64).reshape(-1, 2)
+        others, xy = self._acting if self._acting is not None else (self.vehicles + self.objects, None)
+        if xy is None:
+            xy = _positions(others)
         near = _may_be_on_lane(lane, xy)
         if near is None:
             return super().neighbour_vehicles(vehicle, lane_index)
@@ -80,6 +93,11 @@ class PrunedRoad(Road):
                 s_rear = s_v
                 v_rear = v
         return v_front, v_rear
+
+
+def _positions(road_users: list) -> np.ndarray:
+    """(N, 2) their positions, copied."""
+    return np.array([o.position for o in road_users], dtype=np.float64).reshape(-1, 2)
 
 
 def _may_be_on_lane(lane: AbstractLane, xy: np.ndarray) -> np.ndarray | None:
