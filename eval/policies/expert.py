@@ -41,7 +41,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from envs.backend import AutopilotBackend
 from envs.geometry import box_corners, boxes_overlap, polyline_arclength, world_to_ego, wrap_angle
-from envs.scene import HISTORY_DT_S, EgoState, SceneFrame, StaticMap
+from envs.scene import HISTORY_DT_S, EgoState, MapElementType, SceneFrame, StaticMap, TrafficLight
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, PlannedTrajectory
 from eval.policies.agent_prediction import RoadMap, along_polyline, predict_ctrv, travel
 
@@ -146,6 +146,13 @@ class ExpertConfig:
     ttc_projection_step_s: float = 0.1
     stopped_speed_mps: float = 0.05  # the metric does not test a stopped ego
     behind_angle_rad: float = np.deg2rad(150.0)  # agents this far behind the rear axle are not tested
+    # Traffic lights: the ego stands before the stop line of a red signal on its path, and of a yellow one
+    # where it can stop at `idm_comfort_decel_mps2` (else it clears the junction on yellow). The stop line
+    # is a standing leader to the car-following model. False: signals are not read (the expert of every
+    # dataset before this option, which drove through red lights where SUMO's driver did not drive).
+    obey_signals: bool = True
+    signal_on_path_m: float = 1.0  # a signalised lane within this of the path, all along, is the path's
+    signal_stop_decel_mps2: float = 4.5  # others stop for a yellow signal if they can at this (SUMO's default decel)
 
     def __post_init__(self) -> None:
         if self.merge_headway_s is not None and not self.merge_headway_s >= 0.0:
@@ -161,18 +168,21 @@ class ExpertPolicy:
 
     def __init__(self, config: ExpertConfig = ExpertConfig(), use_autopilot: bool = True,
                  merge_headway_s: float | None = None, terminal_stop_check: bool | None = None,
-                 lane_change_heading_rad: float | None = None):
+                 lane_change_heading_rad: float | None = None, obey_signals: bool | None = None):
         """`merge_headway_s`: given, it replaces the config's (`ExpertConfig.merge_headway_s`: merge with
         traffic that joins the path instead of yielding to it as to crossing traffic); so does
         `terminal_stop_check` (`ExpertConfig.terminal_stop_check`: stop behind hard-braking leaders
         beyond the plan's horizon) and `lane_change_heading_rad` (`ExpertConfig.lane_change_heading_rad`:
-        agents changing lanes also predicted straight on)."""
+        agents changing lanes also predicted straight on) and `obey_signals` (`ExpertConfig.obey_signals`: stand
+        at red lights, and do not yield to traffic that red lights hold)."""
         if merge_headway_s is not None:
             config = dataclasses.replace(config, merge_headway_s=float(merge_headway_s))
         if terminal_stop_check is not None:
             config = dataclasses.replace(config, terminal_stop_check=bool(terminal_stop_check))
         if lane_change_heading_rad is not None:
             config = dataclasses.replace(config, lane_change_heading_rad=float(lane_change_heading_rad))
+        if obey_signals is not None:
+            config = dataclasses.replace(config, obey_signals=bool(obey_signals))
         self.config = config
         self.use_autopilot = use_autopilot  # False: our planner drives on SUMO too (e.g. to label DAgger states)
         self._env = None
@@ -198,7 +208,19 @@ class ExpertPolicy:
             t = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
             return PlannedTrajectory(np.stack([speed * t, np.zeros(PLAN_STEPS)], axis=1))
         backend = self._env.backend
-        return PlannedTrajectory(self.plan(scene, self._road_map(), backend.ego_wheelbase_m, backend.ego_centre_slips))
+        return PlannedTrajectory(self.plan(scene, self._road_map(), backend.ego_wheelbase_m, backend.ego_centre_slips,
+                                           self._stopping_lanes(backend.traffic_lights())))
+
+    def _stopping_lanes(self, lights: dict[str, TrafficLight]) -> list[tuple[np.ndarray, int]]:
+        """[(points (K, 2) world frame, TrafficLight)] of the map's signalised incoming lanes (not internal: ids
+        without ':') that show red or yellow now, anywhere on the map: traffic far beyond the perception range
+        that will stop at them is no conflict (`_held_by_signals`)."""
+        stopping = {i for i, light in lights.items()
+                    if light in (TrafficLight.RED, TrafficLight.YELLOW) and not i.startswith(":")}
+        if not stopping:
+            return []
+        return [(line.points_xy_m, int(lights[line.element_id])) for line in self._env.backend.static_map().centerlines()
+                if line.element_id in stopping and len(line.points_xy_m) >= 2]
 
     def _road_map(self) -> RoadMap:
         static_map = self._env.backend.static_map()
@@ -210,10 +232,11 @@ class ExpertPolicy:
 
     # ----------------------------------------------------------------------------------------
     def plan(self, scene: SceneFrame, road: RoadMap | None = None, wheelbase_m: float = 0.0,
-             centre_slips: bool = True) -> np.ndarray:
+             centre_slips: bool = True, stopping_lanes: list[tuple[np.ndarray, int]] | None = None) -> np.ndarray:
         """(6, 2) ego-frame waypoints. With the road map the path keeps the ego's box (a centre-referenced
         bicycle of `wheelbase_m`, `envs.sumo.kinematics`) on the drivable area, junctions are found and agents on a lane are
-        predicted along the lane graph."""
+        predicted along the lane graph. `stopping_lanes` [(points (K, 2) world frame, TrafficLight)]: the signalised
+        incoming lanes showing red or yellow (`_stopping_lanes`); None: those of the scene's map elements in range."""
         c = self.config
         path = self._path_ahead(scene)
         if road is not None:
@@ -230,8 +253,12 @@ class ExpertPolicy:
             path, scene.ego.width_m / 2 + c.junction_lane_half_width_m, c.junction_min_angle_rad, c.on_lane_m,
             round(c.junction_check_m / c.path_step_m))
         committed = _in_junction(junction, path_s, scene.ego.length_m / 2, c.junction_commit_m)
+        if stopping_lanes is None:
+            stopping_lanes = _stopping_lanes_in_range(scene)
         leaders, stop_s = self._obstacles(scene, path, path_s, owner, predicted, prediction_times, junction, committed,
-                                          observed_accel)
+                                          observed_accel, stopping_lanes)
+        if c.obey_signals:
+            leaders += self._signal_stops(scene, path, path_s)
         if stop_s < np.inf and scene.ego.speed_mps < c.yield_standstill_mps:
             stop_s = min(stop_s, 0.0)  # standing to yield: wait until clear, no inching to the next stop point
         v_target = self._capped_target_speeds(scene, path, path_s, stop_s, junction)
@@ -481,7 +508,8 @@ class ExpertPolicy:
 
     def _obstacles(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray, owner: np.ndarray,
                    predicted: np.ndarray, times: np.ndarray, junction: np.ndarray | None,
-                   committed: bool, observed_accel: np.ndarray) -> tuple[list[tuple[float, float, float]], float]:
+                   committed: bool, observed_accel: np.ndarray,
+                   stopping_lanes: list[tuple[np.ndarray, int]]) -> tuple[list[tuple[float, float, float]], float]:
         """Leaders [(gap from the ego's front to their back along the path m, their speed along it m/s, the
         braking they are rolled out with m/s^2)], and how far the ego may drive before it has to stand to yield (inf: no need), given the agents'
         predicted hypotheses (`owner`, `predicted` (R, T, 4) at `times`).
@@ -504,14 +532,15 @@ class ExpertPolicy:
         followed = set()
         if ahead.any():
             followed.add(int(np.flatnonzero(ahead)[np.argmin(gap_now[ahead])]))
+        held = self._held_by_signals(agents, stopping_lanes) if c.obey_signals else np.zeros(len(agents.ids), bool)
         # Agents predicted to enter the corridor.
         braking_distance = ego.speed_mps**2 / (2 * c.max_decel_mps2)
         path_heading = np.arctan2(tangent_now[:, 1], tangent_now[:, 0])
         same_direction = np.abs(wrap_angle(agents.boxes[:, 2] - path_heading)) < c.same_direction_rad
         for r, j in enumerate(owner):
             behind_in_lane = np.abs(lat_now[j]) < half[j] and s_now[j] <= 0.0
-            if ahead[j] or behind_in_lane:
-                continue  # a leader, or a follower: followers adapt to us
+            if ahead[j] or behind_in_lane or held[j]:
+                continue  # a leader, or a follower (followers adapt to us), or one a signal holds
             s_p, lat_p, tangent_p = _project_points(predicted[r, :, :2], path, path_s)
             inside = (np.abs(lat_p) < half[j]) & (s_p > 0.0) & (s_p < path_s[-1] - 1e-6)
             if not inside.any():
@@ -543,6 +572,69 @@ class ExpertPolicy:
                     self._leader_braking(j, s_now, agents.boxes[:, 3], along, ahead, float(observed_accel[j])))
                    for j in sorted(followed)]
         return leaders, stop_s
+
+    def _signal_stops(self, scene: SceneFrame, path: np.ndarray, path_s: np.ndarray) -> list[tuple[float, float, float]]:
+        """Standing leaders [(gap from the ego's front to the stop line m, 0, 0)] at the stop lines of the red
+        signals on the path ahead, and of the yellow ones the ego can stop for at `idm_comfort_decel_mps2`.
+
+        A signal's stop line is the start of the signalised lane that carries its link: SUMO's internal
+        lanes (ids beginning with ':') hold the state of their own link (`envs.sumo.backend.traffic_lights`);
+        an incoming lane holds a copy of the state of its link onto the route, which ends at that same line,
+        so it is not read. A link through a junction may run over several internal lanes, all holding its
+        state: only the first, the one no other signalised lane of the path runs into, has the stop line (the
+        ego never stands in the junction for a signal). A lane is the path's where every point of it in range
+        lies within `signal_on_path_m` of the path: a turn leaving the same stop line strays from a straight path."""
+        c = self.config
+        elements = scene.map_elements
+        signalised = [i for i in np.flatnonzero((elements.traffic_lights != int(TrafficLight.NONE))
+                                                & (elements.types == int(MapElementType.CENTERLINE)))
+                      if elements.element_ids[i].startswith(":")]
+        spans = {}  # element -> (start, end) arclength along the path, for the path's own signalised lanes
+        for i in signalised:
+            s, lateral, _ = _project_points(elements.points_xy_m[i], path, path_s)
+            # points behind the path's start (the ego) project to -inf: a lane the ego is in runs on from there
+            if (np.abs(lateral) < c.signal_on_path_m).all() and s[-1] > s[0] and s[-1] < np.inf:
+                spans[i] = (float(s[0]), float(s[-1]))
+        ego = scene.ego
+        comfortable_stop_m = max(ego.speed_mps, 0.0) ** 2 / (2 * c.idm_comfort_decel_mps2)
+        stops = []
+        for i, (start, _) in spans.items():
+            light = elements.traffic_lights[i]
+            if light not in (int(TrafficLight.RED), int(TrafficLight.YELLOW)):
+                continue
+            if any(abs(end - start) < c.signal_on_path_m for j, (_, end) in spans.items() if j != i):
+                continue  # a link's later internal lane, inside the junction
+            gap = start - ego.length_m / 2
+            if gap < 0.0:
+                continue  # past the stop line: clear the junction
+            if light == int(TrafficLight.YELLOW) and gap < comfortable_stop_m:
+                continue  # too close to stop comfortably: go on through on yellow
+            stops.append((gap, 0.0, 0.0))
+        return stops
+
+    def _held_by_signals(self, agents, stopping_lanes: list[tuple[np.ndarray, int]]) -> np.ndarray:
+        """(N,) bool over `agents` (an `AgentsSnapshot`): those that a red signal, or a yellow one they can stop
+        for at `signal_stop_decel_mps2`, holds before their stop line, so that the ego does not yield to them.
+        An agent is held on a signalised incoming lane of `stopping_lanes` (internal lanes are not among them,
+        `_stopping_lanes`), whose state is that of its most permissive link (`envs.sumo.backend.traffic_lights`,
+        for lanes off the ego's route): red there, every way on from it is red. It must lie within
+        `signal_on_path_m` of the lane, head along it within `same_direction_rad`, and its front not be over the line."""
+        c = self.config
+        held = np.zeros(len(agents.ids), bool)
+        if not len(held):
+            return held
+        speed = np.linalg.norm(agents.velocities_xy_mps, axis=1)
+        for lane, light in stopping_lanes:
+            lane_s = polyline_arclength(lane)
+            s, lateral, tangent = _project_points(agents.boxes[:, :2], lane, lane_s)
+            heading = np.arctan2(tangent[:, 1], tangent[:, 0])
+            on = (np.isfinite(s) & (np.abs(lateral) < c.signal_on_path_m)
+                  & (np.abs(wrap_angle(agents.boxes[:, 2] - heading)) < c.same_direction_rad))
+            to_line = lane_s[-1] - s - agents.boxes[:, 3] / 2  # from its front to the stop line
+            if light == int(TrafficLight.YELLOW):
+                on &= to_line >= speed**2 / (2 * c.signal_stop_decel_mps2)
+            held |= on & (to_line > 0.0)  # one whose front is over the line is going through
+        return held
 
     def _merge_conflict(self, agent_speed_mps: float, t_in: float, d_front: float, ego: EgoState,
                         agent_size_m: np.ndarray) -> bool:
@@ -660,6 +752,15 @@ class ExpertPolicy:
         first = np.where(hit.any(axis=1), projection[hit.argmax(axis=1)], np.inf)
         np.minimum.at(ttc, steps[t], first)
         return ttc
+
+
+def _stopping_lanes_in_range(scene: SceneFrame) -> list[tuple[np.ndarray, int]]:
+    """`ExpertPolicy._stopping_lanes` from the scene's map elements in range."""
+    e = scene.map_elements
+    stopping = (e.traffic_lights == int(TrafficLight.RED)) | (e.traffic_lights == int(TrafficLight.YELLOW))
+    return [(e.points_xy_m[i], int(e.traffic_lights[i]))
+            for i in np.flatnonzero(stopping & (e.types == int(MapElementType.CENTERLINE)))
+            if not e.element_ids[i].startswith(":")]
 
 
 def _in_junction(junction: np.ndarray | None, path_s: np.ndarray, front_m: float, commit_m: float) -> bool:
