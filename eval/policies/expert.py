@@ -21,7 +21,8 @@ and can be tracked. Each proposal drives towards
 - the nearest agent on the path corridor ahead, and agents alongside predicted to cut in.
 The ego yields to an agent predicted to cross its corridor within `gap_acceptance_s` of it: before
 the junction the conflict lies in (where lanes cross the path), else some metres before the conflict;
-once in a junction it clears it. With `merge_headway_s` set, an agent that goes on along the path after
+once in a junction it clears it. It stands before the stop line of a red (or a stoppable yellow) signal on its
+path and does not yield to traffic a red light holds (`obey_signals`). With `merge_headway_s` set, an agent that goes on along the path after
 entering the corridor (ring traffic at a roundabout entry, the main road at an on-ramp) is merged with
 instead: the ego goes in ahead of it or behind it with that headway (`_merge_conflict`), rather than
 wait for it to leave a corridor it never leaves. The first proposal that keeps a constant-velocity time to collision
