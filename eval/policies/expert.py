@@ -42,9 +42,12 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from envs.backend import AutopilotBackend
 from envs.geometry import box_corners, boxes_overlap, polyline_arclength, world_to_ego, wrap_angle
-from envs.scene import HISTORY_DT_S, EgoState, MapElementType, SceneFrame, StaticMap, TrafficLight
+from envs.scene import HISTORY_DT_S, AgentsSnapshot, EgoState, MapElementType, SceneFrame, StaticMap, TrafficLight
 from envs.trajectory import PLAN_DT_S, PLAN_STEPS, PlannedTrajectory
 from eval.policies.agent_prediction import RoadMap, along_polyline, predict_ctrv, travel
+
+
+STOPPING_LIGHTS = (int(TrafficLight.RED), int(TrafficLight.YELLOW))  # signals that may oblige a stop
 
 
 @dataclass(frozen=True)
@@ -216,8 +219,7 @@ class ExpertPolicy:
         """[(points (K, 2) world frame, TrafficLight)] of the map's signalised incoming lanes (not internal: ids
         without ':') that show red or yellow now, anywhere on the map: traffic far beyond the perception range
         that will stop at them is no conflict (`_held_by_signals`)."""
-        stopping = {i for i, light in lights.items()
-                    if light in (TrafficLight.RED, TrafficLight.YELLOW) and not i.startswith(":")}
+        stopping = {i for i, light in lights.items() if light in STOPPING_LIGHTS and not _is_internal_lane(i)}
         if not stopping:
             return []
         return [(line.points_xy_m, int(lights[line.element_id])) for line in self._env.backend.static_map().centerlines()
@@ -589,7 +591,7 @@ class ExpertPolicy:
         elements = scene.map_elements
         signalised = [i for i in np.flatnonzero((elements.traffic_lights != int(TrafficLight.NONE))
                                                 & (elements.types == int(MapElementType.CENTERLINE)))
-                      if elements.element_ids[i].startswith(":")]
+                      if _is_internal_lane(elements.element_ids[i])]
         spans = {}  # element -> (start, end) arclength along the path, for the path's own signalised lanes
         for i in signalised:
             s, lateral, _ = _project_points(elements.points_xy_m[i], path, path_s)
@@ -601,7 +603,7 @@ class ExpertPolicy:
         stops = []
         for i, (start, _) in spans.items():
             light = elements.traffic_lights[i]
-            if light not in (int(TrafficLight.RED), int(TrafficLight.YELLOW)):
+            if light not in STOPPING_LIGHTS:
                 continue
             if any(abs(end - start) < c.signal_on_path_m for j, (_, end) in spans.items() if j != i):
                 continue  # a link's later internal lane, inside the junction
@@ -613,8 +615,8 @@ class ExpertPolicy:
             stops.append((gap, 0.0, 0.0))
         return stops
 
-    def _held_by_signals(self, agents, stopping_lanes: list[tuple[np.ndarray, int]]) -> np.ndarray:
-        """(N,) bool over `agents` (an `AgentsSnapshot`): those that a red signal, or a yellow one they can stop
+    def _held_by_signals(self, agents: AgentsSnapshot, stopping_lanes: list[tuple[np.ndarray, int]]) -> np.ndarray:
+        """(N,) bool over `agents`: those that a red signal, or a yellow one they can stop
         for at `signal_stop_decel_mps2`, holds before their stop line, so that the ego does not yield to them.
         An agent is held on a signalised incoming lane of `stopping_lanes` (internal lanes are not among them,
         `_stopping_lanes`), whose state is that of its most permissive link (`envs.sumo.backend.traffic_lights`,
@@ -758,10 +760,14 @@ class ExpertPolicy:
 def _stopping_lanes_in_range(scene: SceneFrame) -> list[tuple[np.ndarray, int]]:
     """`ExpertPolicy._stopping_lanes` from the scene's map elements in range."""
     e = scene.map_elements
-    stopping = (e.traffic_lights == int(TrafficLight.RED)) | (e.traffic_lights == int(TrafficLight.YELLOW))
-    return [(e.points_xy_m[i], int(e.traffic_lights[i]))
-            for i in np.flatnonzero(stopping & (e.types == int(MapElementType.CENTERLINE)))
-            if not e.element_ids[i].startswith(":")]
+    stopping = np.isin(e.traffic_lights, list(STOPPING_LIGHTS)) & (e.types == int(MapElementType.CENTERLINE))
+    return [(e.points_xy_m[i], int(e.traffic_lights[i])) for i in np.flatnonzero(stopping)
+            if not _is_internal_lane(e.element_ids[i])]
+
+
+def _is_internal_lane(element_id: str) -> bool:
+    """SUMO's internal lanes (a junction's connections) have ids beginning with ':' (SUMO's own convention)."""
+    return element_id.startswith(":")
 
 
 def _in_junction(junction: np.ndarray | None, path_s: np.ndarray, front_m: float, commit_m: float) -> bool:
