@@ -158,6 +158,7 @@ def test_a_rerun_with_other_policy_options_is_refused_until_fresh(run_dir, rerun
     assert _summary(run_dir)["policy_options"] == {"brake": {}, "expert": {"merge_headway_s": None,
                                                                           "lane_change_heading_rad": None,
                                                                           "terminal_stop_check": None,
+                                                                          "obey_signals": None,
                                                                           "use_autopilot": False}}
     assert rerun("--policy-option", "expert:use_autopilot=false") == 0  # the same options resume
 
