@@ -57,6 +57,13 @@ def predict_ctrv(agents, velocity: np.ndarray, yaw_rate: np.ndarray, times_s: np
     return np.concatenate([xy, yaw[..., None], speed[..., None]], axis=-1)
 
 
+def _project_on_segments(rel: np.ndarray, ab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points relative to segment starts (..., 2) and the segments' vectors (..., 2), broadcast: where each
+    point projects along its segment (...,), 0..1, and its distance to the segment (...,) m."""
+    t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
+    return t, np.linalg.norm(rel - t[..., None] * ab, axis=-1)
+
+
 class RoadMap:
     """What the expert reads of the static map: the drivable area, prepared for point tests (a copy: the
     map's own stays untouched), and the lane centerlines as flat segments and as a lane graph."""
@@ -117,9 +124,7 @@ class RoadMap:
         # point; the others would only add distances that pass neither test (the same answer).
         near = self._segments_near(path[:n], max(half_width_m, on_lane_m))
         a, ab = self._a[near], self._ab[near]
-        rel = path[:n, None, :] - a[None]  # (n, M', 2)
-        t = np.clip((rel * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-12), 0.0, 1.0)
-        distance = np.linalg.norm(rel - t[..., None] * ab, axis=-1)
+        t, distance = _project_on_segments(path[:n, None, :] - a[None], ab)  # (n, M') each
         angle = np.abs(wrap_angle(heading[:, None] - self.heading[near][None]))
         crossed = ((distance <= half_width_m) & (angle > min_angle_rad) & (np.pi - angle > min_angle_rad)).any(axis=1)
         marked[:n] = crossed
@@ -142,27 +147,23 @@ class RoadMap:
                          max_heading_error_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For points (N, 2) heading `yaw` (N,): the nearest segment (N,) among those within `max_offset_m`
         and heading within `max_heading_error_rad` (the first of equally near ones), whether there is one
-        (N,) bool, and where along it the point projects (N,), 0..1. Distances are computed only for the
+        (N,) bool, and where along it the point projects (N,), 0..1 (0 and 0 where there is none). Distances are computed only for the
         (point, segment) pairs whose box test leaves them within `max_offset_m` (plus a rounding slack):
         every other pair is farther, so it could not be chosen."""
-        n, m = len(xy), len(self._a)
-        ab = self._ab
+        n = len(xy)
         reach = max_offset_m + NEAR_SLACK_M
         pair = ((xy[:, None, :] >= self._box_lo[None] - reach) & (xy[:, None, :] <= self._box_hi[None] + reach)).all(axis=-1)
         point_of, segment_of = np.nonzero(pair)  # (P,) each
-        rel = xy[point_of] - self._a[segment_of]  # (P, 2)
-        ab_p = ab[segment_of]
-        t_p = np.clip((rel * ab_p).sum(-1) / np.maximum((ab_p**2).sum(-1), 1e-12), 0.0, 1.0)
-        distance_p = np.linalg.norm(rel - t_p[..., None] * ab_p, axis=-1)
+        t_p, distance_p = _project_on_segments(xy[point_of] - self._a[segment_of], self._ab[segment_of])
         aligned = np.abs(wrap_angle(yaw[point_of] - self.heading[segment_of])) < max_heading_error_rad
-        distance = np.full((n, m), np.inf)
-        distance[point_of, segment_of] = np.where(aligned & (distance_p <= max_offset_m), distance_p, np.inf)
-        t = np.zeros((n, m))
-        t[point_of, segment_of] = t_p
-        nearest = np.argmin(distance, axis=1) if m else np.zeros(n, dtype=int)
-        rows = np.arange(n)
-        found = np.isfinite(distance[rows, nearest]) if m else np.zeros(n, dtype=bool)
-        return nearest, found, (t[rows, nearest] if m else np.zeros(n))
+        keep = aligned & (distance_p <= max_offset_m)
+        point_of, segment_of, t_p, distance_p = point_of[keep], segment_of[keep], t_p[keep], distance_p[keep]
+        # per point the nearest, the lowest segment index among equally near ones (as an argmin over all)
+        order = np.lexsort((segment_of, distance_p, point_of))
+        first = order[np.r_[True, point_of[order][1:] != point_of[order][:-1]]] if len(order) else order
+        nearest, found, t = np.zeros(n, dtype=int), np.zeros(n, dtype=bool), np.zeros(n)
+        nearest[point_of[first]], found[point_of[first]], t[point_of[first]] = segment_of[first], True, t_p[first]
+        return nearest, found, t
 
     def lane_futures(self, agents, eligible: np.ndarray, times: np.ndarray, travelled: np.ndarray, speed: np.ndarray,
                      max_heading_error_rad: float, max_offset_m: float, max_routes: int,

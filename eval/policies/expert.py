@@ -256,7 +256,9 @@ class ExpertPolicy:
             path, scene.ego.width_m / 2 + c.junction_lane_half_width_m, c.junction_min_angle_rad, c.on_lane_m,
             round(c.junction_check_m / c.path_step_m))
         committed = _in_junction(junction, path_s, scene.ego.length_m / 2, c.junction_commit_m)
-        if stopping_lanes is None:
+        if not c.obey_signals:
+            stopping_lanes = []
+        elif stopping_lanes is None:
             stopping_lanes = _stopping_lanes_in_range(scene)
         leaders, stop_s = self._obstacles(scene, path, path_s, owner, predicted, prediction_times, junction, committed,
                                           observed_accel, stopping_lanes)
@@ -535,7 +537,7 @@ class ExpertPolicy:
         followed = set()
         if ahead.any():
             followed.add(int(np.flatnonzero(ahead)[np.argmin(gap_now[ahead])]))
-        held = self._held_by_signals(agents, stopping_lanes) if c.obey_signals else np.zeros(len(agents.ids), bool)
+        held = self._held_by_signals(agents, stopping_lanes)
         # Agents predicted to enter the corridor.
         braking_distance = ego.speed_mps**2 / (2 * c.max_decel_mps2)
         path_heading = np.arctan2(tangent_now[:, 1], tangent_now[:, 0])
